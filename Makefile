@@ -1,0 +1,46 @@
+# lookdev: `make demo` and `make test` work on a fresh machine (they create .venv and install what they need).
+PYTHON ?= python3
+VENV   := .venv
+PY     := $(VENV)/bin/python
+PIP    := $(VENV)/bin/pip
+export JAX_PLATFORMS ?= cpu
+export XLA_FLAGS ?= --xla_force_host_platform_device_count=1
+
+.PHONY: demo test install dev apt bench clean
+
+$(VENV)/.installed: pyproject.toml
+	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PIP) install -q --upgrade pip
+	$(PIP) install -q -e .
+	touch $@
+
+install: $(VENV)/.installed
+
+$(VENV)/.dev: $(VENV)/.installed
+	$(PIP) install -q -e '.[dev]'
+	touch $@
+
+# Debian packages the tests need: headless Chromium for the report page test.
+apt:
+	@command -v chromium >/dev/null 2>&1 || { \
+	  SUDO=$$( [ "$$(id -u)" = 0 ] || echo sudo ); \
+	  $$SUDO apt-get update -qq && $$SUDO env DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null; }
+
+dev: $(VENV)/.dev apt
+
+test: dev
+	$(VENV)/bin/pytest tests
+
+demo: install
+	$(VENV)/bin/lookdev fit references/grape-sphere --preset materials/generic.toml -o out/demo/fit --max-steps 40
+	$(VENV)/bin/lookdev render references/grape-sphere --photo holdout-back --presets out/demo/fit -o out/demo/render.exr --png out/demo/render.png
+	$(VENV)/bin/lookdev report references/grape-sphere --presets out/demo/fit -o out/demo/report || test $$? -eq 1
+	@echo "demo outputs: out/demo/fit (fitted presets, fit.json, images), out/demo/render.exr, out/demo/render.png, out/demo/report/index.html"
+
+bench: install
+	$(PY) benchmarks/raster.py
+	$(PY) benchmarks/shading.py
+	$(PY) benchmarks/fit.py
+
+clean:
+	rm -rf out .pytest_cache

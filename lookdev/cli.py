@@ -1,0 +1,194 @@
+"""The ``lookdev`` command. Every subcommand has ``--help``.
+
+Exit status: 0 success, 1 a validation threshold failed (report) or a fit did not converge,
+2 unusable input (one line on stderr naming the file and key; never a traceback).
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import warnings
+from pathlib import Path
+
+from .errors import LookdevError, LookdevWarning
+
+
+def _bind_args(values: list[str] | None) -> dict[str, Path]:
+    out = {}
+    for v in values or []:
+        if "=" not in v:
+            raise LookdevError(f"--bind expects SLOT=FILE, got {v!r}", key="--bind")
+        slot, f = v.split("=", 1)
+        out[slot.strip()] = Path(f)
+    return out
+
+
+def cmd_render(a) -> int:
+    from .render import render_to_files
+
+    res = render_to_files(a.packet, a.photo, presets_dir=a.presets, bind=_bind_args(a.bind), exr=a.output,
+                          png=a.png, quality=a.quality, scale=a.resolution)
+    print(f"wrote {res['exr']}" + (f" and {res['png']}" if res.get("png") else ""))
+    return 0
+
+
+def cmd_packet_check(a) -> int:
+    from .checks import packet_check
+
+    ok = True
+    for p in a.packets:
+        ok &= packet_check(p)
+    return 0 if ok else 2
+
+
+def cmd_presets_check(a) -> int:
+    from .checks import presets_check
+
+    files = a.files or sorted(Path("materials").glob("*.toml"))
+    return 0 if presets_check(files) else 2
+
+
+def cmd_fit(a) -> int:
+    from .fit import fit_cli
+
+    return fit_cli(a)
+
+
+def cmd_report(a) -> int:
+    from .report import report_cli
+
+    return report_cli(a)
+
+
+def cmd_variants(a) -> int:
+    from .variants import variants_cli
+
+    return variants_cli(a)
+
+
+def cmd_gallery(a) -> int:
+    from .gallery import gallery_cli
+
+    return gallery_cli(a)
+
+
+def cmd_references_build(a) -> int:
+    import runpy
+
+    root = Path(__file__).resolve().parent.parent / "references" / "build.py"
+    if not root.exists():
+        raise LookdevError("references/build.py not found (run from a source checkout)", file=root)
+    sys.argv = [str(root)] + a.rest
+    runpy.run_path(str(root), run_name="__main__")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="lookdev", description="Differentiable look development for food.")
+    ap.add_argument("--version", action="version", version="lookdev 0.1.0")
+    sub = ap.add_subparsers(dest="command", metavar="COMMAND")
+    sub.required = True
+
+    r = sub.add_parser("render", help="render one photo of a packet with bound presets",
+                       description="Render one photo of a packet to a scene-linear EXR (and an sRGB PNG).")
+    r.add_argument("packet", type=Path, help="packet folder (holds packet.toml)")
+    r.add_argument("--photo", required=True, help="photo name in the packet")
+    r.add_argument("--presets", type=Path, help="folder with SLOT.toml for each material slot")
+    r.add_argument("--bind", action="append", metavar="SLOT=FILE", help="bind one slot to a preset file (repeatable)")
+    r.add_argument("-o", "--output", type=Path, required=True, help="output EXR path")
+    r.add_argument("--png", type=Path, help="also write an sRGB preview PNG")
+    r.add_argument("--quality", choices=("draft", "final"), default="final")
+    r.add_argument("--resolution", type=float, default=1.0, help="scale of the photo resolution (default 1)")
+    r.set_defaults(fn=cmd_render)
+
+    pk = sub.add_parser("packet", help="packet tools").add_subparsers(dest="packet_command", metavar="ACTION")
+    pk.required = True
+    pc = pk.add_parser("check", help="validate packets and print what they hold",
+                       description="Validate packets and print their objects, slots, photos, roles and lights.")
+    pc.add_argument("packets", nargs="+", type=Path)
+    pc.set_defaults(fn=cmd_packet_check)
+
+    ps = sub.add_parser("presets", help="preset tools").add_subparsers(dest="presets_command", metavar="ACTION")
+    ps.required = True
+    pcs = ps.add_parser("check", help="validate presets and print a table of them",
+                        description="Validate material presets and print a table (default: materials/*.toml).")
+    pcs.add_argument("files", nargs="*", type=Path)
+    pcs.set_defaults(fn=cmd_presets_check)
+
+    f = sub.add_parser("fit", help="fit presets to a photo packet",
+                       description="Fit material presets to the fit photos of a packet with optimistix.")
+    f.add_argument("packet", type=Path)
+    f.add_argument("--preset", type=Path, required=True, help="starting preset for every slot")
+    f.add_argument("--bind", action="append", metavar="SLOT=FILE", help="starting preset for one slot")
+    f.add_argument("-o", "--output", type=Path, required=True, help="output folder")
+    f.add_argument("--params", help="comma-separated parameter keys to fit (default: all the photos inform)")
+    f.add_argument("--solver", choices=("lm", "gauss-newton", "bfgs"), default="lm")
+    f.add_argument("--max-steps", type=int, default=60)
+    f.add_argument("--resolution", type=float, default=1.0, help="scale of the photo resolution for the final level")
+    f.set_defaults(fn=cmd_fit)
+
+    v = sub.add_parser("variants", help="raw -> cooked -> rotten shader variants",
+                       description="Derive cooked or rotten variants of presets (continuous amount t in [0, 1]).")
+    v.add_argument("presets", nargs="+", type=Path)
+    v.add_argument("--to", choices=("cooked", "rotten"), required=True)
+    v.add_argument("--steps", type=int, default=3)
+    v.add_argument("--together", action="store_true", help="presets cooked together share a coat and converge in palette")
+    v.add_argument("--turntable", type=int, default=0, metavar="FRAMES", help="also render turntable frames")
+    v.add_argument("-o", "--output", type=Path, required=True)
+    v.set_defaults(fn=cmd_variants)
+
+    rp = sub.add_parser("report", help="batch validation report over packets",
+                        description="Render every packet photo with a preset library and compare to the references.")
+    rp.add_argument("packets", nargs="+", type=Path, help="packet folders, or folders of packets")
+    rp.add_argument("--presets", type=Path, required=True)
+    rp.add_argument("--bind", action="append", metavar="PACKET:SLOT=FILE")
+    rp.add_argument("-o", "--output", type=Path, required=True)
+    rp.add_argument("--workers", type=int, default=1)
+    rp.add_argument("--max-delta-e", type=float, default=2.0)
+    rp.add_argument("--max-holdout-delta-e", type=float, default=3.0)
+    rp.add_argument("--turntable", action="store_true")
+    rp.add_argument("--scheduler", help="address of an existing Dask distributed scheduler")
+    rp.add_argument("--resolution", type=float, default=1.0)
+    rp.set_defaults(fn=cmd_report)
+
+    g = sub.add_parser("gallery", help="contact sheet of presets on the food-photography rig",
+                       description="Render presets on a default rig (softbox key, fill, back light, card) into a sheet.")
+    g.add_argument("presets", nargs="*", type=Path)
+    g.add_argument("-o", "--output", type=Path, required=True)
+    g.add_argument("--size", type=int, default=160)
+    g.set_defaults(fn=cmd_gallery)
+
+    rf = sub.add_parser("references", help="reference packet tools").add_subparsers(dest="ref_command", metavar="ACTION")
+    rf.required = True
+    rb = rf.add_parser("build", help="re-render the reference packets with Mitsuba 3 (pip install .[references])")
+    rb.add_argument("rest", nargs=argparse.REMAINDER)
+    rb.set_defaults(fn=cmd_references_build)
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    os.environ.setdefault("JAX_PLATFORMS", "cpu")
+    ap = build_parser()
+    a = ap.parse_args(argv)
+
+    def _show(message, category, filename, lineno, file=None, line=None):
+        tag = "warning" if issubclass(category, LookdevWarning) else category.__name__
+        print(f"lookdev: {tag}: {message}", file=sys.stderr)
+
+    warnings.showwarning = _show
+    try:
+        return int(a.fn(a) or 0)
+    except LookdevError as e:
+        print(f"lookdev: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("lookdev: interrupted", file=sys.stderr)
+        return 130
+    except MemoryError:
+        print("lookdev: error: out of memory (try a smaller --resolution)", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
