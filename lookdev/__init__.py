@@ -1,0 +1,20 @@
+"""lookdev: differentiable look development for food (JAX).
+
+Main entry points: :func:`render`, :func:`fit`, :func:`variants`, :func:`report`,
+and the packet / preset loaders :func:`load_packet`, :func:`load_preset`.
+
+``lookdev.render``, ``lookdev.fit``, ``lookdev.report`` and ``lookdev.variants`` are the
+functions; their modules stay importable as ``from lookdev.render import ...``.
+"""
+from __future__ import annotations
+
+__version__ = "0.1.0"
+
+from .errors import LookdevError, LookdevWarning  # noqa: F401
+from .packet import load_packet  # noqa: F401
+from .preset import load_preset, save_preset  # noqa: F401
+
+# Import the modules first, then bind the function names over the submodule attributes.
+from . import render as _render_mod  # noqa: E402
+
+render = _render_mod.render

@@ -135,6 +135,8 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--steps", type=int, default=3)
     v.add_argument("--together", action="store_true", help="presets cooked together share a coat and converge in palette")
     v.add_argument("--turntable", type=int, default=0, metavar="FRAMES", help="also render turntable frames")
+    v.add_argument("--rules", type=Path, help="TOML with [cooked]/[rotten] rule strengths (docs/variants.md)")
+    v.add_argument("--size", type=int, default=128, help="tile size in pixels of strip.png (default 128)")
     v.add_argument("-o", "--output", type=Path, required=True)
     v.set_defaults(fn=cmd_variants)
 
@@ -150,6 +152,7 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--turntable", action="store_true")
     rp.add_argument("--scheduler", help="address of an existing Dask distributed scheduler")
     rp.add_argument("--resolution", type=float, default=1.0)
+    rp.add_argument("--quality", choices=("draft", "final"), default="final")
     rp.set_defaults(fn=cmd_report)
 
     g = sub.add_parser("gallery", help="contact sheet of presets on the food-photography rig",

@@ -1,0 +1,337 @@
+"""Preset gallery on a default food-photography rig (``lookdev gallery``) and turntable strips.
+
+The rig follows the lighting chapter: a soft rectangular key (softbox) from the upper left
+front, a large dim fill from the right with its scatter turned down (§3.1), a soft back
+light that carries scatter and Gummi through the food (§1 "a soft backlight hints that fruits
+and vegetables are plump and juicy"), an extra white reflection card for secondary highlights
+(§4), and a faint dome. Everything is placed in multiples of the object's radius, so the
+irradiance is the same whatever the food's real size; the food itself keeps its real size
+(``[provenance] gallery_size`` in mm, default 50), so scatter distances read as they should.
+
+The shape comes from ``[provenance] gallery_shape``: sphere (default) | ellipsoid | rod |
+slab | puck | wedge. All shapes are closed meshes (translucency needs them).
+
+Renders are scene-linear Rec.709 (H, W, 3) float32; sheets are written as sRGB PNG with a
+soft shoulder above 0.8 so wet highlights roll off instead of clipping flat.
+"""
+from __future__ import annotations
+
+import tempfile
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from .atomic import atomic_path
+from .errors import LookdevError
+from .preset import Preset, load_preset
+
+SHAPES = ("sphere", "ellipsoid", "rod", "slab", "puck", "wedge")
+BACKDROP = 0.07          # linear grey behind the food: a restrained set so the food pops (lighting §5)
+DEFAULT_SIZE_MM = 50.0
+
+
+# --------------------------------------------------------------------------- shapes
+
+def shape_mesh(kind: str = "sphere", size: float = 50.0, subdivisions: int = 4):
+    """A closed, consistently wound trimesh of ``kind`` whose longest bounding-box side is ``size``,
+    centred (bounding box) at the origin, +Y up."""
+    import trimesh
+
+    if kind not in SHAPES:
+        raise LookdevError(f"unknown gallery shape {kind!r} ({' | '.join(SHAPES)})", key="provenance.gallery_shape")
+    m = trimesh.creation.icosphere(subdivisions=subdivisions, radius=1.0)
+    p = np.asarray(m.vertices, np.float64)
+
+    def boxy(p, e):  # per-axis |p|^e keeps the topology and winding (monotone in each axis)
+        return np.sign(p) * np.abs(p) ** np.asarray(e)
+
+    if kind == "ellipsoid":
+        q = p * [1.0, 0.72, 0.72]
+    elif kind == "rod":
+        q = boxy(p, [0.55, 1.0, 1.0]) * [1.0, 0.27, 0.27]
+    elif kind == "slab":
+        q = boxy(p, [0.4, 0.45, 0.4]) * [1.0, 0.28, 0.72]
+    elif kind == "puck":
+        q = boxy(p, [1.0, 0.35, 1.0]) * [1.0, 0.42, 1.0]
+    elif kind == "wedge":
+        h = 0.6
+        q = boxy(p, [0.45, 0.45, 0.45]) * [1.0, h, 0.62]
+        f = 0.6 + 0.4 * q[:, 0]  # taper the height to a thin edge at -x, keep the base flat
+        q[:, 1] = (q[:, 1] + h) * f - h
+        a = np.radians(-35.0)    # turn the thick rind end toward the camera
+        c, s_ = np.cos(a), np.sin(a)
+        q = q @ np.array([[c, 0.0, -s_], [0.0, 1.0, 0.0], [s_, 0.0, c]])
+    else:
+        q = p
+    q = q - 0.5 * (q.min(0) + q.max(0))
+    q *= size / np.ptp(q, axis=0).max()
+    return trimesh.Trimesh(vertices=q, faces=np.asarray(m.faces), process=False)
+
+
+# --------------------------------------------------------------------------- rig
+
+def rig_lights(radius: float, kind: str = "gallery") -> tuple[list[dict], list[dict]]:
+    """(lights, cards) dicts in packet form for an object of bounding radius ``radius``.
+
+    ``kind``: "gallery" (key, fill, back, card, dome), "backlit" (one soft rect straight
+    behind the object, facing the camera: what the tests use to measure scatter reach) or
+    "key" (the softbox key alone: one card reflection, to measure highlights).
+    """
+    R = float(radius)
+    o = [0.0, 0.0, 0.0]
+    if kind == "backlit":
+        return [{"kind": "rect", "position": [0.0, 0.0, -5 * R], "look_at": o, "up": [0.0, 1.0, 0.0],
+                 "size": [2.5 * R, 2.5 * R], "color": [1.0, 1.0, 1.0], "intensity": 12.0, "card": False}], []
+    if kind == "key":  # the softbox key alone (no dome): isolates one card reflection
+        return [{"kind": "rect", "position": [-3 * R, 4 * R, 3 * R], "look_at": o, "up": [0.0, 1.0, 0.0],
+                 "size": [3 * R, 3 * R], "color": [1.0, 1.0, 1.0], "intensity": 7.0}], []
+    if kind != "gallery":
+        raise LookdevError(f"unknown rig {kind!r} (gallery | backlit | key)", key="rig")
+    lights = [
+        # softbox key, upper left front: soft wrap, broad sharp-edged card reflection (wet look)
+        {"kind": "rect", "position": [-3 * R, 4 * R, 3 * R], "look_at": o, "up": [0.0, 1.0, 0.0],
+         "size": [3 * R, 3 * R], "color": [1.0, 0.97, 0.92], "intensity": 7.0},
+        # large dim fill from the right; its scatter turned down (lighting §3.1)
+        {"kind": "rect", "position": [6 * R, 0.5 * R, 3 * R], "look_at": o, "up": [0.0, 1.0, 0.0],
+         "size": [5 * R, 5 * R], "color": [0.92, 0.96, 1.0], "intensity": 0.6, "scatter": 0.4, "gummi": 0.0},
+        # soft back light above and behind: translucency (scatter + Gummi), a rim
+        {"kind": "rect", "position": [1.5 * R, 3 * R, -5 * R], "look_at": o, "up": [0.0, 1.0, 0.0],
+         "size": [2.5 * R, 2.5 * R], "color": [1.0, 0.95, 0.88], "intensity": 9.0},
+        {"kind": "dome", "color": [1.0, 1.0, 1.0], "intensity": 0.06},
+    ]
+    cards = [  # white bounce card front right: secondary highlights (lighting §4)
+        {"shape": "rect", "position": [3 * R, 2 * R, 4.5 * R], "look_at": o, "up": [0.0, 1.0, 0.0],
+         "size": [2.5 * R, 1.6 * R], "color": [1.0, 1.0, 1.0], "intensity": 2.5},
+    ]
+    return lights, cards
+
+
+def camera_for(radius: float, azimuth_deg: float = 0.0, elevation_deg: float = 18.0) -> dict:
+    """Pinhole camera framing a bounding sphere of ``radius`` (fills ~75 % of the frame)."""
+    D = 5.0 * radius
+    a, e = np.radians(azimuth_deg), np.radians(elevation_deg)
+    pos = [float(D * np.cos(e) * np.sin(a)), float(D * np.sin(e)), float(D * np.cos(e) * np.cos(a))]
+    return {"position": pos, "look_at": [0.0, 0.0, 0.0], "up": [0.0, 1.0, 0.0], "fov_y_deg": 30.0}
+
+
+def _toml(v) -> str:
+    from .synth import _toml_value
+
+    return _toml_value(v)
+
+
+def rig_packet(folder: str | Path, shape: str = "sphere", size_mm: float = DEFAULT_SIZE_MM, px: int = 160,
+               frames: int = 1, rig: str = "gallery", slot: str = "food") -> Path:
+    """Write a packet with one object (slot ``slot``) on the rig; ``frames`` photos orbit the camera
+    around +Y (photo names ``f00``, ``f01``, ...). Lengths in mm."""
+    from .synth import SynthObject, SynthPhoto, write_packet
+
+    mesh = shape_mesh(shape, size_mm)
+    R = float(np.linalg.norm(mesh.vertices, axis=1).max())  # frame and light the bounding sphere
+    lights, cards = rig_lights(R, rig)
+    photos = [SynthPhoto(f"f{i:02d}", camera_for(R, 360.0 * i / max(frames, 1)), lights, size=(px, px))
+              for i in range(frames)]
+    folder = write_packet(folder, f"gallery-{shape}", [SynthObject("food", mesh, slot)], photos, units="mm",
+                          description=f"lookdev gallery rig ({rig}), {shape} {size_mm:g} mm")
+    if cards:  # synth writes no cards; [[photos.cards]] of every photo, appended in TOML order per photo
+        text = (folder / "packet.toml").read_text()
+        blocks = text.split("\n[[photos]]\n")
+        card_txt = "".join("\n[[photos.cards]]\n" + "".join(f"{k} = {_toml(v)}\n" for k, v in c.items()) for c in cards)
+        blocks = [blocks[0]] + [b.rstrip("\n") + "\n" + card_txt for b in blocks[1:]]
+        from .atomic import atomic_write_text
+
+        atomic_write_text(folder / "packet.toml", "\n[[photos]]\n".join(blocks))
+    return folder
+
+
+def gallery_hints(preset: Preset) -> tuple[str, float]:
+    """(shape, size in mm) from ``[provenance] gallery_shape`` / ``gallery_size`` (mm)."""
+    pv = preset.provenance
+    shape = str(pv.get("gallery_shape", "sphere"))
+    if shape not in SHAPES:
+        raise LookdevError(f"unknown gallery shape {shape!r} ({' | '.join(SHAPES)})", file=preset.file,
+                           key="provenance.gallery_shape")
+    try:
+        size = float(pv.get("gallery_size", DEFAULT_SIZE_MM))
+    except (TypeError, ValueError):
+        raise LookdevError("gallery_size must be a number (mm)", file=preset.file, key="provenance.gallery_size") from None
+    if not (size > 0 and np.isfinite(size)):
+        raise LookdevError("gallery_size must be > 0 (mm)", file=preset.file, key="provenance.gallery_size")
+    return shape, size
+
+
+# --------------------------------------------------------------------------- rendering
+
+CANON_MM = 50.0  # every food is rendered on one canonical mesh per shape, its preset scaled to match
+
+
+def scaled_preset(preset: Preset, factor: float) -> Preset:
+    """``preset`` with every length multiplied by ``factor`` (falloffs divided): rendering it on an
+    object ``factor`` times the food's real size, with the rig scaled too, gives the same image as
+    the real size (radiance is invariant under a uniform scaling of the whole scene)."""
+    import dataclasses
+
+    from .preset import SPECS
+
+    if factor == 1.0:
+        return preset
+    vals = {}
+    for k, v in preset.values.items():
+        s = factor ** SPECS[k].length
+        vals[k] = tuple(x * s for x in v) if isinstance(v, tuple) else v * s
+    return dataclasses.replace(preset, values=vals)
+
+
+class Rig:
+    """Packets of the rig, written once per (shape, px, frames, rig) in a temp folder, and a render cache.
+
+    ``quality``: 'draft' | 'final' | a shading.RenderSettings. Each food is rendered on the
+    shape's canonical mesh (CANON_MM) with its preset's lengths scaled by CANON_MM / real size
+    (:func:`scaled_preset`), so shadow maps and the shading compile are shared by all foods of
+    one shape. Use as a context manager (or call close()) to delete the temp folder.
+    """
+
+    def __init__(self, quality="draft"):
+        from .render import RenderCache
+
+        self.quality = quality
+        self._tmp = tempfile.TemporaryDirectory(prefix="lookdev-gallery-")
+        self._packets: dict = {}
+        self.cache = RenderCache()
+
+    def packet(self, shape, size_mm, px, frames=1, rig="gallery"):
+        from .packet import load_packet
+
+        key = (shape, float(size_mm), int(px), int(frames), rig)
+        if key not in self._packets:
+            d = Path(self._tmp.name) / f"p{len(self._packets):03d}"
+            self._packets[key] = load_packet(rig_packet(d, shape, size_mm, px, frames, rig))
+        return self._packets[key]
+
+    def results(self, preset: Preset, px: int, frames: int = 1, rig: str = "gallery", shape: str | None = None,
+                size_mm: float | None = None) -> list:
+        """RenderResult per frame (image: food only, background 0; coverage)."""
+        from .render import render
+
+        s, z = gallery_hints(preset)
+        z = float(size_mm or z)
+        pk = self.packet(shape or s, CANON_MM, px, frames, rig)
+        bound = {"food": scaled_preset(preset.converted("mm"), CANON_MM / z)}
+        return [render(pk, ph.name, bound, quality=self.quality, cache=self.cache) for ph in pk.photos]
+
+    def render(self, preset: Preset, px: int, frames: int = 1, rig: str = "gallery", shape: str | None = None,
+               size_mm: float | None = None) -> list[np.ndarray]:
+        """Linear renders (px, px, 3) float32 of ``preset``, one per frame, backdrop composited."""
+        return [composite(r.image, r.coverage) for r in self.results(preset, px, frames, rig, shape, size_mm)]
+
+    def close(self):
+        self._tmp.cleanup()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+def composite(image: np.ndarray, coverage: np.ndarray, backdrop: float = BACKDROP) -> np.ndarray:
+    """Food over a neutral backdrop: image (H,W,3) has background 0, so add backdrop*(1-coverage)."""
+    return (image + backdrop * (1.0 - np.clip(coverage, 0, 1))[..., None]).astype(np.float32)
+
+
+def render_preset(preset: Preset | str | Path, size: int = 160, rig: Rig | None = None, **kw) -> np.ndarray:
+    """One (size, size, 3) float32 linear render of ``preset`` on the gallery rig."""
+    p = preset if isinstance(preset, Preset) else load_preset(preset)
+    if rig is not None:
+        return rig.render(p, size, **kw)[0]
+    with Rig() as r:
+        return r.render(p, size, **kw)[0]
+
+
+def turntable_strip(preset: Preset | str | Path, frames: int = 8, size: int = 96, as_frames: bool = False,
+                    rig: Rig | None = None):
+    """Camera orbits the food (lights fixed) in ``frames`` steps: (size, size*frames, 3) float32 linear,
+    or the list of frames when ``as_frames``."""
+    if frames < 1:
+        raise LookdevError("frames must be >= 1", key="frames")
+    p = preset if isinstance(preset, Preset) else load_preset(preset)
+    if rig is not None:
+        fr = rig.render(p, size, frames=frames)
+    else:
+        with Rig() as r:
+            fr = r.render(p, size, frames=frames)
+    return fr if as_frames else np.concatenate(fr, axis=1)
+
+
+# --------------------------------------------------------------------------- sheets
+
+def display(rgb: np.ndarray) -> np.ndarray:
+    """Linear -> sRGB-encoded [0, 1] with a soft shoulder above 0.8 (highlights roll off)."""
+    from .imageio import srgb_encode
+
+    x = np.maximum(np.asarray(rgb, np.float32), 0.0)
+    knee = 0.8
+    x = np.where(x < knee, x, knee + (1.0 - knee) * np.tanh((x - knee) / (1.0 - knee)))
+    return srgb_encode(x)
+
+
+def contact_sheet(tiles: Sequence[Sequence[np.ndarray]], labels: Sequence[Sequence[str]], out: str | Path,
+                  label_px: int = 18, pad: int = 4) -> Path:
+    """Write rows of linear tiles (each (h, w, 3)) with a label under each, as an sRGB PNG, atomically."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = [list(r) for r in tiles]
+    if not rows or not any(rows):
+        raise LookdevError("nothing to put on the sheet", file=out)
+    th = max(t.shape[0] for r in rows for t in r)
+    tw = max(t.shape[1] for r in rows for t in r)
+    ncol = max(len(r) for r in rows)
+    cw, ch = tw + pad, th + label_px + pad
+    H, W = ch * len(rows) + pad, cw * ncol + pad
+    sheet = np.full((H, W, 3), 0.16, np.float32)
+    for i, r in enumerate(rows):
+        for j, t in enumerate(r):
+            y, x = pad + i * ch, pad + j * cw
+            sheet[y:y + t.shape[0], x:x + t.shape[1]] = display(t)
+    dpi = 100
+    fig = plt.figure(figsize=(W / dpi, H / dpi), dpi=dpi)
+    ax = fig.add_axes([0, 0, 1, 1])
+    ax.imshow(sheet, interpolation="nearest")
+    ax.set_axis_off()
+    fs = max(5.0, min(9.0, tw / 16.0))
+    for i, r in enumerate(labels):
+        for j, s in enumerate(r):
+            y, x = pad + i * ch + th + label_px * 0.5, pad + j * cw + tw * 0.5
+            ax.text(x, y, s, color="white", ha="center", va="center", fontsize=fs, family="DejaVu Sans")
+    out = Path(out)
+    with atomic_path(out) as tmp:
+        fig.savefig(tmp, dpi=dpi, format="png")
+    plt.close(fig)
+    return out
+
+
+def gallery(presets: Sequence[Preset | str | Path], out: str | Path, size: int = 160, columns: int | None = None,
+            quality: str = "draft") -> Path:
+    """Render every preset on the rig (its own shape and size) into a labelled contact sheet PNG."""
+    ps = [p if isinstance(p, Preset) else load_preset(p) for p in presets]
+    if not ps:
+        raise LookdevError("no presets given (and none in materials/)", key="presets")
+    if size < 16:
+        raise LookdevError("--size must be >= 16", key="--size")
+    ncol = columns or int(np.ceil(np.sqrt(len(ps) * 1.5)))
+    with Rig(quality) as rig:
+        imgs = [rig.render(p, size)[0] for p in ps]
+    tiles = [imgs[i:i + ncol] for i in range(0, len(imgs), ncol)]
+    labels = [[p.name for p in ps[i:i + ncol]] for i in range(0, len(ps), ncol)]
+    return contact_sheet(tiles, labels, out)
+
+
+def gallery_cli(a) -> int:
+    files = list(a.presets) or sorted(Path("materials").glob("*.toml"))
+    out = gallery(files, a.output, size=a.size)
+    print(f"wrote {out} ({len(files)} presets)")
+    return 0

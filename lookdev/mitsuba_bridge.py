@@ -1,0 +1,245 @@
+"""Photo packet -> Mitsuba 3 scene dictionary (optional extra; lookdev never needs it at runtime).
+
+Reads ``packet.toml`` with :mod:`tomllib` directly, so it does not depend on lookdev's own
+packet loader. Meshes are loaded from the packet's PLY files with Mitsuba's ``ply`` shape,
+so Mitsuba and lookdev see the same triangles.
+
+Mapping of packet lights (photo-packet.md, "Lights") to Mitsuba plugins:
+
+=========  ==========================================================================
+rect       ``rectangle`` shape + ``area`` emitter (radiance = color*intensity);
+           to_world = look_at(position, look_at, up) @ scale(w/2, h/2, 1).
+           Mitsuba rectangles emit along local +z, which look_at points at ``look_at``.
+sphere     ``sphere`` shape (center, radius) + ``area`` emitter (radiance).
+point      ``point`` emitter, ``intensity`` = radiant intensity (W/sr-like units).
+distant    ``directional`` emitter, ``irradiance``, ``direction`` = from light to scene.
+dome       ``constant`` emitter, ``radiance``.
+=========  ==========================================================================
+
+Camera: ``perspective``, ``fov_axis='y'``, to_world = look_at(position, look_at, up),
+box reconstruction filter (pixel-area integration). The image orientation was checked
+empirically (tests/test_references.py::test_bridge_orientation renders an object placed
+at +x and finds it in the right half of the picture, and one at +y in the top half):
+Mitsuba's look_at frame already gives row 0 = top, +x to the right, so no flip is applied.
+"""
+from __future__ import annotations
+
+import os
+import tomllib
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from lookdev.errors import LookdevError
+
+# Variants tried in order when none is set; override with LOOKDEV_MITSUBA_VARIANT.
+_PREFERRED_VARIANTS = ("llvm_ad_rgb", "llvm_rgb", "scalar_rgb")
+_LLVM_CANDIDATES = (
+    "/usr/lib/x86_64-linux-gnu/libLLVM-19.so",
+    "/usr/lib/x86_64-linux-gnu/libLLVM.so.19.1",
+)
+
+
+def _mi():
+    """Import mitsuba lazily and make sure a variant is set; returns the module."""
+    if "DRJIT_LIBLLVM_PATH" not in os.environ:
+        for cand in _LLVM_CANDIDATES:
+            if os.path.exists(cand):
+                os.environ["DRJIT_LIBLLVM_PATH"] = cand
+                break
+    try:
+        import mitsuba as mi
+    except ImportError as e:  # optional extra
+        raise LookdevError("mitsuba is not installed (pip install mitsuba)") from e
+    if mi.variant() is None:
+        wanted = os.environ.get("LOOKDEV_MITSUBA_VARIANT")
+        order = (wanted,) if wanted else _PREFERRED_VARIANTS
+        last = None
+        for v in order:
+            if v not in mi.variants():
+                continue
+            try:
+                mi.set_variant(v)
+                # llvm variants need a working libLLVM: force a tiny JIT evaluation.
+                if v.startswith("llvm"):
+                    import drjit as dr
+                    dr.eval(mi.Float(1.0) + 1.0)
+                break
+            except Exception as e:  # pragma: no cover - depends on the machine
+                last = e
+                continue
+        if mi.variant() is None:
+            raise LookdevError(f"no usable mitsuba variant among {order}: {last}")
+    return mi
+
+
+def ensure_variant(variant: str | None = None) -> str:
+    """Set the Mitsuba variant (or the preferred default) and return the active one."""
+    if variant is not None:
+        os.environ.setdefault("DRJIT_LIBLLVM_PATH", _LLVM_CANDIDATES[0])
+        import mitsuba as mi
+        if mi.variant() != variant:
+            mi.set_variant(variant)
+        return variant
+    return _mi().variant()
+
+
+def _look_at(mi, position, target, up):
+    return mi.ScalarTransform4f().look_at(
+        origin=[float(x) for x in position],
+        target=[float(x) for x in target],
+        up=[float(x) for x in up],
+    )
+
+
+def _rgb(color, intensity) -> dict:
+    c = np.asarray(color, dtype=np.float64) * float(intensity)
+    return {"type": "rgb", "value": [float(x) for x in c]}
+
+
+def load_packet_toml(packet_dir: Path) -> dict:
+    """Parse ``packet_dir/packet.toml`` (tomllib) and return the raw dictionary."""
+    path = Path(packet_dir) / "packet.toml"
+    try:
+        with open(path, "rb") as f:
+            return tomllib.load(f)
+    except FileNotFoundError as e:
+        raise LookdevError("no packet.toml", file=path) from e
+    except tomllib.TOMLDecodeError as e:
+        raise LookdevError(f"bad TOML: {e}", file=path) from e
+
+
+def light_to_mitsuba(light: dict, key: str = "light") -> dict:
+    """One packet light table -> a Mitsuba emitter or emitting-shape dictionary."""
+    mi = _mi()
+    kind = light.get("kind")
+    color = light.get("color", [1.0, 1.0, 1.0])
+    inten = light.get("intensity", 1.0)
+    if kind == "rect":
+        w, h = light["size"]
+        to_world = _look_at(mi, light["position"], light["look_at"], light.get("up", [0, 1, 0])) @ \
+            mi.ScalarTransform4f().scale([w / 2.0, h / 2.0, 1.0])
+        return {"type": "rectangle", "to_world": to_world,
+                "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.0, 0.0, 0.0]}},
+                "emitter": {"type": "area", "radiance": _rgb(color, inten)}}
+    if kind == "sphere":
+        return {"type": "sphere", "center": [float(x) for x in light["position"]],
+                "radius": float(light["size"][0]),
+                "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.0, 0.0, 0.0]}},
+                "emitter": {"type": "area", "radiance": _rgb(color, inten)}}
+    if kind == "point":
+        return {"type": "point", "position": [float(x) for x in light["position"]],
+                "intensity": _rgb(color, inten)}
+    if kind == "distant":
+        return {"type": "directional", "direction": [float(x) for x in light["direction"]],
+                "irradiance": _rgb(color, inten)}
+    if kind == "dome":
+        return {"type": "constant", "radiance": _rgb(color, inten)}
+    raise LookdevError(f"unknown light kind {kind!r}", key=key)
+
+
+def photo_to_mitsuba_dict(
+    packet_dir: Path,
+    photo_name: str,
+    bsdfs: dict[str, dict] | None = None,
+    integrator: dict | None = None,
+    spp: int = 64,
+    interiors: dict[str, dict] | None = None,
+    shape_overrides: dict[str, dict] | None = None,
+    with_lights: bool = True,
+    rfilter: str = "box",
+) -> dict:
+    """Build a Mitsuba scene dict for one photo of a packet.
+
+    packet_dir: folder holding packet.toml. photo_name: ``[[photos]].name``.
+    bsdfs: slot -> Mitsuba BSDF dict; missing slots get Lambertian grey 0.5.
+    integrator: Mitsuba integrator dict (default ``path`` with max_depth 2, i.e. direct light).
+    spp: samples per pixel for the ``independent`` sampler.
+    interiors: slot -> Mitsuba medium dict placed as the shape's ``interior`` (translucency).
+    shape_overrides: slot -> extra keys merged into each shape of that slot.
+    with_lights: False leaves the packet's lights out (AOV and mask passes).
+    Returns a dict for ``mi.load_dict``; lengths stay in the packet's units.
+    """
+    mi = _mi()
+    packet_dir = Path(packet_dir)
+    pk = load_packet_toml(packet_dir)
+    photos = {p.get("name"): p for p in pk.get("photos", [])}
+    if photo_name not in photos:
+        raise LookdevError(f"no photo named {photo_name!r}", file=packet_dir / "packet.toml", key="photos")
+    photo = photos[photo_name]
+    cam = photo["camera"]
+    width, height = _photo_size(packet_dir, photo)
+
+    scene: dict[str, Any] = {"type": "scene"}
+    scene["integrator"] = integrator or {"type": "path", "max_depth": 2}
+    scene["sensor"] = {
+        "type": "perspective",
+        "fov_axis": "y",
+        "fov": float(cam["fov_y_deg"]),
+        "near_clip": float(cam.get("near", 1e-2)),
+        "far_clip": float(cam.get("far", 1e5)),
+        "to_world": _look_at(mi, cam["position"], cam["look_at"], cam.get("up", [0, 1, 0])),
+        "sampler": {"type": "independent", "sample_count": int(spp)},
+        "film": {"type": "hdrfilm", "width": int(width), "height": int(height),
+                 "pixel_format": "rgb", "component_format": "float32",
+                 "rfilter": {"type": rfilter}},
+    }
+    bsdfs = bsdfs or {}
+    interiors = interiors or {}
+    shape_overrides = shape_overrides or {}
+    for i, obj in enumerate(pk.get("objects", [])):
+        mesh = (packet_dir / obj["mesh"]).resolve()
+        if not mesh.exists():
+            raise LookdevError("mesh file missing", file=mesh, key=f"objects[{i}].mesh")
+        slot = obj.get("material", obj["name"])
+        shape: dict[str, Any] = {"type": "ply", "filename": str(mesh)}
+        if "transform" in obj:
+            shape["to_world"] = mi.ScalarTransform4f(np.asarray(obj["transform"], dtype=np.float64).tolist())
+        shape["bsdf"] = bsdfs.get(slot, {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.5, 0.5, 0.5]}})
+        if slot in interiors:
+            shape["interior"] = interiors[slot]
+        shape.update(shape_overrides.get(slot, {}))
+        scene[f"obj_{i}_{obj['name']}"] = shape
+    if with_lights:
+        for j, light in enumerate(photo.get("lights", [])):
+            scene[f"light_{j}"] = light_to_mitsuba(light, key=f"photos.{photo_name}.lights[{j}]")
+    return scene
+
+
+def _photo_size(packet_dir: Path, photo: dict) -> tuple[int, int]:
+    """(width, height) from the photo file if it exists, else from optional width/height keys."""
+    if "width" in photo and "height" in photo:
+        return int(photo["width"]), int(photo["height"])
+    f = packet_dir / photo["file"]
+    if f.exists():
+        import OpenImageIO as oiio
+        inp = oiio.ImageInput.open(str(f))
+        if inp is None:
+            raise LookdevError("cannot read image", file=f)
+        spec = inp.spec()
+        inp.close()
+        return spec.width, spec.height
+    return 160, 160
+
+
+def render_mitsuba(scene_dict: dict, spp: int, seed: int = 0) -> np.ndarray:
+    """Render a scene dict; returns (H, W, 3) float32 linear RGB, row 0 = top.
+
+    Works with any RGB variant (scalar_rgb included); the variant is chosen by ``_mi``.
+    """
+    mi = _mi()
+    scene = mi.load_dict(scene_dict)
+    img = mi.render(scene, spp=int(spp), seed=int(seed))
+    arr = np.array(img, dtype=np.float32)
+    if arr.ndim == 3 and arr.shape[2] > 3:
+        arr = arr[:, :, :3]
+    return np.ascontiguousarray(arr)
+
+
+def render_mitsuba_channels(scene_dict: dict, spp: int, seed: int = 0) -> np.ndarray:
+    """Like :func:`render_mitsuba` but keeps every film channel (AOV integrators): (H, W, C)."""
+    mi = _mi()
+    scene = mi.load_dict(scene_dict)
+    img = mi.render(scene, spp=int(spp), seed=int(seed))
+    return np.ascontiguousarray(np.array(img, dtype=np.float32))

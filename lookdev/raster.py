@@ -1,0 +1,766 @@
+"""Binned triangle rasterizer with nvdiffrast-style primitives (rasterize / interpolate / antialias).
+
+Algorithm (why: XLA on CPU has no rasterizer; testing every triangle at every pixel is
+O(F*H*W), hopeless at 1M triangles, so the work is binned by triangle size):
+
+1. Setup, in numpy outside jit (geometry is static for a given camera):
+   - clip (V,4) -> per-vertex pixel coordinates sx = (x/w+1)W/2, sy = (1-y/w)H/2 (row 0 = top)
+     and NDC depth zn = z/w, all float32 (every triangle sees bit-identical vertex values).
+   - Triangles entirely outside one clip plane are dropped. Triangles that cross the near
+     plane (z < -w) or have w <= 0 are clipped in homogeneous space (Sutherland-Hodgman) into
+     sub-triangles that keep the original triangle id.
+   - Per triangle: three edge functions in a canonical form: each edge is evaluated from its
+     lexicographically smaller endpoint, so the two triangles sharing an edge compute exactly
+     negated values (watertight, no double coverage), plus a tie rule for pixel centres
+     exactly on an edge (accept iff the inward edge normal is lexicographically positive:
+     the top-left rule in disguise; exactly one of two neighbours accepts). Depth is a plane
+     zn = z0 + A (x - x0) + B (y - y0) (NDC z is affine in screen space).
+   - Bounding box in pixel centres -> size class k in {1,2,4,8,16}: the triangle becomes one
+     work item (tri, x0, y0) that tests the k x k candidate pixels at (x0, y0). Triangles with a
+     bigger box become several 16x16 chunk items (chunks wholly outside one edge are culled).
+   - Item lists and the triangle table are padded to powers of two, so similar meshes reuse
+     the compiled kernels (compile key: k, item bucket, table bucket, H, W).
+2. Pass 1 (jit, per class): coverage by edge functions, depth, near/far and depth_floor tests;
+   z-buffer by scatter-min into a flat (H*W + 1) buffer (slot H*W is a trash slot).
+3. Pass 2 (jit, per class): among candidates whose depth equals the z-buffer, scatter-max the
+   original triangle id -> deterministic ties (largest id wins).
+4. Finish (jit): perspective-correct barycentrics of the winning triangle at each pixel
+   centre with the 2D-homogeneous formula (works for vertices behind the eye, differentiable
+   in clip), depth = the z-buffer value.
+
+Conventions: clip space is OpenGL-style (-w <= x,y,z <= w visible). Pixel (row i, col j) has its
+centre at NDC x = (j+0.5)/W*2-1, y = 1-(i+0.5)/H*2: row 0 is the TOP of the image (unlike
+nvdiffrast, whose row 0 is y = -1). No culling by default; front faces are counter-clockwise
+in NDC (OpenGL convention).
+"""
+from __future__ import annotations
+
+import math
+from functools import partial
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from lookdev.errors import LookdevError
+
+__all__ = [
+    "Raster",
+    "rasterize",
+    "rasterize_depth",
+    "depth_peel",
+    "barycentrics",
+    "interpolate",
+    "antialias",
+    "antialias_topology",
+    "antialias_segments",
+    "AATopology",
+    "AASegments",
+    "downsample",
+]
+
+_WINDOW = 1 << 23  # candidates per kernel launch (bounds temporary memory to a few hundred MB)
+_TILES = (1, 2, 4, 8)  # tile sides; each triangle's box is covered by tiles of one size
+_TILE_COST = 48.0  # modelled cost of one tile's setup (gathers) in units of one pixel test
+_BBOX_EPS = 1e-3  # px; widen candidate boxes so float rounding never loses a covered centre
+
+
+class Raster(NamedTuple):
+    """Rasterizer output (a pytree).
+
+    tri_id: (H, W) int32, index into `faces` of the visible triangle, -1 where empty.
+    bary:   (H, W, 2) float32, perspective-correct barycentric weights of the triangle's
+            vertices 1 and 2 (vertex 0 weight = 1 - b1 - b2); 0 where empty.
+    depth:  (H, W) float32, NDC z in [-1, 1] of the visible fragment, +inf where empty.
+    """
+
+    tri_id: jax.Array
+    bary: jax.Array
+    depth: jax.Array
+
+
+# ----------------------------------------------------------------------------- setup
+
+
+def _bucket(n: int, lo: int = 256) -> int:
+    """Round up to a size bucket: 8 steps per octave (<= 12.5% padding), at least `lo`."""
+    n = max(int(n), lo)
+    step = 1 << max(0, n.bit_length() - 4)
+    return -(-n // step) * step
+
+
+def _concrete(a, name):
+    if isinstance(a, jax.core.Tracer):
+        raise LookdevError(
+            f"rasterize needs concrete `{name}` (it bins triangles outside jit); call it outside "
+            "jit/grad and use raster.barycentrics(clip, faces, tri_id) for gradients w.r.t. clip"
+        )
+    return np.asarray(a)
+
+
+def _clip_polygon(poly: np.ndarray) -> np.ndarray:
+    """Clip a convex polygon (n,4) in clip space against z + w >= 0 and w >= tiny."""
+    for plane in (lambda p: p[:, 2] + p[:, 3], lambda p: p[:, 3] - 1e-12):
+        if len(poly) == 0:
+            return poly
+        d = plane(poly)
+        out = []
+        n = len(poly)
+        for i in range(n):
+            a, b = poly[i], poly[(i + 1) % n]
+            da, db = d[i], d[(i + 1) % n]
+            if da >= 0:
+                out.append(a)
+            if (da >= 0) != (db >= 0):
+                t = da / (da - db)
+                out.append(a + t * (b - a))
+        poly = np.asarray(out, dtype=np.float64).reshape(-1, 4)
+    return poly
+
+
+def _near_triangles(clip: np.ndarray, faces: np.ndarray, nearbad: np.ndarray, H: int, W: int):
+    """Host-side clipping of the (rare) triangles crossing the near / eye plane.
+
+    Returns screen-space sub-triangles X, Y, Z (3, E) float32 and their original face ids (E,).
+    """
+    cand = np.nonzero(nearbad[faces].any(axis=1))[0]
+    xs, ys, zs, ids = [], [], [], []
+    for f in cand:
+        poly = _clip_polygon(clip[faces[f]].astype(np.float64))
+        if len(poly) < 3:
+            continue
+        w = poly[:, 3]
+        sx = ((poly[:, 0] / w + 1.0) * (0.5 * W)).astype(np.float32)
+        sy = ((1.0 - poly[:, 1] / w) * (0.5 * H)).astype(np.float32)
+        sz = (poly[:, 2] / w).astype(np.float32)
+        for t in range(1, len(poly) - 1):
+            sel = [0, t, t + 1]
+            xs.append(sx[sel])
+            ys.append(sy[sel])
+            zs.append(sz[sel])
+            ids.append(f)
+    if not ids:
+        e = np.zeros((3, 0), np.float32)
+        return e, e, e, np.zeros((0,), np.int32)
+    return np.stack(xs, 1), np.stack(ys, 1), np.stack(zs, 1), np.asarray(ids, np.int32)
+
+
+@partial(jax.jit, static_argnames=("H", "W", "cull"))
+def _tri_setup(clip, faces, ex, ex_ok, *, H, W, cull):
+    """Per-triangle coverage data, structure-of-arrays (column gathers are ~7x faster on CPU).
+
+    clip (Vp,4) f32; faces (Fp,3) i32 (padding faces are degenerate); ex (3, 3, Ep) f32 extra
+    screen-space triangles [X; Y; Z] from host near-plane clipping, ex_ok (Ep,) bool.
+    Returns table: tuple of 15 (T,) f32 = edge e (opposite vertex e) at 4e..4e+3
+    [ax, ay, s*dx, s*dy], then the three vertex NDC depths; meta: tuple (j0, i0, nx) (T,) i32
+    (bounding box of pixel centres); cls (T,) i32 tile class (index into _TILES, -1 = no
+    pixels); ntiles (T,) i32 tiles of that class covering the box. T = Fp + Ep.
+    """
+    x, y, z, w = clip[:, 0], clip[:, 1], clip[:, 2], clip[:, 3]
+    code = (
+        (x > w).astype(jnp.int32)
+        | ((x < -w).astype(jnp.int32) << 1)
+        | ((y > w).astype(jnp.int32) << 2)
+        | ((y < -w).astype(jnp.int32) << 3)
+        | ((z > w).astype(jnp.int32) << 4)
+        | ((z < -w).astype(jnp.int32) << 5)
+        | (((z < -w) | (w <= 0)).astype(jnp.int32) << 6)  # needs clipping: handled on the host
+    )
+    ws = jnp.where(w > 0, w, 1.0)
+    sx = (x / ws + 1.0) * (0.5 * W)
+    sy = (1.0 - y / ws) * (0.5 * H)
+    zn = z / ws
+    f = [faces[:, i] for i in range(3)]
+    c = [code[v] for v in f]
+    ok = ((c[0] & c[1] & c[2] & 63) == 0) & (((c[0] | c[1] | c[2]) & 64) == 0)
+    cat = (lambda a, b: jnp.concatenate([a, b])) if ex.shape[2] else (lambda a, b: a)
+    X = [cat(sx[f[i]], ex[0, i]) for i in range(3)]
+    Y = [cat(sy[f[i]], ex[1, i]) for i in range(3)]
+    Z = [cat(zn[f[i]], ex[2, i]) for i in range(3)]
+    keep = cat(ok, ex_ok)
+
+    area2 = (X[1] - X[0]) * (Y[2] - Y[0]) - (Y[1] - Y[0]) * (X[2] - X[0])  # > 0: clockwise in NDC
+    keep &= (area2 != 0) & jnp.isfinite(area2) & jnp.isfinite(Z[0] + Z[1] + Z[2])
+    if cull == "back":  # front = counter-clockwise in NDC = area2 < 0 here (y points down)
+        keep &= area2 < 0
+    elif cull == "front":
+        keep &= area2 > 0
+    sgn = jnp.where(area2 > 0, 1.0, -1.0)
+    table = []
+    for e in range(3):
+        j, k = (e + 1) % 3, (e + 2) % 3
+        swap = (X[k] < X[j]) | ((X[k] == X[j]) & (Y[k] < Y[j]))
+        ax, ay = jnp.where(swap, X[k], X[j]), jnp.where(swap, Y[k], Y[j])
+        bx, by = jnp.where(swap, X[j], X[k]), jnp.where(swap, Y[j], Y[k])
+        s = jnp.where(swap, -sgn, sgn)
+        table += [ax, ay, s * (bx - ax), s * (by - ay)]  # identical bits for both neighbours
+    table += Z
+
+    def rng(lo, hi, n):
+        a = jnp.clip(jnp.ceil(lo - 0.5 - _BBOX_EPS), 0, n)
+        b = jnp.clip(jnp.floor(hi - 0.5 + _BBOX_EPS), -1, n - 1)
+        a = jnp.where(jnp.isfinite(a), a, 0).astype(jnp.int32)
+        b = jnp.where(jnp.isfinite(b), b, -1).astype(jnp.int32)
+        return a, b - a + 1
+
+    j0, nx = rng(jnp.minimum(jnp.minimum(X[0], X[1]), X[2]), jnp.maximum(jnp.maximum(X[0], X[1]), X[2]), W)
+    i0, ny = rng(jnp.minimum(jnp.minimum(Y[0], Y[1]), Y[2]), jnp.maximum(jnp.maximum(Y[0], Y[1]), Y[2]), H)
+    keep &= (nx > 0) & (ny > 0)
+    # tile size per triangle: minimise the modelled cost (per-tile gathers + per-pixel tests)
+    best_cost = jnp.full(nx.shape, jnp.inf, jnp.float32)
+    cls = jnp.zeros(nx.shape, jnp.int32)
+    ntiles = jnp.zeros(nx.shape, jnp.int32)
+    for c, k in enumerate(_TILES):
+        n_k = ((nx + k - 1) // k) * ((ny + k - 1) // k)
+        cost = n_k.astype(jnp.float32) * (_TILE_COST + k * k)
+        better = cost < best_cost
+        best_cost = jnp.where(better, cost, best_cost)
+        cls = jnp.where(better, c, cls)
+        ntiles = jnp.where(better, n_k, ntiles)
+    cls = jnp.where(keep, cls, -1)
+    return tuple(table), (j0, i0, jnp.maximum(nx, 1)), cls, jnp.where(keep, ntiles, 0)
+
+
+# ----------------------------------------------------------------------------- kernels (jit)
+
+
+def _cover(table, meta, items, floor, depth_eps, k, H, W):
+    """Coverage and depth of k x k pixel tiles.
+
+    items (2, N) i32 [tri, local tile number within the triangle's box]; the tile origin is
+    (j0 + k * (local % tx), i0 + k * (local // tx)), tx = ceil(nx / k), shifted back on screen.
+    Per-tile gathers (column gathers: fast on CPU) are amortised over the tile's k*k pixels.
+    Returns idx (N*k*k,) flat pixel index or H*W (the trash slot) and z (N*k*k,) NDC depth.
+    """
+    tri, local = items[0], items[1]
+    if k == 1:
+        x0, y0 = meta[0][tri], meta[1][tri]
+        x0 = x0 + local % meta[2][tri]
+        y0 = y0 + local // meta[2][tri]
+    else:
+        tx = (meta[2][tri] + k - 1) // k
+        ty_off = local // tx
+        x0 = meta[0][tri] + k * (local - ty_off * tx)
+        y0 = meta[1][tri] + k * ty_off
+        # keep the tile on screen; an overlap only repeats a candidate of the same triangle
+        x0 = jnp.clip(x0, 0, max(W - k, 0))
+        y0 = jnp.clip(y0, 0, max(H - k, 0))
+    d = [table[r][tri][:, None] for r in range(15)]
+    o = jnp.arange(k * k, dtype=jnp.int32)
+    px = x0[:, None] + (o % k)[None, :]
+    py = y0[:, None] + (o // k)[None, :]
+    fx = px.astype(jnp.float32) + 0.5
+    fy = py.astype(jnp.float32) + 0.5
+    inside = (px < W) & (py < H)
+    E = []
+    for e in range(3):
+        ax, ay, dx, dy = d[4 * e: 4 * e + 4]
+        Ee = dx * (fy - ay) - dy * (fx - ax)
+        tie = (dy < 0) | ((dy == 0) & (dx > 0))  # inward normal (-dy, dx) lexicographically > 0
+        inside &= (Ee > 0) | ((Ee == 0) & tie)
+        E.append(Ee)
+    den = jnp.where(inside, E[0] + E[1] + E[2], 1.0)
+    z = (E[0] * d[12] + E[1] * d[13] + E[2] * d[14]) / den  # convex combination: robust for slivers
+    pix = jnp.where(inside, py * W + px, H * W)
+    valid = inside & (z >= -1.0) & (z <= 1.0) & (z > floor[pix] + depth_eps)
+    return jnp.where(valid, pix, H * W).reshape(-1), z.reshape(-1)
+
+
+def _tile_tri(items, k):
+    return jnp.broadcast_to(items[0][:, None], (items.shape[1], k * k)).reshape(-1)
+
+
+def _zmin(zbuf, idx, z):
+    return zbuf.at[idx].min(z, mode="promise_in_bounds")
+
+
+def _idmax(tbuf, orig, tri, idx, z, zbuf):
+    """Among candidates at the z-buffer depth, the largest original triangle id wins."""
+    hw = zbuf.shape[0] - 1
+    win = (zbuf[idx] == z) & (idx < hw)
+    return tbuf.at[jnp.where(win, idx, hw)].max(orig[tri], mode="promise_in_bounds")
+
+
+def barycentrics(clip, faces, tri_id):
+    """Perspective-correct barycentrics of `tri_id`'s triangles at the pixel centres.
+
+    Differentiable w.r.t. `clip` (jit/grad friendly; the triangle ids are held fixed).
+
+    Args:
+      clip: (V, 4) float32 clip-space vertices.
+      faces: (F, 3) int32.
+      tri_id: (H, W) int32, -1 where empty (e.g. Raster.tri_id).
+    Returns:
+      (H, W, 2) float32 weights of vertices 1 and 2; 0 where tri_id < 0.
+    """
+    clip = jnp.asarray(clip, jnp.float32)
+    faces = jnp.asarray(faces, jnp.int32)
+    H, W = tri_id.shape
+    valid = tri_id >= 0
+    t = jnp.maximum(tri_id, 0)
+    fv = [faces[:, i][t] for i in range(3)]  # column gathers (fast on CPU)
+    xn = (jnp.arange(W, dtype=jnp.float32) + 0.5) / W * 2.0 - 1.0
+    yn = 1.0 - (jnp.arange(H, dtype=jnp.float32) + 0.5) / H * 2.0
+    # translate so the pixel's ray is the w axis: b is orthogonal to X' and Y' -> b ~ X' x Y'
+    Xp, Yp = [], []
+    for v in fv:
+        wv = clip[:, 3][v]
+        Xp.append(clip[:, 0][v] - xn[None, :] * wv)
+        Yp.append(clip[:, 1][v] - yn[:, None] * wv)
+    u0 = Xp[1] * Yp[2] - Xp[2] * Yp[1]
+    u1 = Xp[2] * Yp[0] - Xp[0] * Yp[2]
+    u2 = Xp[0] * Yp[1] - Xp[1] * Yp[0]
+    s = u0 + u1 + u2
+    ok = valid & (s != 0)
+    s = jnp.where(ok, s, 1.0)
+    b = jnp.stack([u1 / s, u2 / s], axis=-1)
+    return jnp.where(ok[..., None], b, 0.0)
+
+
+def _finish(clip, faces, tbuf, zbuf, H, W, with_bary):
+    tri = tbuf[: H * W].reshape(H, W)
+    depth = jnp.where(tri >= 0, zbuf[: H * W].reshape(H, W), jnp.inf)
+    if with_bary:
+        bary = barycentrics(clip, faces, tri)
+    else:
+        bary = jnp.zeros((H, W, 2), jnp.float32)
+    return Raster(tri, bary, depth)
+
+
+@partial(jax.jit, static_argnames=("H", "W", "with_bary"))
+def _raster_one(table, meta, items, orig, floor, depth_eps, clip, faces, *, H, W, with_bary):
+    """Everything in one kernel: items is a tuple with one (2, N_c) array per tile class."""
+    cover = [_cover(table, meta, it, floor, depth_eps, k, H, W) for it, k in zip(items, _TILES)]
+    zbuf = jnp.full((H * W + 1,), jnp.inf, jnp.float32)
+    for idx, z in cover:
+        zbuf = _zmin(zbuf, idx, z)
+    tbuf = jnp.full((H * W + 1,), -1, jnp.int32)
+    for (idx, z), it, k in zip(cover, items, _TILES):
+        tbuf = _idmax(tbuf, orig, _tile_tri(it, k), idx, z, zbuf)
+    return _finish(clip, faces, tbuf, zbuf, H, W, with_bary)
+
+
+@partial(jax.jit, static_argnames=("k", "H", "W"), donate_argnames=("zbuf",))
+def _pass1(table, meta, items, floor, depth_eps, zbuf, *, k, H, W):
+    idx, z = _cover(table, meta, items, floor, depth_eps, k, H, W)
+    return _zmin(zbuf, idx, z)
+
+
+@partial(jax.jit, static_argnames=("k", "H", "W"), donate_argnames=("tbuf",))
+def _pass2(table, meta, items, floor, depth_eps, orig, zbuf, tbuf, *, k, H, W):
+    idx, z = _cover(table, meta, items, floor, depth_eps, k, H, W)
+    return _idmax(tbuf, orig, _tile_tri(items, k), idx, z, zbuf)
+
+
+_finish_jit = jax.jit(_finish, static_argnames=("H", "W", "with_bary"))
+
+
+def _resolution(resolution):
+    try:
+        H, W = (int(v) for v in resolution)
+    except Exception as exc:  # noqa: BLE001
+        raise LookdevError(f"resolution must be (H, W), got {resolution!r}") from exc
+    if H <= 0 or W <= 0:
+        raise LookdevError(f"resolution must be positive, got {resolution!r}")
+    return H, W
+
+
+def _pad_bucket(a: np.ndarray, n: int, fill) -> np.ndarray:
+    out = np.full((n,) + a.shape[1:], fill, a.dtype)
+    out[: len(a)] = a
+    return out
+
+
+def _raster(clip, faces, resolution, depth_floor, cull, depth_eps, with_bary):
+    H, W = _resolution(resolution)
+    if cull not in (None, "back", "front"):
+        raise LookdevError(f"cull must be None, 'back' or 'front', got {cull!r}")
+    clip_np = _concrete(clip, "clip").astype(np.float32)
+    faces_np = _concrete(faces, "faces")
+    if clip_np.ndim != 2 or clip_np.shape[1] != 4:
+        raise LookdevError(f"clip must be (V, 4), got shape {clip_np.shape}")
+    if faces_np.ndim != 2 or faces_np.shape[1] != 3:
+        raise LookdevError(f"faces must be (F, 3), got shape {faces_np.shape}")
+    faces_np = faces_np.astype(np.int32)
+    V, F = clip_np.shape[0], faces_np.shape[0]
+    if F and (faces_np.min() < 0 or faces_np.max() >= V):
+        raise LookdevError(f"faces index outside [0, {V})")
+    if not np.all(np.isfinite(clip_np)):
+        raise LookdevError("clip contains NaN / inf")
+
+    # pad to size buckets so compiled kernels are reused across similar meshes; padding
+    # faces are degenerate (0, 0, 0) and never cover
+    Vp, Fp = _bucket(V + 1), _bucket(F + 1)
+    cp = np.zeros((Vp, 4), np.float32)
+    cp[:V] = clip_np
+    cp[V:, 3] = 1.0
+    fp = _pad_bucket(faces_np, Fp, 0)
+    nearbad = (clip_np[:, 2] < -clip_np[:, 3]) | (clip_np[:, 3] <= 0)
+    if nearbad.any():
+        ex_x, ex_y, ex_z, ex_id = _near_triangles(clip_np, faces_np, nearbad, H, W)
+    else:
+        ex_x = ex_y = ex_z = np.zeros((3, 0), np.float32)
+        ex_id = np.zeros((0,), np.int32)
+    Ep = _bucket(len(ex_id), 16) if len(ex_id) else 0
+    ex = np.zeros((3, 3, Ep), np.float32)
+    n_ex = len(ex_id)
+    ex[0, :, :n_ex], ex[1, :, :n_ex], ex[2, :, :n_ex] = ex_x, ex_y, ex_z
+    ex_ok = np.arange(Ep) < n_ex
+    orig = np.concatenate([np.arange(Fp, dtype=np.int32), _pad_bucket(ex_id, Ep, -1)])
+    orig[F:Fp] = -1
+    clip_j, faces_j = jnp.asarray(cp), jnp.asarray(fp)
+
+    table, meta, cls, ntiles = _tri_setup(clip_j, faces_j, jnp.asarray(ex), jnp.asarray(ex_ok),
+                                          H=H, W=W, cull=cull)
+    if depth_floor is None:
+        floor = jnp.full((H * W + 1,), -jnp.inf, jnp.float32)
+    else:
+        df = jnp.asarray(depth_floor, jnp.float32)
+        if df.shape != (H, W):
+            raise LookdevError(f"depth_floor must be (H, W) = {(H, W)}, got {df.shape}")
+        floor = jnp.concatenate([df.reshape(-1), jnp.full((1,), -jnp.inf, jnp.float32)])
+    eps = jnp.float32(depth_eps)
+    orig_j = jnp.asarray(orig)
+    dummy = F  # a padding face: degenerate, never covers
+
+    # work items per tile class: (tri, local tile number); windows bound the memory per launch
+    cls_np, nt_np = np.asarray(cls), np.asarray(ntiles)
+    work = []  # (class index, (2, n) int32 items)
+    for c, k in enumerate(_TILES):
+        sel = np.nonzero(cls_np == c)[0].astype(np.int32)
+        if len(sel) == 0:
+            continue
+        n_t = nt_np[sel].astype(np.int64)
+        if np.all(n_t == 1):
+            items = np.stack([sel, np.zeros_like(sel)])
+        else:
+            tri = np.repeat(sel, n_t)
+            local = np.arange(len(tri), dtype=np.int64) - np.repeat(np.cumsum(n_t) - n_t, n_t)
+            items = np.stack([tri, local.astype(np.int32)])
+        per = max(1, _WINDOW // (k * k))
+        for i in range(0, items.shape[1], per):
+            work.append((c, items[:, i: i + per]))
+
+    def padded(it):
+        out = np.zeros((2, _bucket(it.shape[1], 64)), np.int32)
+        out[0] = dummy
+        out[:, : it.shape[1]] = it
+        return jnp.asarray(out)
+
+    per_class = [[w for c, w in work if c == cc] for cc in range(len(_TILES))]
+    if all(len(p) <= 1 for p in per_class):
+        items = tuple(padded(p[0] if p else np.zeros((2, 0), np.int32)) for p in per_class)
+        return _raster_one(table, meta, items, orig_j, floor, eps, clip_j, faces_j,
+                           H=H, W=W, with_bary=with_bary)
+    work_j = [(c, padded(it)) for c, it in work]
+    zbuf = jnp.full((H * W + 1,), jnp.inf, jnp.float32)
+    for c, it in work_j:
+        zbuf = _pass1(table, meta, it, floor, eps, zbuf, k=_TILES[c], H=H, W=W)
+    tbuf = jnp.full((H * W + 1,), -1, jnp.int32)
+    for c, it in work_j:
+        tbuf = _pass2(table, meta, it, floor, eps, orig_j, zbuf, tbuf, k=_TILES[c], H=H, W=W)
+    return _finish_jit(clip_j, faces_j, tbuf, zbuf, H=H, W=W, with_bary=with_bary)
+
+
+def rasterize(clip, faces, resolution, depth_floor=None, cull=None, depth_eps=1e-6) -> Raster:
+    """Rasterize triangles (binned; deterministic).
+
+    Args:
+      clip: (V, 4) float32 clip-space vertex positions (OpenGL convention), concrete (not traced).
+      faces: (F, 3) int32 vertex indices.
+      resolution: (H, W).
+      depth_floor: optional (H, W) float32; only fragments with NDC depth > depth_floor + depth_eps
+        count (depth peeling: pass the previous layer's Raster.depth to get the next layer;
+        +inf in depth_floor means nothing further at that pixel).
+      cull: None (rasterize both sides, default), 'back' or 'front' (front = CCW in NDC).
+      depth_eps: see depth_floor.
+    Returns:
+      Raster(tri_id (H,W) int32 [-1 empty], bary (H,W,2) float32 [weights of vertices 1, 2,
+      perspective-correct], depth (H,W) float32 [NDC z, +inf empty]). Row 0 = top of the image.
+      Fragments outside the near/far planes are dropped. Ties in depth go to the larger id.
+      `bary` is computed from `clip` but carries no gradient here (binning runs in numpy);
+      use barycentrics(clip, faces, rast.tri_id) for gradients w.r.t. clip.
+    """
+    return _raster(clip, faces, resolution, depth_floor, cull, depth_eps, True)
+
+
+def rasterize_depth(clip, faces, resolution, depth_floor=None, cull=None, depth_eps=1e-6):
+    """Depth-only rasterization (shadow maps): (H, W) float32 NDC z, +inf where empty.
+
+    Build `clip` from a light's view: camera.to_clip(vertices, view, proj) with an
+    orthographic or perspective `proj`; compare with camera.project(points, view, proj, H, W).
+    """
+    return _raster(clip, faces, resolution, depth_floor, cull, depth_eps, False).depth
+
+
+def depth_peel(clip, faces, resolution, max_layers=8, cull=None, depth_eps=1e-6):
+    """All depth layers along the view rays, nearest first.
+
+    Returns (L, H, W) float32 NDC depth, L <= max_layers, +inf where a ray has fewer layers;
+    stops early once no pixel has a further layer (e.g. thickness maps through closed meshes).
+    """
+    layers = []
+    floor = None
+    for _ in range(int(max_layers)):
+        d = rasterize_depth(clip, faces, resolution, depth_floor=floor, cull=cull, depth_eps=depth_eps)
+        if not bool(jnp.any(jnp.isfinite(d))):
+            break
+        layers.append(d)
+        floor = d
+    if not layers:
+        H, W = _resolution(resolution)
+        return jnp.full((1, H, W), jnp.inf, jnp.float32)
+    return jnp.stack(layers)
+
+
+# ----------------------------------------------------------------------------- interpolate
+
+
+def interpolate(attr, rast: Raster, faces):
+    """Interpolate per-vertex attributes at the pixels.
+
+    Args:
+      attr: (V, C) float32 per-vertex attributes (any channel order; kept as is).
+      rast: Raster from rasterize (or with bary replaced by barycentrics(...) for clip gradients).
+      faces: (F, 3) int32, the same faces given to rasterize.
+    Returns:
+      (H, W, C) float32; 0 where rast.tri_id == -1. Differentiable in attr and rast.bary.
+    """
+    attr = jnp.asarray(attr, jnp.float32)
+    faces = jnp.asarray(faces, jnp.int32)
+    valid = rast.tri_id >= 0
+    f = faces[jnp.maximum(rast.tri_id, 0)]  # (H, W, 3)
+    a = attr[f]  # (H, W, 3, C)
+    b1, b2 = rast.bary[..., 0:1], rast.bary[..., 1:2]
+    out = a[..., 0, :] * (1.0 - b1 - b2) + a[..., 1, :] * b1 + a[..., 2, :] * b2
+    return jnp.where(valid[..., None], out, 0.0)
+
+
+# ----------------------------------------------------------------------------- antialias
+
+
+class AATopology(NamedTuple):
+    """Static edge structure of a mesh for antialias (numpy, from antialias_topology).
+
+    edges (E, 2) int32 vertex ids; edge_faces (E, 2) int32 the faces on either side (-1: none,
+    i.e. a boundary edge; edges shared by more than two faces are kept once per face as boundaries);
+    opp (E,) int32 the vertex of edge_faces[:, 0] opposite the edge.
+    """
+
+    edges: np.ndarray
+    edge_faces: np.ndarray
+    opp: np.ndarray
+
+
+class AASegments(NamedTuple):
+    """Silhouette edge pieces to antialias (from antialias_segments): edge (S,) int32 index into
+    AATopology.edges (-1 = padding), u (S, 2) float32 parameter range along the edge, each piece at
+    most `max_len` pixels long along its major axis."""
+
+    edge: jax.Array
+    u: jax.Array
+    slots: int
+
+
+def antialias_topology(faces) -> AATopology:
+    """Edge adjacency of `faces` (F, 3) for antialias; compute once per static mesh."""
+    f = np.asarray(faces, np.int64).reshape(-1, 3)
+    F = len(f)
+    a = np.concatenate([f[:, 1], f[:, 2], f[:, 0]])  # edge e of a face is opposite vertex e
+    b = np.concatenate([f[:, 2], f[:, 0], f[:, 1]])
+    o = np.concatenate([f[:, 0], f[:, 1], f[:, 2]])
+    face = np.tile(np.arange(F), 3)
+    lo, hi = np.minimum(a, b), np.maximum(a, b)
+    key = lo * (int(f.max(initial=0)) + 1) + hi
+    order = np.argsort(key, kind="stable")
+    ks = key[order]
+    n = len(ks)
+    new = np.ones(n, bool)
+    new[1:] = ks[1:] != ks[:-1]
+    gid = np.cumsum(new) - 1
+    gsize = np.bincount(gid)[gid] if n else np.zeros(0, np.int64)
+    first = new
+    pair = (gsize == 2) & first
+    single = gsize != 2
+    # paired edges: one row with both faces
+    i = np.nonzero(pair)[0]
+    e_pair = np.stack([a[order[i]], b[order[i]]], 1)
+    ef_pair = np.stack([face[order[i]], face[order[i + 1]]], 1)
+    op_pair = o[order[i]]
+    j = np.nonzero(single)[0]
+    e_single = np.stack([a[order[j]], b[order[j]]], 1)
+    ef_single = np.stack([face[order[j]], np.full(len(j), -1)], 1)
+    op_single = o[order[j]]
+    return AATopology(
+        np.concatenate([e_pair, e_single]).astype(np.int32).reshape(-1, 2),
+        np.concatenate([ef_pair, ef_single]).astype(np.int32).reshape(-1, 2),
+        np.concatenate([op_pair, op_single]).astype(np.int32),
+    )
+
+
+def _primal(x):
+    """Concrete value of x, looking through grad's linearize tracers; None under jit."""
+    while isinstance(x, jax.core.Tracer) and hasattr(x, "primal"):
+        x = x.primal
+    return None if isinstance(x, jax.core.Tracer) else np.asarray(x)
+
+
+def antialias_segments(clip, faces, topology: AATopology, resolution, max_len: float = 8.0) -> AASegments:
+    """Silhouette edges of the mesh seen through `clip`, cut into pieces of <= max_len pixels.
+
+    Needs a concrete clip (numpy or a jax array outside jit). Compute it once for a fixed camera
+    and pass it to antialias when differentiating w.r.t. clip under jit; edges that become
+    silhouettes only for the perturbed positions are then missed.
+    """
+    H, W = _resolution(resolution)
+    c = np.asarray(clip, np.float64)
+    f = np.asarray(faces, np.int64)
+    det = np.linalg.det(c[f][..., [0, 1, 3]]) if len(f) else np.zeros(0)
+    front = det > 0
+    ef = topology.edge_faces
+    sil = (ef[:, 1] < 0) | (front[ef[:, 0]] != front[np.maximum(ef[:, 1], 0)])
+    v0, v1 = topology.edges[:, 0], topology.edges[:, 1]
+    w0, w1 = c[v0, 3], c[v1, 3]
+    sil &= (w0 > 0) & (w1 > 0)
+    e = np.nonzero(sil)[0]
+    w0s, w1s = c[v0[e], 3], c[v1[e], 3]
+    dx = (c[v1[e], 0] / w1s - c[v0[e], 0] / w0s) * 0.5 * W
+    dy = (c[v1[e], 1] / w1s - c[v0[e], 1] / w0s) * 0.5 * H
+    L = np.maximum(np.abs(dx), np.abs(dy))
+    # cull pieces entirely off screen coarsely: keep all (cheap), but split long edges
+    nseg = np.maximum(1, np.ceil(L / max_len)).astype(np.int64)
+    nseg = np.minimum(nseg, int(np.ceil(max(H, W) * 4 / max_len)) + 1)  # edges far off screen
+    ed = np.repeat(e, nseg)
+    start = np.repeat(np.cumsum(nseg) - nseg, nseg)
+    k = np.arange(len(ed)) - start
+    ns = np.repeat(nseg, nseg)
+    u = np.stack([k / ns, (k + 1) / ns], 1).astype(np.float32)
+    S = _bucket(len(ed), 64)
+    edp = _pad_bucket(ed.astype(np.int32), S, -1)
+    up = _pad_bucket(u, S, 0.0)
+    seg_len = np.max(L / nseg) if len(L) else 0.0
+    slots = int(np.ceil(min(seg_len, max_len))) + 2
+    slots = 1 << max(1, (slots - 1).bit_length())  # bucket the static slot count too
+    return AASegments(jnp.asarray(edp), jnp.asarray(up), slots)
+
+
+def antialias(color, rast: Raster, clip, faces, topology: AATopology | None = None,
+              segments: AASegments | None = None):
+    """Analytic silhouette antialiasing (after Laine et al. 2020, nvdiffrast).
+
+    Silhouette edges (boundary edges, and edges between a front- and a back-facing triangle)
+    are walked in screen space: wherever one crosses the segment between two neighbouring
+    pixel centres (horizontal neighbours for edges more vertical than horizontal, vertical
+    neighbours otherwise) and the two pixels show different triangles with the far side
+    behind the edge, the pixel containing the crossing is blended with its neighbour by
+    the fraction of its width that the occluding surface covers. The blend weight depends on
+    the projected edge position, so gradients reach the edge's vertices.
+
+    Args:
+      color: (H, W, C) float32 image (any channel order), e.g. shading of interpolate() output.
+      rast: Raster of the same geometry and resolution.
+      clip: (V, 4) float32 clip-space positions (the ones rasterized); gradients flow into them.
+      faces: (F, 3) int32.
+      topology: antialias_topology(faces); computed here when omitted (needs concrete faces).
+      segments: antialias_segments(clip, faces, topology, (H, W)); computed here when omitted,
+        which needs a concrete clip (fine under jax.grad; under jit pass it in).
+    Returns:
+      (H, W, C) float32, differentiable w.r.t. color and clip.
+    """
+    color = jnp.asarray(color, jnp.float32)
+    H, W = color.shape[:2]
+    if topology is None:
+        topology = antialias_topology(_concrete(faces, "faces"))
+    if segments is None:
+        c = _primal(clip)
+        fc = _primal(faces)
+        if c is None or fc is None:
+            raise LookdevError("antialias under jit needs segments=antialias_segments(clip, faces, topology, (H, W))")
+        segments = antialias_segments(c, fc, topology, (H, W))
+    return _antialias(color, rast.tri_id, rast.depth, jnp.asarray(clip, jnp.float32),
+                      jnp.asarray(faces, jnp.int32), jnp.asarray(topology.edges), jnp.asarray(topology.edge_faces),
+                      jnp.asarray(topology.opp), segments.edge, segments.u, slots=segments.slots)
+
+
+@partial(jax.jit, static_argnames=("slots",))
+def _antialias(color, tri, depth, clip, faces, edges, edge_faces, opp, seg_edge, seg_u, *, slots):
+    H, W, C = color.shape
+    w = clip[:, 3]
+    wok = w > 0
+    ws = jnp.where(wok, w, 1.0)
+    sx = (clip[:, 0] / ws + 1.0) * (0.5 * W)
+    sy = (1.0 - clip[:, 1] / ws) * (0.5 * H)
+    zn = clip[:, 2] / ws
+
+    valid = seg_edge >= 0
+    e = jnp.maximum(seg_edge, 0)
+    v0, v1, vo = edges[e, 0], edges[e, 1], opp[e]
+    f0, f1 = edge_faces[e, 0], edge_faces[e, 1]
+
+    def facing(fi):
+        cf = clip[faces[fi]]  # (S, 3, 4)
+        m = jnp.stack([cf[..., 0], cf[..., 1], cf[..., 3]], axis=-1)
+        return jnp.linalg.det(m) > 0
+
+    sil = (f1 < 0) | (facing(f0) != facing(jnp.maximum(f1, 0)))
+    valid &= sil & wok[v0] & wok[v1] & wok[vo]
+    x0, y0, x1, y1 = sx[v0], sy[v0], sx[v1], sy[v1]
+    dx, dy = x1 - x0, y1 - y0
+    vert = jnp.abs(dy) >= jnp.abs(dx)  # more vertical: crosses rows -> horizontal pixel pairs
+    # major (m) / minor (q) coordinates
+    m0, m1 = jnp.where(vert, y0, x0), jnp.where(vert, y1, x1)
+    q0, q1 = jnp.where(vert, x0, y0), jnp.where(vert, x1, y1)
+    nm, nq = jnp.where(vert, H, W), jnp.where(vert, W, H)
+    dm = m1 - m0
+    valid &= dm != 0
+    dms = jnp.where(dm != 0, dm, 1.0)
+    ma, mb = m0 + seg_u[:, 0] * dm, m0 + seg_u[:, 1] * dm
+    mlo, mhi = jnp.minimum(ma, mb), jnp.maximum(ma, mb)
+    # inside side: sign of the edge line function at the opposite vertex, and its slope along q
+    g_opp = dx * (sy[vo] - y0) - dy * (sx[vo] - x0)
+    slope = jnp.where(vert, -dy, dx)  # d g / d q
+    inside_up = (g_opp * slope) > 0  # the inside pixel is at larger q
+
+    r0 = jnp.ceil(mlo - 0.5)
+    k = jnp.arange(slots, dtype=jnp.float32)
+    r = r0[:, None] + k[None, :]  # (S, slots) row (or column) index
+    mc = r + 0.5
+    ok = valid[:, None] & (mc >= mlo[:, None]) & (mc < mhi[:, None]) & (r >= 0) & (r < nm[:, None])
+    lam = (mc - m0[:, None]) / dms[:, None]
+    qc = q0[:, None] + lam * (q1 - q0)[:, None]
+    zc = zn[v0][:, None] + lam * (zn[v1] - zn[v0])[:, None]
+    a = jnp.floor(qc - 0.5)  # lower pixel of the pair along q
+    ok &= (a >= 0) & (a + 1 < nq[:, None])
+    up = inside_up[:, None]
+    qi = jnp.where(up, a + 1, a)  # inside pixel along q
+    qo = jnp.where(up, a, a + 1)
+    t = jnp.abs(qc - (qi + 0.5))  # distance from the inside pixel centre to the edge, in [0, 1]
+    ri = jnp.clip(r, 0, jnp.maximum(nm[:, None] - 1, 0)).astype(jnp.int32)
+    qi_i = jnp.clip(qi, 0, nq[:, None] - 1).astype(jnp.int32)
+    qo_i = jnp.clip(qo, 0, nq[:, None] - 1).astype(jnp.int32)
+    vv = vert[:, None]
+    pi = jnp.where(vv, ri * W + qi_i, qi_i * W + ri)
+    po = jnp.where(vv, ri * W + qo_i, qo_i * W + ri)
+    tri_f, dep_f = tri.reshape(-1), depth.reshape(-1)
+    ti, to = tri_f[pi], tri_f[po]
+    ok &= (ti >= 0) & (ti != to) & (dep_f[po] > zc) & (dep_f[pi] <= dep_f[po])
+    col = color.reshape(-1, C)
+    ci, co = col[pi], col[po]
+    over = t > 0.5
+    wgt_o = jnp.where(ok & over, t - 0.5, 0.0)[..., None]  # inside surface spills into O
+    wgt_i = jnp.where(ok & ~over, 0.5 - t, 0.0)[..., None]  # I is only partly covered
+    hw = H * W
+    out = jnp.concatenate([col, jnp.zeros((1, C), col.dtype)])
+    out = out.at[jnp.where(ok & over, po, hw).reshape(-1)].add((wgt_o * (ci - co)).reshape(-1, C))
+    out = out.at[jnp.where(ok & ~over, pi, hw).reshape(-1)].add((wgt_i * (co - ci)).reshape(-1, C))
+    return out[:hw].reshape(H, W, C)
+
+
+def downsample(img, k: int):
+    """Box-filter an (H*k, W*k, C) image to (H, W, C) (supersampling antialiasing)."""
+    img = jnp.asarray(img)
+    Hk, Wk = img.shape[:2]
+    if Hk % k or Wk % k:
+        raise LookdevError(f"image size {(Hk, Wk)} is not divisible by k={k}")
+    return img.reshape(Hk // k, k, Wk // k, k, *img.shape[2:]).mean(axis=(1, 3))

@@ -1,0 +1,131 @@
+"""Render API: ``lookdev.render(packet, photo, presets)`` and the ``lookdev render`` command.
+
+Static data (G-buffer, shadow maps, thickness maps, scatter grids) is built once per
+(photo, presets' static settings, resolution) and may be kept in an explicit
+:class:`RenderCache` that the caller owns (no hidden global state).
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from .errors import LookdevError
+from .packet import Packet, load_packet
+from .preset import Preset, load_preset
+
+
+@dataclasses.dataclass
+class RenderResult:
+    image: np.ndarray        # (H, W, 3) float32 scene-linear Rec.709
+    coverage: np.ndarray     # (H, W) float32 fraction of pixel covered by food
+    settings: dict
+    seconds: float
+
+
+class RenderCache:
+    """Explicit cache of scenes and static photo data, keyed by what they depend on."""
+
+    def __init__(self):
+        self.scenes: dict = {}
+        self.statics: dict = {}
+
+    def scene(self, packet: Packet):
+        from .scene import build_scene
+
+        key = str(packet.root)
+        if key not in self.scenes:
+            self.scenes[key] = build_scene(packet)
+        return self.scenes[key]
+
+
+def _as_packet(packet) -> Packet:
+    return packet if isinstance(packet, Packet) else load_packet(packet)
+
+
+def load_presets_for(packet: Packet, presets_dir: Path | None, bind: dict[str, Path] | None = None) -> dict[str, Preset]:
+    """Bind a preset to every slot: ``bind[slot]`` if given, else ``presets_dir/SLOT.toml``.
+
+    Raises LookdevError naming the slot when a slot has no preset.
+    """
+    bind = dict(bind or {})
+    for s in bind:
+        if s not in packet.slots:
+            raise LookdevError(f"--bind names slot {s!r}, which the packet does not have (slots: {', '.join(packet.slots)})",
+                               file=packet.file, key="objects.material")
+    out = {}
+    for s in packet.slots:
+        if s in bind:
+            out[s] = load_preset(bind[s])
+            continue
+        if presets_dir is None:
+            raise LookdevError(f"no preset for material slot {s!r}: give --presets DIR with {s}.toml or --bind {s}=FILE",
+                               file=packet.file, key="objects.material")
+        f = Path(presets_dir) / f"{s}.toml"
+        if not f.exists():
+            raise LookdevError(f"no preset for material slot {s!r} (expected {f})", file=packet.file, key="objects.material")
+        out[s] = load_preset(f)
+    return out
+
+
+def static_key(photo, presets: dict[str, Preset], quality, scale: float) -> tuple:
+    """What static data depends on: the photo and the presets' non-fitted settings."""
+    from .preset import PARAMS
+
+    stat = tuple(sorted((s, tuple((p.key, p_.values[p.key]) for p in PARAMS if not p.fit), tuple(sorted(p_.primvars.items())))
+                        for s, p_ in presets.items()))
+    return (photo.name, str(photo.file), stat, str(quality), float(scale))
+
+
+def render(packet, photo: str, presets: dict[str, Preset], *, quality="final", scale: float = 1.0,
+           cache: RenderCache | None = None) -> RenderResult:
+    """Render one photo of a packet with bound presets.
+
+    Returns RenderResult.image (H, W, 3) float32 scene-linear Rec.709 at the photo's
+    resolution times ``scale``, background 0.
+    """
+    from . import shading
+
+    t0 = time.perf_counter()
+    pk = _as_packet(packet)
+    ph = pk.photo(photo) if isinstance(photo, str) else photo
+    cache = cache or RenderCache()
+    scene = cache.scene(pk)
+    key = (str(pk.root),) + static_key(ph, presets, quality, scale)
+    st = cache.statics.get(key)
+    if st is None:
+        st = shading.build_static(pk, scene, ph, presets, quality, scale)
+        cache.statics[key] = st
+    params = shading.preset_params(presets, st, pk.units)
+    img = np.asarray(shading.shade_jit(params, st), np.float32)
+    if not np.all(np.isfinite(img)):
+        raise LookdevError("render produced non-finite pixels (please report this packet)", file=pk.file, key=ph.key)
+    settings = {"packet": pk.name, "photo": ph.name, "quality": str(quality), "scale": scale,
+                "presets": {s: (str(p.file) if p.file else p.name) for s, p in presets.items()},
+                "settings": shading.RenderSettings.named(quality).as_dict(), "lookdev": "0.1.0"}
+    return RenderResult(img, shading.coverage(st), settings, time.perf_counter() - t0)
+
+
+def render_to_files(packet, photo: str, presets_dir: Path | None = None, bind: dict[str, Path] | None = None,
+                    exr: Path | None = None, png: Path | None = None, quality="final", scale: float = 1.0) -> dict:
+    """``lookdev render``: writes a scene-linear EXR (render settings in its metadata) and optional PNG."""
+    from .imageio import write_exr, write_png
+
+    pk = _as_packet(packet)
+    ph = pk.photo(photo)
+    presets = load_presets_for(pk, presets_dir, bind)
+    inputs = {Path(p.file).resolve() for p in presets.values() if p.file}
+    for out in (exr, png):
+        if out is not None and (Path(out).resolve() in inputs or Path(out).resolve() == ph.file.resolve()):
+            raise LookdevError("refusing to overwrite an input file", file=out)
+    res = render(pk, ph.name, presets, quality=quality, scale=scale)
+    out = {}
+    if exr is not None:
+        meta = {"settings": json.dumps(res.settings), "colorspace": "lin_rec709"}
+        out["exr"] = write_exr(exr, res.image, metadata=meta)
+    if png is not None:
+        out["png"] = write_png(png, res.image)
+    return out

@@ -1,0 +1,333 @@
+"""Scene assembly: packet objects -> world-space triangle meshes (static, numpy).
+
+Everything here is built once per packet and never changes during a fit, so it is
+plain numpy (float32 / int32 arrays), not JAX.
+
+Public API
+    SceneObject, Scene                       dataclasses
+    build_scene(packet_or_objects, units=None, root=None) -> Scene
+    merged(scene) -> (vertices (V,3) f32, faces (F,3) i32, object_index (F,) i32)
+    surface_samples(obj, n=None, density=None, seed=0, return_faces=False)
+        -> points (N,3) f32, normals (N,3) f32, weights (N,) f32 [, face (N,) i32, bary (N,2) f32, geo normals (N,3)]
+    smooth_normals(vertices, faces) -> (V,3) f32 ; face_normals(vertices, faces) -> (F,3) f32
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+
+from lookdev.errors import LookdevError
+
+# PLY vertex properties that are geometry/standard attributes, not user primvars.
+_STANDARD_PLY_PROPS = {"x", "y", "z", "nx", "ny", "nz", "u", "v", "s", "t",
+                       "texture_u", "texture_v", "red", "green", "blue", "alpha"}
+
+
+@dataclass
+class SceneObject:
+    """One world-space triangle mesh.
+
+    vertices (V,3) f32 world; faces (F,3) i32; normals (V,3) f32 unit, smooth, world;
+    uv (V,2) f32 or None; primvars {name: (V,) f32}; closed: watertight after welding
+    coincident vertices; bounds (2,3) f32 [min, max]; mesh_file: the source file (alias mesh_path).
+    """
+    name: str
+    slot: str
+    vertices: np.ndarray
+    faces: np.ndarray
+    normals: np.ndarray
+    uv: np.ndarray | None = None
+    primvars: dict[str, np.ndarray] = field(default_factory=dict)
+    closed: bool = False
+    bounds: np.ndarray | None = None
+    mesh_file: Path | None = None
+
+    @property
+    def mesh_path(self) -> Path | None:
+        return self.mesh_file
+
+    @property
+    def area(self) -> float:
+        return float(face_areas(self.vertices, self.faces).sum())
+
+
+@dataclass
+class Scene:
+    """All objects of a packet. bounds (2,3) f32 over every object; units 'mm'|'cm'|'m'."""
+    objects: list[SceneObject]
+    units: str = "mm"
+    bounds: np.ndarray | None = None
+
+    def bounding_sphere(self) -> tuple[np.ndarray, float]:
+        """Centre (3,) f64 and radius of a sphere enclosing all geometry (box half-diagonal)."""
+        lo, hi = np.asarray(self.bounds, np.float64)
+        c = 0.5 * (lo + hi)
+        r = 0.5 * float(np.linalg.norm(hi - lo))
+        return c, max(r, 1e-6)
+
+    def object(self, name: str) -> SceneObject:
+        for o in self.objects:
+            if o.name == name:
+                return o
+        raise KeyError(name)
+
+
+# ----------------------------------------------------------------------------- geometry helpers
+
+def face_areas(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(F,) f64 triangle areas."""
+    v = np.asarray(vertices, np.float64)
+    f = np.asarray(faces)
+    c = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    return 0.5 * np.linalg.norm(c, axis=1)
+
+
+def _weld_index(vertices: np.ndarray) -> np.ndarray:
+    """(V,) index of the first vertex with exactly the same position (UV/normal seams)."""
+    _, inv = np.unique(np.asarray(vertices), axis=0, return_inverse=True)
+    return inv.reshape(-1)
+
+
+def smooth_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Area-weighted smooth vertex normals (V,3) f32, welded across seams of coincident vertices.
+
+    Vertices used by no non-degenerate face get (0,0,1) so nothing downstream sees NaN.
+    """
+    v = np.asarray(vertices, np.float64)
+    f = np.asarray(faces, np.int64)
+    # cross product length = 2*area, so summing raw crosses weights by area
+    fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    weld = _weld_index(v)
+    acc = np.zeros((weld.max() + 1 if len(weld) else 0, 3))
+    for k in range(3):
+        np.add.at(acc, weld[f[:, k]], fn)
+    n = acc[weld]
+    ln = np.linalg.norm(n, axis=1, keepdims=True)
+    out = np.where(ln > 1e-30, n / np.maximum(ln, 1e-30), np.array([0.0, 0.0, 1.0]))
+    return out.astype(np.float32)
+
+
+def _is_closed(vertices: np.ndarray, faces: np.ndarray) -> bool:
+    """Watertight (every welded edge shared by exactly two faces) and consistently wound."""
+    f = _weld_index(vertices)[np.asarray(faces, np.int64)]
+    keep = (f[:, 0] != f[:, 1]) & (f[:, 1] != f[:, 2]) & (f[:, 0] != f[:, 2])
+    f = f[keep]
+    if len(f) == 0:
+        return False
+    e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])   # directed edges
+    und = np.sort(e, axis=1)
+    _, counts = np.unique(und, axis=0, return_counts=True)
+    if not np.all(counts == 2):
+        return False
+    # consistent winding: each directed edge appears exactly once
+    _, dcounts = np.unique(e, axis=0, return_counts=True)
+    return bool(np.all(dcounts == 1))
+
+
+# ----------------------------------------------------------------------------- loading
+
+def _ply_vertex_props(mesh) -> dict[str, np.ndarray]:
+    raw = (mesh.metadata or {}).get("_ply_raw")
+    if not raw or "vertex" not in raw:
+        return {}
+    data = raw["vertex"].get("data") if isinstance(raw["vertex"], dict) else None
+    if data is None:
+        return {}
+    if isinstance(data, np.ndarray) and data.dtype.names:   # binary PLY: structured array
+        return {k: np.asarray(data[k]) for k in data.dtype.names}
+    if isinstance(data, dict):
+        return {k: np.asarray(v) for k, v in data.items()}
+    return {}
+
+
+def _load_object(obj: Any, index: int, root: Path | None) -> SceneObject:
+    import trimesh
+
+    okey = getattr(obj, "key", "") or f"objects[{index}]"
+    key = f"{okey}.mesh"
+    path = Path(obj.mesh)
+    if root is not None and not path.is_absolute():
+        path = Path(root) / path
+    if not path.is_file():
+        raise LookdevError("mesh file not found", file=path, key=key)
+    try:
+        mesh = trimesh.load(str(path), force="mesh", process=False)
+    except Exception as exc:  # trimesh raises many types for bad files
+        raise LookdevError(f"cannot read mesh: {exc}", file=path, key=key) from None
+    if not isinstance(mesh, trimesh.Trimesh) or len(mesh.vertices) == 0 or len(mesh.faces) == 0:
+        raise LookdevError("mesh is empty (no triangles)", file=path, key=key)
+
+    v_obj = np.asarray(mesh.vertices, np.float64)
+    faces = np.asarray(mesh.faces, np.int64)
+    if not np.all(np.isfinite(v_obj)):
+        raise LookdevError("mesh has non-finite vertex positions", file=path, key=key)
+    if faces.min() < 0 or faces.max() >= len(v_obj):
+        raise LookdevError("mesh face indices out of range", file=path, key=key)
+
+    T = np.asarray(getattr(obj, "transform", None) if getattr(obj, "transform", None) is not None
+                   else np.eye(4), np.float64)
+    if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+        raise LookdevError("transform must be a finite 4x4 matrix",
+                           file=path, key=f"{okey}.transform")
+    A = T[:3, :3]
+    if abs(np.linalg.det(A)) < 1e-12:
+        raise LookdevError("transform is singular", file=path, key=f"{okey}.transform")
+    v_h = np.concatenate([v_obj, np.ones((len(v_obj), 1))], axis=1) @ T.T
+    w = v_h[:, 3:4]
+    if np.any(np.abs(w) < 1e-12):
+        raise LookdevError("transform maps vertices to infinity", file=path,
+                           key=f"{okey}.transform")
+    v_world = v_h[:, :3] / w
+
+    if face_areas(v_obj, faces).max(initial=0.0) <= 0.0:
+        raise LookdevError("mesh has only degenerate (zero-area) triangles", file=path, key=key)
+
+    # Normals: area-weighted in object space, then inverse-transpose (correct for any affine map).
+    n_obj = smooth_normals(v_obj, faces).astype(np.float64)
+    n_world = n_obj @ np.linalg.inv(A)  # == (inv(A).T @ n.T).T
+    if np.linalg.det(A) < 0:  # mirrored transform flips the winding; keep normals outward
+        faces = faces[:, [0, 2, 1]]
+    n_world /= np.maximum(np.linalg.norm(n_world, axis=1, keepdims=True), 1e-30)
+
+    uv = None
+    vis_uv = getattr(getattr(mesh, "visual", None), "uv", None)
+    if vis_uv is not None and len(vis_uv) == len(v_obj):
+        uv = np.asarray(vis_uv, np.float32)
+
+    primvars: dict[str, np.ndarray] = {}
+    for name, arr in _ply_vertex_props(mesh).items():
+        if name.lower() in _STANDARD_PLY_PROPS:
+            continue
+        arr = np.asarray(arr)
+        if arr.ndim == 2 and arr.shape[1] == 1:   # trimesh's ascii reader keeps a column axis
+            arr = arr[:, 0]
+        if arr.ndim == 1 and len(arr) == len(v_obj) and np.issubdtype(arr.dtype, np.number):
+            primvars[name] = arr.astype(np.float32)
+
+    v32 = v_world.astype(np.float32)
+    return SceneObject(
+        name=str(obj.name),
+        slot=str(getattr(obj, "material", None) or getattr(obj, "slot", obj.name)),
+        vertices=v32,
+        faces=faces.astype(np.int32),
+        normals=n_world.astype(np.float32),
+        uv=uv,
+        primvars=primvars,
+        closed=_is_closed(v_obj, faces),
+        bounds=np.stack([v32.min(0), v32.max(0)]),
+        mesh_file=path,
+    )
+
+
+def build_scene(packet_or_objects: Any, units: str | None = None, root: str | Path | None = None) -> Scene:
+    """Load every object's mesh (trimesh, process=False) into world space.
+
+    packet_or_objects: a packet (with .objects, .units, .root) or a list of objects with
+    .name, .mesh (path; relative paths are joined to root), .material, .transform (4x4 or None).
+    Raises LookdevError naming the mesh file and key 'objects[i].mesh' for unreadable,
+    empty or degenerate-only meshes.
+    """
+    objs: Sequence[Any]
+    if hasattr(packet_or_objects, "objects"):
+        objs = packet_or_objects.objects
+        units = units or getattr(packet_or_objects, "units", None)
+        root = root if root is not None else getattr(packet_or_objects, "root", None)
+    else:
+        objs = list(packet_or_objects)
+    if len(objs) == 0:
+        raise LookdevError("packet has no objects", key="objects")
+    loaded = [_load_object(o, i, Path(root) if root is not None else None) for i, o in enumerate(objs)]
+    lo = np.min([o.bounds[0] for o in loaded], axis=0)
+    hi = np.max([o.bounds[1] for o in loaded], axis=0)
+    return Scene(objects=loaded, units=units or "mm", bounds=np.stack([lo, hi]).astype(np.float32))
+
+
+def scene_from_arrays(meshes: Sequence[tuple[str, np.ndarray, np.ndarray]], units: str = "mm",
+                      closed: Sequence[bool] | None = None) -> Scene:
+    """Scene from in-memory (name, vertices (V,3), faces (F,3)) world-space meshes (tests, tools)."""
+    objs = []
+    for i, (name, v, f) in enumerate(meshes):
+        v = np.asarray(v, np.float32)
+        f = np.asarray(f, np.int32)
+        objs.append(SceneObject(
+            name=name, slot=name, vertices=v, faces=f, normals=smooth_normals(v, f),
+            closed=_is_closed(v, f) if closed is None else bool(closed[i]),
+            bounds=np.stack([v.min(0), v.max(0)])))
+    lo = np.min([o.bounds[0] for o in objs], axis=0)
+    hi = np.max([o.bounds[1] for o in objs], axis=0)
+    return Scene(objects=objs, units=units, bounds=np.stack([lo, hi]).astype(np.float32))
+
+
+def merged(scene: Scene) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """All objects concatenated: vertices (V,3) f32, faces (F,3) i32 (global indices),
+    object_index (F,) i32 (index into scene.objects of each face)."""
+    vs, fs, ids = [], [], []
+    off = 0
+    for i, o in enumerate(scene.objects):
+        vs.append(o.vertices)
+        fs.append(o.faces.astype(np.int64) + off)
+        ids.append(np.full(len(o.faces), i, np.int32))
+        off += len(o.vertices)
+    return (np.concatenate(vs).astype(np.float32), np.concatenate(fs).astype(np.int32),
+            np.concatenate(ids))
+
+
+def face_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(F,3) f32 unit geometric normals from the winding ((0,0,1) for degenerate faces)."""
+    v = np.asarray(vertices, np.float64)
+    f = np.asarray(faces, np.int64)
+    c = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    ln = np.linalg.norm(c, axis=1, keepdims=True)
+    return np.where(ln > 1e-30, c / np.maximum(ln, 1e-30), np.array([0.0, 0.0, 1.0])).astype(np.float32)
+
+
+def surface_samples(obj: SceneObject, n: int | None = None, density: float | None = None,
+                    seed: int = 0, return_faces: bool = False):
+    """Deterministic stratified samples over the WHOLE surface of one object.
+
+    Give n (number of samples) or density (samples per unit area, packet units).
+    Samples are stratified by area: sample k sits at cumulative area (k + u_k)/n * total, so
+    every triangle gets samples in proportion to its area; inside the triangle the position
+    is uniform (square-root warp). Normals are the interpolated smooth normals.
+
+    Returns points (N,3) f32, normals (N,3) f32 unit, weights (N,) f32 = area per sample
+    (sum = surface area); with return_faces also face (N,) i32, bary (N,2) f32
+    (weights of vertices 1 and 2, like raster.Raster.bary) and geometric normals (N,3) f32
+    of the triangles (for lights.irradiance(..., geo_normals=)).
+
+    """
+    areas = face_areas(obj.vertices, obj.faces)
+    total = float(areas.sum())
+    if n is None:
+        if density is None:
+            raise ValueError("give n or density")
+        n = int(np.ceil(total * float(density)))
+    n = max(int(n), 1)
+    rng = np.random.default_rng(seed)
+    u = (np.arange(n) + rng.random(n)) / n * total
+    cdf = np.cumsum(areas)
+    face = np.clip(np.searchsorted(cdf, u, side="right"), 0, len(areas) - 1)
+    # skip zero-area faces that searchsorted could land on at exact boundaries
+    r1, r2 = rng.random(n), rng.random(n)
+    s = np.sqrt(r1)
+    b1 = s * (1.0 - r2)
+    b2 = s * r2
+    b0 = 1.0 - b1 - b2
+    f = obj.faces[face]
+    v = obj.vertices.astype(np.float64)
+    nrm = obj.normals.astype(np.float64)
+    pts = b0[:, None] * v[f[:, 0]] + b1[:, None] * v[f[:, 1]] + b2[:, None] * v[f[:, 2]]
+    nn = b0[:, None] * nrm[f[:, 0]] + b1[:, None] * nrm[f[:, 1]] + b2[:, None] * nrm[f[:, 2]]
+    ln = np.linalg.norm(nn, axis=1, keepdims=True)
+    # fall back to the geometric normal where smooth normals cancel
+    gn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    gn /= np.maximum(np.linalg.norm(gn, axis=1, keepdims=True), 1e-30)
+    nn = np.where(ln > 1e-8, nn / np.maximum(ln, 1e-30), gn)
+    w = np.full(n, total / n, np.float32)
+    out = (pts.astype(np.float32), nn.astype(np.float32), w)
+    if return_faces:
+        out = out + (face.astype(np.int32), np.stack([b1, b2], 1).astype(np.float32), gn.astype(np.float32))
+    return out

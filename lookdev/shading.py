@@ -1,0 +1,508 @@
+"""The Ratatouille food shading model, assembled: static per-photo data, then ``shade``.
+
+Data flows one way (docs/architecture.md):
+
+    build_static(packet, scene, photo, presets)   # numpy, once per photo: G-buffer, shadows,
+        -> StaticPhoto                             # whole-surface irradiance, grids, thickness
+    shade(params, static) -> (H, W, 3)             # pure JAX, differentiable, jit once
+
+Radiance of a shaded point (all terms per RGB channel, lights summed):
+
+    albedo   = diffuse.color * textures * browning, jittered per object
+    E        = direct irradiance at the point (shadowed)
+    E_soft   = normalised short blur of whole-surface irradiance (softening_distance, no tint)
+    diffuse  = albedo / pi * mix(E, E_soft, softening * (1 - fleck mask))
+    scatter  = amount * post_tint * blur(pre_tint * E_surface; distance) / pi
+    base     = smooth_max(diffuse, scatter; blend)                  (blend.py)
+    gummi    = gummi.amount * albedo / pi * sum_l w_l E0_l exp(-falloff t_l) g_l   (gummi.py)
+    cards    = reflection.strength * F(ior) * card radiance (rect/disk/sphere/dome cards)
+    coat     = the same card response of the oily coat (its own strength, softness, ior)
+    specular = specular.strength * GGX lobe of point-like lights
+    L        = (base + gummi) * (1 - F_coat) + cards + coat + specular
+
+Supersampling: the G-buffer is rasterised at ``ss`` x the resolution and the shaded
+samples are box-averaged, so silhouettes are antialiased like a path tracer's pixels.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import blend as _blend
+from . import camera as _camera
+from . import raster as _raster
+from . import scatter as _scatter
+from .errors import LookdevError, warn
+from .lights import Quality, irradiance as _irradiance, unshadowed_irradiance
+from .preset import PARAMS, Preset, to_params
+from .scene import Scene, face_normals, merged, surface_samples
+
+INV_PI = 1.0 / math.pi
+
+
+@dataclasses.dataclass(frozen=True)
+class RenderSettings:
+    """Static quality knobs. ``ss`` supersampling per axis; ``grid`` scatter grid resolution
+    (voxels along the longest axis); ``surface_samples`` whole-surface samples per material
+    group; ``gummi_res`` thickness map size; ``lights`` shadow quality (lights.Quality)."""
+
+    ss: int = 3
+    grid: int = 64
+    surface_samples: int = 6000
+    gummi_res: int = 192
+    gummi_layers: int = 8
+    gummi_blur: float = 0.01
+    lights: Quality = dataclasses.field(default_factory=Quality)
+
+    @classmethod
+    def named(cls, name: str | "RenderSettings") -> "RenderSettings":
+        if isinstance(name, RenderSettings):
+            return name
+        if name == "draft":
+            return cls(ss=2, grid=48, surface_samples=3000, gummi_res=128, gummi_layers=6, lights=Quality.draft())
+        if name == "final":
+            return cls()
+        raise LookdevError(f"unknown quality {name!r} (draft | final)", key="quality")
+
+    def as_dict(self) -> dict:
+        d = dataclasses.asdict(self)
+        d["lights"] = dataclasses.asdict(self.lights)
+        return d
+
+
+class ScatterGroup(eqx.Module):
+    """Static scatter data of one grid (one material, or a documented shared group)."""
+
+    geom: _scatter.ScatterGeometry
+    e_scatter: jax.Array     # (N,3) whole-surface irradiance, per-light scatter weights applied
+    e_soft: jax.Array        # (N,3) whole-surface irradiance, all lights (softening pass)
+    sample_slot: jax.Array   # (N,) i32 slot index of each surface sample
+    sample_amount: jax.Array  # (N,) f32 texture/primvar weight of the scatter amount (pre-blur)
+    pix: jax.Array           # (Pg,) i32 index into the static's shaded points
+    voxel: jax.Array         # () f32 voxel edge (packet units); a leaf, so a new grid size does not retrace
+    slots: tuple[int, ...] = eqx.field(static=True)
+
+
+class StaticPhoto(eqx.Module):
+    """Everything about one photo that does not depend on material parameters.
+
+    Shaded points P are the covered supersamples. Arrays (float32 unless noted):
+      pix (P,) i32: flat pixel index (row-major, H*W); slot (P,) i32; obj (P,) i32;
+      pos, nrm, view (P,3): world position, unit normal, unit direction to the camera;
+      e_diffuse (P,3): direct irradiance, all lights, shadowed;
+      tex_cell, tex_noise, tex_brown, fleck, pv_scatter (P,): texture / primvar fields in [0,1];
+      jitter (P,2): per-object (hue, value) random numbers in [-1,1];
+      gummi_e (P,G,3) light reaching the point if nothing absorbed it (cosine factor applied);
+      gummi_t (P,G) thickness travelled inside closed objects from the light;
+      spec_l (P,S,3) unit directions to point-like lights; spec_e (P,S,3) their irradiance;
+      card arrays (see cards.py) passed through ``cards``.
+    """
+
+    pix: jax.Array
+    slot: jax.Array
+    obj: jax.Array
+    pos: jax.Array
+    nrm: jax.Array
+    view: jax.Array
+    e_diffuse: jax.Array
+    tex_cell: jax.Array
+    tex_noise: jax.Array
+    tex_brown: jax.Array
+    fleck: jax.Array
+    pv_scatter: jax.Array
+    jitter: jax.Array
+    gummi_e: jax.Array
+    gummi_t: jax.Array
+    spec_l: jax.Array
+    spec_e: jax.Array
+    cards: Any
+    groups: tuple[ScatterGroup, ...]
+    height: int = eqx.field(static=True)
+    width: int = eqx.field(static=True)
+    ss: int = eqx.field(static=True)
+    slot_names: tuple[str, ...] = eqx.field(static=True)
+
+
+# --------------------------------------------------------------------------- G-buffer
+
+def gbuffer(scene: Scene, camera, H: int, W: int, ss: int = 1):
+    """Rasterise the scene from a packet camera at (H*ss, W*ss).
+
+    Returns dict of numpy arrays over covered samples: pix (P,) flat index into H*W,
+    sub (P,) flat index into the supersampled image, pos (P,3), nrm (P,3) (facing the
+    camera), obj (P,) object index, face (P,), bary (P,2); plus 'coverage' (H,W) in [0,1].
+    """
+    V, F, face_obj = merged(scene)
+    N = np.concatenate([o.normals for o in scene.objects]).astype(np.float32)
+    centre, radius = scene.bounding_sphere()
+    cam_p = np.asarray(camera.position, np.float64)
+    dist = float(np.linalg.norm(cam_p - centre))
+    near = max(dist - radius * 1.05, radius * 1e-3, 1e-4)
+    far = dist + radius * 1.05
+    Hs, Ws = H * ss, W * ss
+    view, proj = _camera.camera_matrices(camera.position, camera.look_at, camera.up, camera.fov_y_deg, Hs, Ws, near, far)
+    clip = _camera.to_clip(V, view, proj)
+    r = _raster.rasterize(jnp.asarray(clip), jnp.asarray(F), (Hs, Ws))
+    tri = np.asarray(r.tri_id).reshape(-1)
+    bary = np.asarray(r.bary).reshape(-1, 2)
+    covered = np.nonzero(tri >= 0)[0]
+    t = tri[covered]
+    b = bary[covered].astype(np.float64)
+    w0 = 1.0 - b[:, 0] - b[:, 1]
+    f = F[t]
+    pos = V[f[:, 0]] * w0[:, None] + V[f[:, 1]] * b[:, :1] + V[f[:, 2]] * b[:, 1:]
+    nrm = N[f[:, 0]] * w0[:, None] + N[f[:, 1]] * b[:, :1] + N[f[:, 2]] * b[:, 1:]
+    nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-12)
+    view_dir = cam_p[None] - pos
+    view_dir /= np.maximum(np.linalg.norm(view_dir, axis=1, keepdims=True), 1e-12)
+    # interpolated normals can tilt away at silhouettes; open meshes are seen from both sides
+    facing = np.einsum("nc,nc->n", nrm, view_dir)
+    # clearly back-facing (an open mesh seen from behind): flip; slightly (silhouette): make it tangent
+    fc = facing[:, None]
+    nrm = np.where(fc < -0.2, -nrm, nrm - np.minimum(fc, 0.0) * view_dir)
+    nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-12)
+    geo = face_normals(V, F)[t]
+    geo = np.where(np.einsum("nc,nc->n", geo, nrm)[:, None] < 0, -geo, geo)
+    iy, ix = np.divmod(covered, Ws)
+    pix = (iy // ss) * W + (ix // ss)
+    cov = np.bincount(pix, minlength=H * W).reshape(H, W) / float(ss * ss)
+    return {"pix": pix.astype(np.int32), "sub": covered.astype(np.int32), "pos": pos.astype(np.float32),
+            "nrm": nrm.astype(np.float32), "view": view_dir.astype(np.float32), "obj": face_obj[t].astype(np.int32),
+            "face": t.astype(np.int32), "geo": geo.astype(np.float32), "bary": b.astype(np.float32), "coverage": cov.astype(np.float32)}
+
+
+def _interp_vertex_attr(scene: Scene, g: dict, values_per_obj: list[np.ndarray | None], default: float) -> np.ndarray:
+    """Interpolate a per-vertex scalar (one array per object, None = constant default) at the G-buffer."""
+    vals = np.concatenate([v if v is not None else np.full(len(o.vertices), default, np.float32)
+                           for o, v in zip(scene.objects, values_per_obj)]).astype(np.float32)
+    _, F, _ = merged(scene)
+    f = F[g["face"]]
+    b = g["bary"]
+    return (vals[f[:, 0]] * (1 - b[:, 0] - b[:, 1]) + vals[f[:, 1]] * b[:, 0] + vals[f[:, 2]] * b[:, 1]).astype(np.float32)
+
+
+# --------------------------------------------------------------------------- build
+
+def _slot_presets(scene: Scene, presets: dict[str, Preset], units: str) -> tuple[list[str], dict[str, Preset]]:
+    slots = []
+    for o in scene.objects:
+        if o.slot not in slots:
+            slots.append(o.slot)
+    missing = [s for s in slots if s not in presets]
+    if missing:
+        raise LookdevError(f"no preset bound to material slot {missing[0]!r}", key=f"slot {missing[0]}")
+    return slots, {s: presets[s].converted(units) for s in slots}
+
+
+def _textures(points_obj: np.ndarray, preset: Preset):
+    """Cellular F1, fBm noise and browning pattern in [0,1] at object-space points (N,3)."""
+    from . import textures as _tex
+
+    v = preset.values
+    cell = np.asarray(_tex.cellular(points_obj / v["texture.cellular_scale"])[0], np.float32)
+    noise = np.asarray(_tex.fbm(points_obj / v["texture.noise_scale"]), np.float32)
+    brown = np.asarray(_tex.fbm(points_obj / v["browning.scale"] + 17.3), np.float32)
+    return (np.clip(cell, 0, 1), np.clip(noise * 0.5 + 0.5, 0, 1),
+            np.clip((brown * 0.5 + 0.5 - 0.35) / 0.4, 0, 1))
+
+
+def _object_space(scene_obj, packet_obj, points: np.ndarray) -> np.ndarray:
+    if packet_obj is None:
+        return points
+    m = np.linalg.inv(np.asarray(packet_obj.transform, np.float64))
+    return (points @ m[:3, :3].T + m[:3, 3]).astype(np.float32)
+
+
+def _thickness_map(L, scene: Scene, closed, st: RenderSettings):
+    """The light's deep thickness map over the closed objects (orthographic, aimed at them)."""
+    from . import gummi as _gummi
+
+    V = np.concatenate([o.vertices for o in closed])
+    offs = np.cumsum([0] + [len(o.vertices) for o in closed[:-1]])
+    F = np.concatenate([o.faces + k for o, k in zip(closed, offs)])
+    lo, hi = V.min(0), V.max(0)
+    centre = 0.5 * (lo + hi)
+    radius = 0.5 * float(np.linalg.norm(hi - lo)) + 1e-6
+    if L.kind == "distant":
+        position = centre - 3.0 * radius * np.asarray(L.direction, np.float64)
+    else:
+        position = np.asarray(L.position, np.float64)
+        if np.linalg.norm(position - centre) < 1e-6 * radius:
+            position = centre + np.array([0.0, 3.0 * radius, 0.0])
+    up = L.up if L.up is not None else (0.0, 1.0, 0.0)
+    frame = _gummi.light_frame(position, centre, up, V, resolution=(st.gummi_res, st.gummi_res))
+    return _gummi.thickness_map_for(frame, V, F, K=st.gummi_layers), frame
+
+
+def _gummi_light(L, pos, nrm, to_light_axis):
+    """Light reaching a point through the food if nothing absorbed it: the unshadowed
+    irradiance on a surface facing the light, times the light's gummi weight, times the
+    (1 - n.l)/2 factor of gummi.py (lights the far side, not the lit face twice)."""
+    if L.kind == "distant":
+        l = np.broadcast_to(-np.asarray(L.direction, np.float64), pos.shape)
+    else:
+        l = np.asarray(L.position, np.float64)[None] - pos
+        l = l / np.maximum(np.linalg.norm(l, axis=1, keepdims=True), 1e-12)
+    e0 = unshadowed_irradiance(L, pos, l)
+    facing = 0.5 * (1.0 - np.einsum("nc,nc->n", nrm, l))
+    return (e0 * facing[:, None] * L.gummi).astype(np.float32)
+
+
+def build_static(packet, scene: Scene, photo, presets: dict[str, Preset], settings: RenderSettings | str = "final",
+                 scale: float = 1.0, max_distance: dict[str, float] | None = None) -> StaticPhoto:
+    """Everything about ``photo`` that material parameters do not change (see StaticPhoto).
+
+    ``presets`` maps slot -> Preset (non-fitted settings such as texture scales and primvar
+    bindings are baked here). ``max_distance`` (slot -> packet units) sizes the scatter grid
+    margin when a fit may grow the distance; default 2x the preset's distance.
+    """
+    from . import cards as _cards
+    from . import gummi as _gummi
+    from . import textures as _tex
+
+    st = RenderSettings.named(settings)
+    units = packet.units if packet is not None else scene.units
+    slots, pre = _slot_presets(scene, presets, units)
+    H = max(1, int(round(photo.height * scale)))
+    W = max(1, int(round(photo.width * scale)))
+    g = gbuffer(scene, photo.camera, H, W, st.ss)
+    if len(g["pix"]) == 0:
+        warn("no object is visible from this camera", key=f"{getattr(photo, 'key', '')}.camera")
+    obj_slot = np.array([slots.index(o.slot) for o in scene.objects], np.int32)
+    slot = obj_slot[g["obj"]]
+    pobjs = list(packet.objects) if packet is not None else [None] * len(scene.objects)
+    P = len(g["pix"])
+    pos, nrm, geo = g["pos"], g["nrm"], g["geo"]
+
+    # --- textures, primvars, jitter (object space so food patterns stick to the food)
+    tex_cell = np.zeros(P, np.float32)
+    tex_noise = np.zeros(P, np.float32)
+    tex_brown = np.zeros(P, np.float32)
+    for oi, o in enumerate(scene.objects):
+        sel = g["obj"] == oi
+        if np.any(sel):
+            po = _object_space(o, pobjs[oi], pos[sel])
+            tex_cell[sel], tex_noise[sel], tex_brown[sel] = _textures(po, pre[o.slot])
+    pv_scatter = _interp_vertex_attr(scene, g, [o.primvars.get(pre[o.slot].primvars.get("scatter", ""), None)
+                                                for o in scene.objects], 1.0)
+    fleck = _interp_vertex_attr(scene, g, [o.primvars.get(pre[o.slot].primvars.get("softening_mask", ""), None)
+                                           for o in scene.objects], 0.0)
+    for k, name in (("scatter", "scatter"), ("softening_mask", "softening_mask")):
+        for o in scene.objects:
+            want = pre[o.slot].primvars.get(name)
+            if want and want not in o.primvars:
+                warn(f"primvar {want!r} not found on mesh (available: {', '.join(o.primvars) or 'none'}); using its default",
+                     file=o.mesh_path, key=f"primvars.{k}")
+    jit_tab = np.array([_tex.jitter_numbers(o.name) for o in scene.objects], np.float32).reshape(-1, 2)
+    jitter = jit_tab[g["obj"]] if P else np.zeros((0, 2), np.float32)
+
+    # --- dimples: a normal perturbation from fBm (rotten food's pitted surface)
+    dim = np.array([pre[s].values["surface.dimple"] for s in slots], np.float32)[slot] if P else np.zeros(0)
+    if np.any(dim > 0):
+        nrm = _tex.dimple_normals(pos, nrm, dim, np.array([pre[s].values["surface.dimple_scale"] for s in slots])[slot])
+
+    # --- direct light at the shaded points
+    lights = list(photo.lights)
+    e_diffuse = np.zeros((P, 3), np.float32)
+    for L in lights:
+        e_diffuse += _irradiance(L, pos, nrm, scene, st.lights, geo_normals=geo) if P else 0
+
+    # --- specular lobe: point-like lights (their centres)
+    spec_lights = [L for L in lights if L.kind in ("point", "distant", "rect", "sphere")]
+    S = len(spec_lights)
+    spec_l = np.zeros((P, S, 3), np.float32)
+    spec_e = np.zeros((P, S, 3), np.float32)
+    for i, L in enumerate(spec_lights):
+        if L.kind == "distant":
+            d = -np.asarray(L.direction, np.float32)[None].repeat(P, 0)
+        else:
+            d = np.asarray(L.position, np.float32)[None] - pos
+        spec_l[:, i] = d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-12)
+        spec_e[:, i] = _irradiance(L, pos, nrm, scene, st.lights, geo_normals=geo) if P else 0
+
+    # --- Gummi: thickness from each light's point of view
+    gummi_lights = [L for L in lights if L.kind != "dome" and L.gummi > 0]
+    G = len(gummi_lights)
+    gummi_e = np.zeros((P, G, 3), np.float32)
+    gummi_t = np.zeros((P, G), np.float32)
+    closed = [o for o in scene.objects if o.closed]
+    for i, L in enumerate(gummi_lights):
+        if not P or not closed:
+            continue
+        tmap, frame = _thickness_map(L, scene, closed, st)
+        uv, depth = frame.uv_depth(pos)
+        ext = float(frame.far - frame.near)
+        gummi_t[:, i] = _gummi.thickness_at(tmap, uv, depth, bias=2e-3 * ext, blur=st.gummi_blur)
+        gummi_e[:, i] = _gummi_light(L, pos, nrm, frame.to_light)
+    for s in slots:
+        if pre[s].values["gummi.amount"] > 0 or pre[s].values["scatter.amount"] > 0:
+            for o in scene.objects:
+                if o.slot == s and not o.closed:
+                    warn(f"translucent slot {s!r} is bound to an open mesh; it only occludes (no thickness)",
+                         file=o.mesh_path, key=f"objects.{o.name}.mesh")
+
+    # --- reflection cards implied by lights, plus the packet's own cards
+    cards = _cards.cards_for_photo(photo, packet.root if packet is not None else None)
+
+    # --- scatter grids: one per slot unless the packet groups slots
+    groups_spec: list[tuple[int, ...]] = []
+    grouped = set()
+    for grp in (packet.scatter_groups if packet is not None else ()):
+        idx = tuple(slots.index(s) for s in grp if s in slots)
+        if idx:
+            groups_spec.append(idx)
+            grouped |= set(idx)
+    groups_spec += [(i,) for i in range(len(slots)) if i not in grouped]
+    groups = []
+    for gs in groups_spec:
+        objs = [oi for oi, o in enumerate(scene.objects) if obj_slot[oi] in gs and o.closed]
+        pix_sel = np.nonzero(np.isin(slot, gs))[0].astype(np.int32)
+        if not objs or len(pix_sel) == 0:
+            continue
+        area_tot = sum(scene.objects[oi].area for oi in objs)
+        pts, nms, ars, sslot, samt, geos = [], [], [], [], [], []
+        for oi in objs:
+            o = scene.objects[oi]
+            n = max(64, int(st.surface_samples * o.area / area_tot))
+            p_, n_, a_, _, _, g_ = surface_samples(o, n=n, seed=oi, return_faces=True)
+            pts.append(p_), nms.append(n_), ars.append(a_), geos.append(g_)
+            sslot.append(np.full(len(p_), obj_slot[oi], np.int32))
+            pr = pre[o.slot]
+            cell, noise, _ = _textures(_object_space(o, pobjs[oi], p_), pr)
+            samt.append((1 - pr.values["texture.cellular_scatter"] * cell) * (1 - pr.values["texture.noise_scatter"] * noise))
+        pts, nms, ars, geos = np.concatenate(pts), np.concatenate(nms), np.concatenate(ars), np.concatenate(geos)
+        e_sc = np.zeros((len(pts), 3), np.float32)
+        e_so = np.zeros((len(pts), 3), np.float32)
+        for L in lights:
+            e = _irradiance(L, pts, nms, scene, st.lights, geo_normals=geos)
+            e_sc += L.scatter * e
+            e_so += e
+        md = 0.0
+        for si in gs:
+            s = slots[si]
+            v = pre[s].values
+            want = (max_distance or {}).get(s, 2.0 * v["scatter.distance"])
+            md = max(md, want, v["diffuse.softening_distance"] * 2)
+        md = max(md, 1e-3 * float(np.linalg.norm(np.ptp(pts, axis=0))))
+        geom = _scatter.prepare(pts, ars, pos[pix_sel], md, resolution=st.grid)
+        # The layout is static (hashed) in the jitted pytree; its origin and voxel only matter when
+        # the splat weights are built (done above), so keep only its shape there and pass the voxel
+        # as an array (distances are divided by it in shade_points): one compile per grid shape.
+        voxel = float(geom.layout.voxel)
+        geom = dataclasses.replace(geom, layout=_scatter.GridLayout(origin=(0.0, 0.0, 0.0), voxel=1.0,
+                                                                    shape=geom.layout.shape))
+        groups.append(ScatterGroup(geom=geom, e_scatter=jnp.asarray(e_sc), e_soft=jnp.asarray(e_so),
+                                   sample_slot=jnp.asarray(np.concatenate(sslot)),
+                                   sample_amount=jnp.asarray(np.concatenate(samt).astype(np.float32)),
+                                   pix=jnp.asarray(pix_sel), voxel=jnp.asarray(voxel, jnp.float32),
+                                   slots=tuple(int(x) for x in gs)))
+
+    f32 = lambda a: jnp.asarray(a, jnp.float32)  # noqa: E731
+    return StaticPhoto(
+        pix=jnp.asarray(g["pix"]), slot=jnp.asarray(slot), obj=jnp.asarray(g["obj"]), pos=f32(pos), nrm=f32(nrm),
+        view=f32(g["view"]), e_diffuse=f32(e_diffuse), tex_cell=f32(tex_cell), tex_noise=f32(tex_noise),
+        tex_brown=f32(tex_brown), fleck=f32(np.clip(fleck, 0, 1)), pv_scatter=f32(np.clip(pv_scatter, 0, None)),
+        jitter=f32(jitter), gummi_e=f32(gummi_e), gummi_t=f32(gummi_t), spec_l=f32(spec_l), spec_e=f32(spec_e),
+        cards=cards, groups=tuple(groups), height=H, width=W, ss=st.ss, slot_names=tuple(slots))
+
+
+# --------------------------------------------------------------------------- shade
+
+def stack_params(params_by_slot: dict[str, dict], slot_names: tuple[str, ...]) -> dict[str, jax.Array]:
+    """slot -> {key: value} into key -> (S, ...) float32 arrays, in ``slot_names`` order."""
+    return {p.key: jnp.stack([jnp.asarray(params_by_slot[s][p.key], jnp.float32) for s in slot_names]) for p in PARAMS}
+
+
+def _hue_value_jitter(color, jit, hue_amount, value_amount):
+    """Rotate RGB about the grey axis by hue_amount*jit0 turns, scale by 1 + value_amount*jit1."""
+    ang = 2.0 * jnp.pi * hue_amount * jit[:, 0]
+    k = jnp.full(3, 1.0 / jnp.sqrt(3.0))
+    c, s = jnp.cos(ang)[:, None], jnp.sin(ang)[:, None]
+    rot = color * c + jnp.cross(k, color) * s + k * jnp.sum(k * color, -1, keepdims=True) * (1 - c)
+    return jnp.clip(rot * (1.0 + value_amount * jit[:, 1])[:, None], 0.0, 1.0)
+
+
+def shade_points(params: dict[str, jax.Array], st: StaticPhoto) -> jax.Array:
+    """Radiance (P,3) float32 at the shaded points. ``params``: key -> (S, ...) (see stack_params)."""
+    from . import cards as _cards
+
+    sl = st.slot
+    gp = lambda k: params[k][sl]  # noqa: E731  per-point parameter
+    P = st.pos.shape[0]
+    albedo = gp("diffuse.color")
+    albedo = albedo * (1.0 - gp("texture.cellular_color")[:, None] * st.tex_cell[:, None])
+    albedo = albedo * (1.0 - gp("texture.noise_color")[:, None] * st.tex_noise[:, None])
+    brown = (gp("browning.amount") * st.tex_brown)[:, None]
+    albedo = albedo * (1.0 - brown) + gp("browning.color") * brown
+    albedo = _hue_value_jitter(albedo, st.jitter, gp("jitter.hue"), gp("jitter.value"))
+
+    # scatter and softening, per grid
+    scat = jnp.zeros((P, 3), jnp.float32)
+    soft = st.e_diffuse
+    for grp in st.groups:
+        pre = params["scatter.pre_tint"][grp.sample_slot] * grp.sample_amount[:, None]
+        e_in = grp.e_scatter * pre
+        for si in grp.slots:
+            # distances in voxels: the geometry's layout has voxel = 1 (see build_static)
+            s_term = _scatter.scatter(grp.geom, e_in, params["scatter.distance"][si] / grp.voxel, jnp.ones(3),
+                                      params["scatter.post_tint"][si])
+            so_term = _scatter.scatter(grp.geom, grp.e_soft, params["diffuse.softening_distance"][si] / grp.voxel,
+                                       jnp.ones(3), jnp.ones(3))
+            mine = (sl[grp.pix] == si)[:, None]
+            scat = scat.at[grp.pix].set(jnp.where(mine, s_term, scat[grp.pix]))
+            soft = soft.at[grp.pix].set(jnp.where(mine, so_term, soft[grp.pix]))
+    mix = (gp("diffuse.softening") * (1.0 - st.fleck))[:, None]
+    e_mixed = st.e_diffuse * (1.0 - mix) + soft * mix
+    diffuse = albedo * INV_PI * e_mixed
+    amount = (gp("scatter.amount") * st.pv_scatter)[:, None]
+    scatter = amount * scat * INV_PI
+    base = _blend.smooth_max(diffuse, scatter, gp("scatter.blend")[:, None])
+
+    # Gummi: a diffuse light of transmitted colour
+    if st.gummi_t.shape[1] > 0:
+        # gummi.attenuation's clamp(exp(-falloff t), 0, 1), broadcast over (P, lights, RGB)
+        att = jnp.minimum(jnp.exp(-gp("gummi.falloff")[:, None, :] * jnp.maximum(st.gummi_t, 0.0)[..., None]), 1.0)
+        e_g = jnp.sum(st.gummi_e * att, axis=1)
+        base = base + gp("gummi.amount")[:, None] * albedo * INV_PI * e_g
+
+    # cards, coat, specular
+    refl = _cards.card_reflection(st.cards, st.pos, st.nrm, st.view, gp("reflection.strength"), gp("reflection.softness"),
+                                  gp("reflection.ior"))
+    coat = _cards.card_reflection(st.cards, st.pos, st.nrm, st.view, gp("coat.strength"), gp("coat.softness"), gp("coat.ior"))
+    f_coat = gp("coat.strength")[:, None] * _cards.fresnel(jnp.sum(st.nrm * st.view, -1), gp("coat.ior"))[:, None]
+    spec = jnp.zeros((P, 3), jnp.float32)
+    if st.spec_l.shape[1] > 0:
+        spec = _cards.specular(st.nrm, st.view, st.spec_l, st.spec_e, gp("specular.strength"), gp("specular.roughness"),
+                               gp("reflection.ior"))
+    return base * jnp.clip(1.0 - f_coat, 0.0, 1.0) + refl + coat + spec
+
+
+def resolve(points_rgb: jax.Array, st: StaticPhoto) -> jax.Array:
+    """Box-filter shaded supersamples into the (H, W, 3) image (background 0)."""
+    img = jax.ops.segment_sum(points_rgb, st.pix, num_segments=st.height * st.width)
+    return (img / float(st.ss * st.ss)).reshape(st.height, st.width, 3)
+
+
+def shade(params: dict[str, jax.Array], st: StaticPhoto) -> jax.Array:
+    """(H, W, 3) float32 scene-linear Rec.709 image of the photo."""
+    return resolve(shade_points(params, st), st)
+
+
+shade_jit = eqx.filter_jit(shade)
+
+
+def preset_params(presets: dict[str, Preset], st: StaticPhoto, units: str) -> dict[str, jax.Array]:
+    """Stacked JAX parameters for ``shade`` from bound presets (lengths in packet ``units``)."""
+    return stack_params({s: to_params(presets[s], units) for s in st.slot_names}, st.slot_names)
+
+
+def coverage(st: StaticPhoto) -> np.ndarray:
+    """(H, W) float32 fraction of each pixel covered by food."""
+    c = np.bincount(np.asarray(st.pix), minlength=st.height * st.width) / float(st.ss * st.ss)
+    return c.reshape(st.height, st.width).astype(np.float32)

@@ -1,0 +1,389 @@
+"""Shadow maps: depth maps rendered from a light's point of view (numpy z-buffer by default,
+lookdev.raster.rasterize with BACKEND = "raster"; both give the same maps).
+
+Static (geometry and lights never change during a fit), so lookups are numpy.
+
+Conventions are camera.py's: view space looks down -Z, +Y up; OpenGL clip space; row 0 of a
+map is NDC y = +1; texel (i, j) centre sits at pixel coordinate (j + 0.5, i + 0.5).
+Maps store LINEAR view depth d = -z_view (float32, +inf where no geometry).
+
+Anti-acne: receiver-plane depth. For every texel a lookup touches, the receiver's depth is
+taken where that texel's ray meets the receiver's tangent plane (exact for planar receivers,
+conservative for convex ones), plus a small constant bias. Filtering is PCF: pcf x pcf
+bilinear taps one texel apart, which softens edges the way the seed's deep shadows are soft.
+
+Public API
+    ShadowMap (one frustum) ; PointShadow (1 frustum or 6 cube faces around a point)
+    depth_map(vertices, faces, view, proj, res) -> (res, res) f32 linear depth
+    point_shadow(eye, vertices, faces, bounds, res) -> PointShadow
+    directional_shadow(direction, vertices, faces, bounds, res) -> ShadowMap
+    ShadowMap.visibility(points, normals, pcf) / PointShadow.visibility(...) -> (N,) f32 in [0, 1]
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+# Receiver-plane extrapolation is clamped to this depth slope (texels of depth per texel):
+# at grazing angles the tangent plane runs off to infinity; cos(theta) is ~0 there anyway.
+_MAX_SLOPE = 64.0
+# Constant bias in texels (covers curvature of convex/concave receivers and float32 depth).
+_CONST_BIAS_TEXELS = 0.75
+
+
+def _basis(eye, target, up_hint=None):
+    """World->view (4,4) f64 looking from eye towards target."""
+    eye = np.asarray(eye, np.float64)
+    f = np.asarray(target, np.float64) - eye
+    f /= np.linalg.norm(f)
+    if up_hint is None:
+        up_hint = np.array([0.0, 1.0, 0.0]) if abs(f[1]) < 0.9 else np.array([1.0, 0.0, 0.0])
+    r = np.cross(f, up_hint)
+    r /= np.linalg.norm(r)
+    u = np.cross(r, f)
+    rot = np.stack([r, u, -f])
+    V = np.eye(4)
+    V[:3, :3] = rot
+    V[:3, 3] = -rot @ eye
+    return V
+
+
+def _persp(l, r, b, t, n, f):
+    """Asymmetric perspective clip matrix; l..t are tangents (x/d, y/d) of the frustum sides."""
+    return np.array([
+        [2 / (r - l), 0, (r + l) / (r - l), 0],    # x_clip = (2x + (r+l) z)/(r-l); w = -z
+        [0, 2 / (t - b), (t + b) / (t - b), 0],
+        [0, 0, (f + n) / (n - f), 2 * f * n / (n - f)],
+        [0, 0, -1, 0]], np.float64)
+
+
+def _ortho(l, r, b, t, n, f):
+    return np.array([
+        [2 / (r - l), 0, 0, -(r + l) / (r - l)],
+        [0, 2 / (t - b), 0, -(t + b) / (t - b)],
+        [0, 0, -2 / (f - n), -(f + n) / (f - n)],
+        [0, 0, 0, 1]], np.float64)
+
+
+# Backend for shadow depth maps: "numpy" (default; a small exact z-buffer below, no JIT
+# compiles, which matters because every light view has different triangle-size statistics)
+# or "raster" (lookdev.raster.rasterize; tests check that both agree).
+BACKEND = "numpy"
+
+
+def depth_map(vertices: np.ndarray, faces: np.ndarray, view: np.ndarray, proj: np.ndarray,
+              res: int, backend: str | None = None) -> np.ndarray:
+    """Linear view depth (res, res) f32 (+inf where empty) of the triangles seen through
+    (view, proj); proj is one of this module's perspective / orthographic matrices."""
+    v = np.asarray(vertices, np.float64)
+    q = v @ view[:3, :3].T + view[:3, 3]
+    if (backend or BACKEND) == "raster":
+        return _depth_raster(q, faces, proj, res)
+    return _depth_numpy(q, np.asarray(faces, np.int64), proj, res)
+
+
+def _depth_raster(q, faces, proj, res):
+    import jax.numpy as jnp
+
+    from lookdev import raster
+
+    clip = np.concatenate([q, np.ones((len(q), 1))], 1) @ proj.T
+    rast = raster.rasterize(jnp.asarray(clip, jnp.float32), jnp.asarray(faces, jnp.int32), (res, res))
+    tri = np.asarray(rast.tri_id)
+    bary = np.asarray(rast.bary, np.float64)
+    d_v = -q[:, 2]
+    hit = tri >= 0
+    f = np.asarray(faces)[np.where(hit, tri, 0)]
+    b1, b2 = bary[..., 0], bary[..., 1]
+    # perspective-correct barycentrics are world-space barycentrics, so view depth is exact
+    d = (1 - b1 - b2) * d_v[f[..., 0]] + b1 * d_v[f[..., 1]] + b2 * d_v[f[..., 2]]
+    return np.where(hit, d, np.inf).astype(np.float32)
+
+
+def _clip_near(q, faces, near):
+    """Clip view-space triangles against depth >= near (-z >= near). Returns (P (T,3,3) view-space
+    triangle corners)."""
+    tri = q[faces]                                                   # (F,3,3)
+    d = -tri[..., 2]
+    behind = d < near
+    nb = behind.sum(1)
+    keep = tri[nb == 0]
+    extra = []
+    for t, bmask in zip(tri[(nb > 0) & (nb < 3)], behind[(nb > 0) & (nb < 3)]):
+        poly = []
+        for i in range(3):                                           # Sutherland-Hodgman
+            a, b = t[i], t[(i + 1) % 3]
+            da, db = -a[2] - near, -b[2] - near
+            if da >= 0:
+                poly.append(a)
+            if (da >= 0) != (db >= 0):
+                poly.append(a + (b - a) * (da / (da - db)))
+        for i in range(1, len(poly) - 1):
+            extra.append([poly[0], poly[i], poly[i + 1]])
+    if extra:
+        keep = np.concatenate([keep, np.asarray(extra)])
+    return keep
+
+
+def _depth_numpy(q, faces, proj, res):
+    """Exact z-buffer at texel centres (inclusive edges: no cracks; double cover is harmless
+    for a min-depth map). Triangles are binned by bounding-box size so the work is
+    O(covered texels), not O(F * res^2)."""
+    H = W = int(res)
+    persp = proj[3, 2] != 0
+    if persp:
+        # near distance from the matrix: z_ndc = -1 at d = near
+        A, B = proj[2, 2], proj[2, 3]
+        near = B / (A - 1.0)
+        T = _clip_near(q, faces, near * (1 - 1e-9))
+    else:
+        T = q[faces]
+    if len(T) == 0:
+        return np.full((H, W), np.inf, np.float32)
+    X = np.concatenate([T.reshape(-1, 3), np.ones((T.shape[0] * 3, 1))], 1) @ proj.T
+    w = X[:, 3]
+    sx = ((X[:, 0] / w + 1) * 0.5 * W).reshape(-1, 3)
+    sy = ((1 - X[:, 1] / w) * 0.5 * H).reshape(-1, 3)
+    dv = (-T[..., 2])                                                # (T,3) view depth
+    u = 1.0 / dv if persp else dv                                    # affine in screen space
+    # signed area; drop degenerate
+    area = (sx[:, 1] - sx[:, 0]) * (sy[:, 2] - sy[:, 0]) - (sx[:, 2] - sx[:, 0]) * (sy[:, 1] - sy[:, 0])
+    x0 = np.ceil(sx.min(1) - 0.5).astype(np.int64)
+    x1 = np.floor(sx.max(1) - 0.5).astype(np.int64)
+    y0 = np.ceil(sy.min(1) - 0.5).astype(np.int64)
+    y1 = np.floor(sy.max(1) - 0.5).astype(np.int64)
+    x0, y0 = np.maximum(x0, 0), np.maximum(y0, 0)
+    x1, y1 = np.minimum(x1, W - 1), np.minimum(y1, H - 1)
+    ok = (np.abs(area) > 1e-12) & (x1 >= x0) & (y1 >= y0)
+    zbuf = np.full(H * W, np.inf)
+    idx = np.nonzero(ok)[0]
+    size = np.maximum(x1 - x0 + 1, y1 - y0 + 1)[idx]
+    # items: (triangle, window origin) with a k x k window; big boxes are tiled by 32 x 32
+    classes = (1, 2, 4, 8, 16, 32)
+    items = {k: [] for k in classes}
+    lo = 0
+    for k in classes:
+        sel = idx[(size > lo) & (size <= k)]
+        items[k].append((sel, x0[sel], y0[sel]))
+        lo = k
+    big = idx[size > 32]
+    for t in big:                                                    # few, large triangles
+        gx, gy = np.meshgrid(np.arange(x0[t], x1[t] + 1, 32), np.arange(y0[t], y1[t] + 1, 32))
+        items[32].append((np.full(gx.size, t), gx.ravel(), gy.ravel()))
+    inv_area = 1.0 / np.where(ok, area, 1.0)
+    for k, lst in items.items():
+        tri = np.concatenate([a for a, _, _ in lst])
+        if len(tri) == 0:
+            continue
+        ox = np.concatenate([b for _, b, _ in lst])
+        oy = np.concatenate([c for _, _, c in lst])
+        dx, dy = np.meshgrid(np.arange(k), np.arange(k))
+        dx, dy = dx.ravel(), dy.ravel()
+        step = max(1, (1 << 21) // (k * k))                         # bounded temporaries
+        for a in range(0, len(tri), step):
+            t = tri[a:a + step]
+            px = ox[a:a + step, None] + dx[None]
+            py = oy[a:a + step, None] + dy[None]
+            cx, cy = px + 0.5, py + 0.5
+            xs, ys = sx[t], sy[t]
+            # barycentrics from edge functions (areas of sub-triangles)
+            l1 = ((cx - xs[:, 0, None]) * (ys[:, 2, None] - ys[:, 0, None])
+                  - (xs[:, 2, None] - xs[:, 0, None]) * (cy - ys[:, 0, None])) * inv_area[t, None]
+            l2 = ((xs[:, 1, None] - xs[:, 0, None]) * (cy - ys[:, 0, None])
+                  - (cx - xs[:, 0, None]) * (ys[:, 1, None] - ys[:, 0, None])) * inv_area[t, None]
+            l0 = 1.0 - l1 - l2
+            eps = -1e-9
+            inside = ((l0 >= eps) & (l1 >= eps) & (l2 >= eps) & (px <= x1[t, None]) & (py <= y1[t, None]))
+            uu = l0 * u[t, 0, None] + l1 * u[t, 1, None] + l2 * u[t, 2, None]
+            d = 1.0 / np.maximum(uu, 1e-300) if persp else uu
+            pix = (py * W + px)[inside]
+            np.minimum.at(zbuf, pix, d[inside])
+    return zbuf.reshape(H, W).astype(np.float32)
+
+
+@dataclass
+class ShadowMap:
+    """One shadow frustum. view (4,4) world->view; kind 'persp' (l..t are tangents) or
+    'ortho' (l..t in world units); depth (res,res) f32 linear view depth."""
+    kind: str
+    view: np.ndarray
+    l: float
+    r: float
+    b: float
+    t: float
+    near: float
+    far: float
+    depth: np.ndarray
+
+    @property
+    def res(self) -> int:
+        return self.depth.shape[0]
+
+    def proj(self) -> np.ndarray:
+        f = _persp if self.kind == "persp" else _ortho
+        return f(self.l, self.r, self.b, self.t, self.near, self.far)
+
+    def visibility(self, points: np.ndarray, normals: np.ndarray, pcf: int = 3,
+                   valid: np.ndarray | None = None) -> np.ndarray:
+        """Fraction (N,) f32 of PCF taps that see the light. Points outside the frustum are lit
+        (maps cover the whole scene, so nothing can occlude them)."""
+        p = np.asarray(points, np.float64)
+        n = np.asarray(normals, np.float64)
+        R = self.res
+        V = self.view
+        q = p @ V[:3, :3].T + V[:3, 3]
+        nv = n @ V[:3, :3].T
+        d = -q[:, 2]
+        if self.kind == "persp":
+            front = d > 1e-12 * max(self.far, 1.0)
+            ds = np.where(front, d, 1.0)
+            sx, sy = q[:, 0] / ds, q[:, 1] / ds
+        else:
+            front = np.ones(len(p), bool)
+            sx, sy = q[:, 0], q[:, 1]
+        # continuous texel coordinates, integer = texel centre
+        cx = (sx - self.l) / (self.r - self.l) * R - 0.5
+        cy = (self.t - sy) / (self.t - self.b) * R - 0.5
+        # world size of one texel at the point (for biases)
+        tx = (self.r - self.l) / R
+        texel = tx * d if self.kind == "persp" else np.full(len(p), tx)
+        texel = np.abs(texel)
+        bias = _CONST_BIAS_TEXELS * texel + 1e-6 * max(abs(self.far), 1.0)
+
+        k = max(int(pcf), 1)
+        offs = np.arange(k) - (k - 1) / 2.0
+        ox, oy = np.meshgrid(offs, offs)
+        ox, oy = ox.reshape(-1), oy.reshape(-1)                       # (T,)
+        ux = cx[:, None] + ox[None]                                    # (N,T)
+        uy = cy[:, None] + oy[None]
+        x0 = np.floor(ux)
+        y0 = np.floor(uy)
+        fx = ux - x0
+        fy = uy - y0
+        lit = np.zeros(ux.shape)
+        for dx, dy in ((0, 0), (1, 0), (0, 1), (1, 1)):
+            xi = (x0 + dx).astype(np.int64)
+            yi = (y0 + dy).astype(np.int64)
+            w = (fx if dx else 1 - fx) * (fy if dy else 1 - fy)
+            inside = (xi >= 0) & (xi < R) & (yi >= 0) & (yi < R)
+            stored = self.depth[np.clip(yi, 0, R - 1), np.clip(xi, 0, R - 1)].astype(np.float64)
+            # receiver depth where this texel's ray meets the tangent plane
+            sx_t = self.l + (xi + 0.5) / R * (self.r - self.l)
+            sy_t = self.t - (yi + 0.5) / R * (self.t - self.b)
+            if self.kind == "persp":
+                # ray X = s * (sx_t, sy_t, -1); plane nv.(X - q) = 0
+                num = np.einsum("nc,nc->n", nv, q)[:, None]
+                den = nv[:, 0, None] * sx_t + nv[:, 1, None] * sy_t - nv[:, 2, None]
+            else:
+                # ray X = (sx_t, sy_t, -s)
+                num = (nv[:, 0, None] * (sx_t - q[:, 0, None]) + nv[:, 1, None] * (sy_t - q[:, 1, None])
+                       - nv[:, 2, None] * q[:, 2, None])
+                den = nv[:, 2, None] * np.ones_like(sx_t)
+            ok = np.abs(den) > 1e-12
+            s = np.where(ok, num / np.where(ok, den, 1.0), d[:, None])
+            dist_tex = np.hypot(xi - cx[:, None], yi - cy[:, None]) + 0.5
+            lim = _MAX_SLOPE * dist_tex * texel[:, None]
+            recv = d[:, None] + np.clip(s - d[:, None], -lim, lim)
+            vis = (stored >= recv - bias[:, None]) | ~inside
+            lit += w * vis
+        out = lit.mean(axis=1)
+        out = np.where(front, out, 1.0)
+        if valid is not None:
+            out = np.where(valid, out, 1.0)
+        return out.astype(np.float32)
+
+
+def _corners(bounds: np.ndarray) -> np.ndarray:
+    lo, hi = np.asarray(bounds, np.float64)
+    return np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+
+
+def _padded(bounds: np.ndarray, pad: float = 0.02) -> np.ndarray:
+    lo, hi = np.asarray(bounds, np.float64)
+    ext = max(float(np.linalg.norm(hi - lo)), 1e-6)
+    return np.stack([lo - pad * ext, hi + pad * ext])
+
+
+def directional_shadow(direction, vertices, faces, bounds, res: int) -> ShadowMap:
+    """Orthographic map looking along `direction` (light -> scene), fitted to the bounds' box."""
+    dvec = np.asarray(direction, np.float64)
+    dvec = dvec / np.linalg.norm(dvec)
+    b = _padded(bounds)
+    c = 0.5 * (b[0] + b[1])
+    rad = 0.5 * float(np.linalg.norm(b[1] - b[0]))
+    eye = c - dvec * 2.0 * rad
+    V = _basis(eye, c)
+    q = _corners(b) @ V[:3, :3].T + V[:3, 3]
+    l, r = q[:, 0].min(), q[:, 0].max()
+    bo, t = q[:, 1].min(), q[:, 1].max()
+    # square texels: equalise extents
+    half = 0.5 * max(r - l, t - bo)
+    mx, my = 0.5 * (l + r), 0.5 * (bo + t)
+    near, far = float((-q[:, 2]).min()) * 0.99, float((-q[:, 2]).max()) * 1.01
+    sm = ShadowMap("ortho", V, mx - half, mx + half, my - half, my + half, near, far,
+                   np.empty((res, res), np.float32))
+    sm.depth = depth_map(vertices, faces, V, sm.proj(), res)
+    return sm
+
+
+_CUBE = [(np.array(f), np.array(u)) for f, u in (
+    ((1, 0, 0), (0, 1, 0)), ((-1, 0, 0), (0, 1, 0)), ((0, 1, 0), (0, 0, 1)),
+    ((0, -1, 0), (0, 0, 1)), ((0, 0, 1), (0, 1, 0)), ((0, 0, -1), (0, 1, 0)))]
+
+
+@dataclass
+class PointShadow:
+    """Shadow maps around a point: one frustum aimed at the scene when the scene fits a
+    moderate cone, else the 6 faces of a cube map (faces[k] looks along _CUBE[k])."""
+    eye: np.ndarray
+    maps: list
+    cube: bool
+
+    def visibility(self, points: np.ndarray, normals: np.ndarray, pcf: int = 3) -> np.ndarray:
+        if not self.cube:
+            return self.maps[0].visibility(points, normals, pcf)
+        rel = np.asarray(points, np.float64) - self.eye
+        dirs = np.stack([f for f, _ in _CUBE])
+        face = np.argmax(rel @ dirs.T, axis=1)
+        out = np.ones(len(rel), np.float32)
+        for k, m in enumerate(self.maps):
+            sel = face == k
+            if np.any(sel):
+                out[sel] = m.visibility(np.asarray(points)[sel], np.asarray(normals)[sel], pcf)
+        return out
+
+
+def point_shadow(eye, vertices, faces, bounds, res: int, pcf: int = 3) -> PointShadow:
+    """Shadow map(s) as seen from the point `eye` covering the bounds' box."""
+    eye = np.asarray(eye, np.float64)
+    b = _padded(bounds)
+    c = 0.5 * (b[0] + b[1])
+    ext = float(np.linalg.norm(b[1] - b[0]))
+    if np.linalg.norm(c - eye) > 1e-9 * ext:
+        V = _basis(eye, c)
+        q = _corners(b) @ V[:3, :3].T + V[:3, 3]
+        d = -q[:, 2]
+        if d.min() > 0.02 * ext:
+            sx, sy = q[:, 0] / d, q[:, 1] / d
+            l, r, bo, t = sx.min(), sx.max(), sy.min(), sy.max()
+            if max(r - l, t - bo) < 3.0:       # < ~56 deg half-angle: one map is efficient
+                half = 0.5 * max(r - l, t - bo)
+                mx, my = 0.5 * (l + r), 0.5 * (bo + t)
+                near, far = float(d.min()) * 0.99, float(d.max()) * 1.01
+                sm = ShadowMap("persp", V, mx - half, mx + half, my - half, my + half, near, far,
+                               np.empty((res, res), np.float32))
+                sm.depth = depth_map(vertices, faces, V, sm.proj(), res)
+                return PointShadow(eye, [sm], False)
+    # cube map; a margin of pcf texels so filter taps near face edges stay inside the face
+    m = 1.0 + 2.0 * (pcf + 1) / res
+    dist = np.linalg.norm(_corners(b) - eye, axis=1)
+    near = max(1e-4 * ext, 1e-6)
+    far = float(dist.max()) * 1.01 * np.sqrt(3.0)
+    maps = []
+    for f, u in _CUBE:
+        V = _basis(eye, eye + f, u)
+        sm = ShadowMap("persp", V, -m, m, -m, m, near, far, np.empty((res, res), np.float32))
+        sm.depth = depth_map(vertices, faces, V, sm.proj(), res)
+        maps.append(sm)
+    return PointShadow(eye, maps, True)

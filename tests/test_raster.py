@@ -1,0 +1,339 @@
+"""Rasterizer tests against independent references (brute-force numpy, analytic areas, FD)."""
+import os
+
+os.environ.setdefault("JAX_PLATFORMS", "cpu")
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+import trimesh
+from jax.test_util import check_grads
+
+from lookdev import camera, raster
+from lookdev.errors import LookdevError
+
+
+def brute_force(clip, faces, H, W):
+    """Independent reference: every triangle at every pixel, 2D-homogeneous barycentrics.
+
+    Returns tri (H,W), bary (H,W,3), depth (H,W), and `ambiguous` (H,W) bool marking pixels
+    where a covering triangle has the centre within 1e-4 of an edge or two depths nearly tie.
+    """
+    c = np.asarray(clip, np.float64)
+    j, i = np.meshgrid(np.arange(W), np.arange(H))
+    xn = (j + 0.5) / W * 2 - 1
+    yn = 1 - (i + 0.5) / H * 2
+    p = np.stack([xn, yn, np.ones_like(xn)], -1)  # (H,W,3)
+    best = np.full((H, W), np.inf)
+    second = np.full((H, W), np.inf)
+    tri = np.full((H, W), -1)
+    bary = np.zeros((H, W, 3))
+    amb = np.zeros((H, W), bool)
+    for f, (a, b, d) in enumerate(faces):
+        M = np.stack([c[a, [0, 1, 3]], c[b, [0, 1, 3]], c[d, [0, 1, 3]]], 1)  # columns = vertices
+        if abs(np.linalg.det(M)) < 1e-12:
+            continue
+        u = p @ np.linalg.inv(M).T  # u = M^-1 p  (= bary / w_at_pixel)
+        s = u.sum(-1, keepdims=True)
+        bb = u / s
+        inside = np.all(bb >= 0, -1) & (s[..., 0] > 0)
+        z = bb @ c[[a, b, d], 2]
+        w = bb @ c[[a, b, d], 3]
+        zn = z / w
+        inside &= (zn >= -1) & (zn <= 1)
+        near_edge = inside & (bb.min(-1) < 1e-4)
+        amb |= near_edge | ((~inside) & (bb.min(-1) > -1e-4) & (s[..., 0] > 0))
+        upd = inside & (zn < best)
+        second = np.where(inside, np.where(upd, best, np.minimum(second, zn)), second)
+        best = np.where(upd, zn, best)
+        tri = np.where(upd, f, tri)
+        bary = np.where(upd[..., None], bb, bary)
+    with np.errstate(invalid="ignore"):
+        amb |= np.isfinite(second) & (np.abs(second - best) < 1e-5)
+    return tri, bary, best, amb
+
+
+def random_scene(seed, n=12):
+    rng = np.random.default_rng(seed)
+    centres = rng.uniform(-1.2, 1.2, (n, 1, 3)) * [1, 1, 0.5]
+    tris = centres + rng.normal(0, 0.5, (n, 3, 3))
+    world = tris.reshape(-1, 3).astype(np.float32)
+    faces = np.arange(3 * n, dtype=np.int32).reshape(n, 3)
+    view = camera.view_matrix([0.3, 0.2, 4.0], [0, 0, 0], [0, 1, 0])
+    proj = camera.perspective(50, 1.25, 0.5, 10)
+    return camera.to_clip(world, view, proj), faces
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_matches_brute_force(seed):
+    clip, faces = random_scene(seed)
+    H, W = 32, 40
+    r = raster.rasterize(clip, faces, (H, W))
+    tri, bary, depth, amb = brute_force(clip, faces, H, W)
+    ok = ~amb
+    assert ok.mean() > 0.8
+    np.testing.assert_array_equal(np.asarray(r.tri_id)[ok], tri[ok])
+    cov = ok & (tri >= 0)
+    assert cov.sum() > 100
+    np.testing.assert_allclose(np.asarray(r.bary)[cov], bary[cov][:, 1:], atol=2e-4)
+    np.testing.assert_allclose(np.asarray(r.depth)[cov], depth[cov], atol=1e-5)
+    assert np.all(np.isinf(np.asarray(r.depth)[np.asarray(r.tri_id) < 0]))
+
+
+def test_large_triangles_and_clipping_match_brute_force():
+    # big triangles (chunked path) and one crossing the near plane / eye plane
+    world = np.array(
+        [[-3, -2, -1], [3, -2.5, -1.5], [0, 3, -2],  # big, behind the others
+         [-1, -1, 0.5], [1.5, -0.5, 0.3], [0.2, 1.2, 0.0],
+         [-2, -0.3, 5.0], [2, -0.6, -3.0], [0.0, 0.8, -2.0]],  # crosses near plane & eye
+        np.float32)
+    faces = np.arange(9, dtype=np.int32).reshape(3, 3)
+    view = camera.view_matrix([0, 0, 4.0], [0, 0, 0], [0, 1, 0])
+    clip = camera.to_clip(world, view, camera.perspective(60, 1.0, 0.5, 20))
+    H = W = 48
+    r = raster.rasterize(clip, faces, (H, W))
+    tri, bary, depth, amb = brute_force(clip, faces, H, W)
+    ok = ~amb
+    np.testing.assert_array_equal(np.asarray(r.tri_id)[ok], tri[ok])
+    assert {0, 1, 2} <= set(np.unique(tri[ok]))
+    cov = ok & (tri >= 0)
+    np.testing.assert_allclose(np.asarray(r.bary)[cov], bary[cov][:, 1:], atol=2e-4)
+
+
+def test_watertight_shared_edges():
+    # a fan of triangles around a centre: every covered pixel exactly once, no holes
+    n = 17
+    ang = np.linspace(0, 2 * np.pi, n, endpoint=False)
+    pts = np.concatenate([[[0.03, -0.01]], 0.9 * np.stack([np.cos(ang), np.sin(ang)], 1)])
+    clip = np.concatenate([pts, np.zeros((n + 1, 1)), np.ones((n + 1, 1))], 1).astype(np.float32)
+    faces = np.array([[0, 1 + k, 1 + (k + 1) % n] for k in range(n)], np.int32)
+    H = W = 64
+    r = raster.rasterize(clip, faces, (H, W))
+    # count coverage per pixel with each triangle alone
+    count = np.zeros((H, W), int)
+    for f in range(n):
+        rf = raster.rasterize(clip, faces[f:f + 1], (H, W))
+        count += np.asarray(rf.tri_id) >= 0
+    covered = np.asarray(r.tri_id) >= 0
+    assert count.max() == 1  # shared edges never double-covered
+    np.testing.assert_array_equal(covered, count == 1)
+    # polygon area (in pixels) vs covered pixel count
+    poly = (pts[1:] + 1) * 32
+    area = 0.5 * abs(np.sum(poly[:, 0] * np.roll(poly[:, 1], -1) - np.roll(poly[:, 0], -1) * poly[:, 1]))
+    assert abs(covered.sum() - area) < 0.02 * area
+
+
+def test_exact_grid_edges_tie_rule():
+    # two triangles forming a square whose edges pass exactly through pixel centres
+    H = W = 16
+    # pixel centre x = j + 0.5  <-> ndc = (j + 0.5) / 8 - 1
+    a, b = (2.5 / 8 - 1), (12.5 / 8 - 1)
+    clip = np.array([[a, a, 0, 1], [b, a, 0, 1], [b, b, 0, 1], [a, b, 0, 1]], np.float32)
+    faces = np.array([[0, 1, 2], [0, 2, 3]], np.int32)
+    r = raster.rasterize(clip, faces, (H, W))
+    t = np.asarray(r.tri_id)
+    n0 = [(np.asarray(raster.rasterize(clip, faces[k:k + 1], (H, W)).tri_id) >= 0) for k in range(2)]
+    assert not np.any(n0[0] & n0[1])  # the diagonal through pixel centres is covered once
+    # 10 x 10 block of centres lies on/inside the closed square; half-open rule keeps 10 x 10
+    assert (t >= 0).sum() == 100
+
+
+def test_depth_order_and_ties():
+    # two parallel quads; the nearer one wins regardless of submission order
+    def quad(z, s):
+        return [[-s, -s, z], [s, -s, z], [s, s, z], [-s, s, z]]
+
+    world = np.array(quad(-0.5, 1.0) + quad(0.5, 0.5), np.float32)
+    faces = np.array([[0, 1, 2], [0, 2, 3], [4, 5, 6], [4, 6, 7]], np.int32)
+    view = camera.view_matrix([0, 0, 3], [0, 0, 0], [0, 1, 0])
+    clip = camera.to_clip(world, view, camera.perspective(60, 1, 0.1, 10))
+    H = W = 32
+    for fs in (faces, faces[::-1].copy()):
+        r = raster.rasterize(clip, fs, (H, W))
+        tid = np.asarray(r.tri_id)
+        assert np.asarray(fs)[tid[16, 16]].min() >= 4  # centre: the front quad
+        assert np.asarray(fs)[tid[9, 16]].max() < 4  # outside the front quad: the back one
+    # exact depth ties -> the larger id, deterministically
+    dup = np.concatenate([faces[:2], faces[:2]])
+    r = raster.rasterize(clip, dup, (H, W))
+    assert set(np.unique(np.asarray(r.tri_id))) == {-1, 2, 3}
+
+
+def test_interpolate_linear_function_exact_and_perspective_correct():
+    # a tilted plane seen in perspective: interpolated world position must be exactly on the
+    # pixel's view ray (perspective-correct), and a linear function of position must match
+    world = np.array([[-1, -1, -1.5], [1.5, -1, 0.5], [0, 1.5, -0.5]], np.float32)
+    faces = np.array([[0, 1, 2]], np.int32)
+    pos, look = [0.2, 0.1, 3.0], [0, 0, 0]
+    view = camera.view_matrix(pos, look, [0, 1, 0])
+    H = W = 32
+    clip = camera.to_clip(world, view, camera.perspective(50, 1.0, 0.5, 10))
+    r = raster.rasterize(clip, faces, (H, W))
+    m = np.asarray(r.tri_id) >= 0
+    assert m.sum() > 100
+    P = np.asarray(raster.interpolate(world, r, faces))
+    _, dirs = camera.camera_rays(pos, look, [0, 1, 0], 50, H, W)
+    v = P - np.asarray(pos, np.float32)
+    cos = np.sum(v * dirs, -1) / np.linalg.norm(v, axis=-1)
+    assert np.all(cos[m] > 1 - 1e-6)
+    lin = world @ np.array([0.3, -2.0, 1.1], np.float32) + 0.7
+    L = np.asarray(raster.interpolate(lin[:, None], r, faces))[..., 0]
+    np.testing.assert_allclose(L[m], (P @ np.array([0.3, -2.0, 1.1]) + 0.7)[m], atol=1e-5)
+    assert np.all(L[~m] == 0)
+    # screen-space (non-perspective) interpolation would be off by far more
+    lam = np.asarray(r.bary)
+    assert np.abs(lam).max() <= 1.0 + 1e-6
+
+
+def test_sphere_silhouette_area():
+    m = trimesh.creation.icosphere(subdivisions=4)
+    V = np.asarray(m.vertices, np.float32)
+    F = np.asarray(m.faces, np.int32)
+    d, fov, H = 3.0, 45.0, 64
+    clip = camera.to_clip(V, camera.view_matrix([0, 0, d], [0, 0, 0], [0, 1, 0]),
+                          camera.perspective(fov, 1.0, 0.1, 10))
+    r = raster.rasterize(clip, F, (H, H))
+    # visible disc: angular radius asin(1/d); NDC radius tan(.)/tan(fov/2)
+    rn = np.tan(np.arcsin(1 / d)) / np.tan(np.radians(fov / 2))
+    expected = np.pi * (rn * H / 2) ** 2
+    got = (np.asarray(r.tri_id) >= 0).sum()
+    assert abs(got - expected) < 0.015 * expected  # icosphere is slightly inside the sphere
+
+
+def test_depth_peeling_second_layer_of_sphere():
+    m = trimesh.creation.icosphere(subdivisions=3)
+    V = np.asarray(m.vertices, np.float32)
+    F = np.asarray(m.faces, np.int32)
+    view = camera.view_matrix([0, 0, 3], [0, 0, 0], [0, 1, 0])
+    proj = camera.orthographic(1.2, 1.2, 0.5, 5.5)  # NDC z = (dist - 3) / 2.5
+    clip = camera.to_clip(V, view, proj)
+    H = 32
+    r1 = raster.rasterize(clip, F, (H, H))
+    r2 = raster.rasterize(clip, F, (H, H), depth_floor=r1.depth)
+    d1, d2 = np.asarray(r1.depth), np.asarray(r2.depth)
+    inner = np.isfinite(d1)
+    # second layer = back of the sphere: mirror of the front about z = 0 (NDC 3/2.5 - 1 = 0.2)
+    mid = (3 - 0.5) / 2.5 - 1
+    both = inner & np.isfinite(d2)
+    assert both.sum() > 0.95 * inner.sum()
+    np.testing.assert_allclose((d1 + d2)[both] / 2, mid, atol=0.02)
+    assert np.all(d2[both] > d1[both])
+    ids1, ids2 = np.asarray(r1.tri_id), np.asarray(r2.tri_id)
+    n = np.asarray(m.face_normals)
+    assert np.all(n[ids1[both], 2] > -0.05) and np.all(n[ids2[both], 2] < 0.05)
+    layers = raster.depth_peel(clip, F, (H, H), max_layers=4)
+    assert layers.shape[0] == 2  # a closed convex mesh has two layers
+    np.testing.assert_array_equal(np.asarray(layers[1]), d2)
+
+
+def test_cull():
+    world = np.array([[-1, -1, 0], [1, -1, 0], [0, 1, 0]], np.float32)  # CCW seen from +z
+    view = camera.view_matrix([0, 0, 3], [0, 0, 0], [0, 1, 0])
+    clip = camera.to_clip(world, view, camera.perspective(60, 1, 0.1, 10))
+    f = np.array([[0, 1, 2]], np.int32)
+    assert (np.asarray(raster.rasterize(clip, f, (16, 16), cull="back").tri_id) >= 0).any()
+    assert not (np.asarray(raster.rasterize(clip, f, (16, 16), cull="front").tri_id) >= 0).any()
+    assert not (np.asarray(raster.rasterize(clip, f[:, ::-1], (16, 16), cull="back").tri_id) >= 0).any()
+
+
+def test_interpolate_grads_and_barycentric_grads():
+    clip, faces = random_scene(3, n=4)
+    r = raster.rasterize(clip, faces, (16, 16))
+    attr = jnp.asarray(np.random.default_rng(0).normal(size=(clip.shape[0], 3)), jnp.float32)
+    check_grads(jax.jit(lambda a: raster.interpolate(a, r, faces)), (attr,), order=1, modes=["rev"],
+                atol=1e-2, rtol=1e-2)
+
+    def f(cl):
+        rr = r._replace(bary=raster.barycentrics(cl, faces, r.tri_id))
+        return raster.interpolate(attr, rr, faces)
+
+    check_grads(jax.jit(f), (jnp.asarray(clip),), order=1, modes=["rev"], eps=1e-3, atol=5e-2, rtol=5e-2)
+
+
+def _aa_sum(clip, faces, res, color_in=1.0):
+    r = raster.rasterize(clip, faces, res)
+    img = jnp.where((r.tri_id >= 0)[..., None], color_in, 0.0) * jnp.ones((1, 1, 3))
+    return r, img
+
+
+def test_antialias_gradient_matches_finite_difference():
+    # flat white triangle on black: the AA image sum approximates the covered area (in px)
+    H = W = 32
+    base = np.array([[-0.6, -0.5, 0.0, 1.0], [0.7, -0.3, 0.0, 1.0], [-0.1, 0.65, 0.0, 1.0]], np.float32)
+    faces = np.array([[0, 1, 2]], np.int32)
+    topo = raster.antialias_topology(faces)
+
+    def aa_total(cl, r, img):
+        return jnp.sum(raster.antialias(img, r, cl, faces, topo)[..., 0])
+
+    r, img = _aa_sum(base, faces, (H, W))
+    g = jax.grad(aa_total)(jnp.asarray(base), r, img)
+    # analytic: d(area in px)/d(vertex 2 ndc x, y)
+    P = (base[:, :2] + 1) * [W / 2, H / 2]
+
+    def area(P):
+        return 0.5 * abs((P[1, 0] - P[0, 0]) * (P[2, 1] - P[0, 1]) - (P[2, 0] - P[0, 0]) * (P[1, 1] - P[0, 1]))
+
+    h = 1e-3
+    for comp in (0, 1):
+        Pp = P.copy()
+        Pp[2, comp] += h
+        da = (area(Pp) - area(P)) / h * (W / 2)  # per unit NDC
+        # finite differences of the full pipeline (re-rasterized) with a step of ~0.4 px
+        step = 0.025
+        vals = []
+        for sgn in (1, -1):
+            cl = base.copy()
+            cl[2, comp] += sgn * step
+            rr, ii = _aa_sum(cl, faces, (H, W))
+            vals.append(float(aa_total(jnp.asarray(cl), rr, ii)))
+        fd = (vals[0] - vals[1]) / (2 * step)
+        gv = float(g[2, comp])
+        assert gv != 0.0
+        assert np.sign(gv) == np.sign(da) == np.sign(fd)
+        assert abs(gv - da) < 0.35 * abs(da)
+        assert abs(gv - fd) < 0.35 * abs(fd)
+
+
+def test_antialias_sphere_area_and_gradient_nonzero():
+    m = trimesh.creation.icosphere(subdivisions=3)
+    V = np.asarray(m.vertices, np.float32)
+    F = np.asarray(m.faces, np.int32)
+    view = camera.view_matrix([0, 0, 3], [0, 0, 0], [0, 1, 0])
+    proj = camera.perspective(45, 1.0, 0.1, 10)
+    H = 48
+    topo = raster.antialias_topology(F)
+
+    def total(Vw):
+        cl = camera.to_clip(Vw, view, proj)
+        return jnp.sum(raster.antialias(img, r, cl, F, topo)[..., 0])
+
+    clip = camera.to_clip(V, view, proj)
+    r = raster.rasterize(clip, F, (H, H))
+    img = jnp.where((r.tri_id >= 0)[..., None], 1.0, 0.0) * jnp.ones((1, 1, 3))
+    aa = float(total(jnp.asarray(V)))
+    # AA sum approximates the true projected polygon area better than the hard pixel count
+    hard = float(jnp.sum(img[..., 0]))
+    proj_pts, _ = camera.project(V, view, proj, H, H)
+    from scipy.spatial import ConvexHull
+
+    true_area = ConvexHull(np.asarray(proj_pts)).volume
+    assert abs(aa - true_area) <= abs(hard - true_area) + 0.5
+    assert abs(aa - true_area) < 0.01 * true_area
+    # scaling the sphere up grows the AA image sum: d sum / d scale ~ 2 * area
+    g = jax.grad(lambda s: total(jnp.asarray(V) * s))(1.0)
+    assert float(g) > 0
+
+
+def test_errors_and_downsample():
+    with pytest.raises(LookdevError):
+        raster.rasterize(np.zeros((3, 3), np.float32), np.zeros((1, 3), np.int32), (4, 4))
+    with pytest.raises(LookdevError):
+        raster.rasterize(np.zeros((3, 4), np.float32), np.array([[0, 1, 5]]), (4, 4))
+    with pytest.raises(LookdevError):
+        jax.jit(lambda c: raster.rasterize(c, np.array([[0, 1, 2]]), (4, 4)).depth)(jnp.zeros((3, 4)))
+    img = jnp.arange(16.0).reshape(4, 4, 1)
+    np.testing.assert_allclose(np.asarray(raster.downsample(img, 2))[..., 0], [[2.5, 4.5], [10.5, 12.5]])
+    empty = raster.rasterize(np.zeros((0, 4), np.float32), np.zeros((0, 3), np.int32), (4, 5))
+    assert np.all(np.asarray(empty.tri_id) == -1) and np.all(np.isinf(np.asarray(empty.depth)))
