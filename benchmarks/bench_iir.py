@@ -18,13 +18,16 @@ from lookdev.scatter import iir_gaussian
 
 
 def bench(fn, *args, repeat=10):
+    """(median wall ms, median process CPU ms): on a shared, overloaded machine the CPU time
+    (all threads) is the steadier figure; uncontended wall time lies between CPU/cores and it."""
     jax.block_until_ready(fn(*args))  # compile
-    ts = []
+    ts, cs = [], []
     for _ in range(repeat):
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         jax.block_until_ready(fn(*args))
         ts.append(time.perf_counter() - t)
-    return 1e3 * statistics.median(ts)
+        cs.append(time.process_time() - c)
+    return 1e3 * statistics.median(ts), 1e3 * statistics.median(cs)
 
 
 def main():
@@ -42,7 +45,8 @@ def main():
         both = jax.jit(jax.value_and_grad(loss, argnums=(0, 1)))
         tf = bench(fwd, g, jnp.float32(3.0), repeat=a.repeat)
         tb = bench(both, g, jnp.float32(3.0), repeat=a.repeat)
-        print(f"{method:6s} {n}^3x{a.channels}: forward {tf:7.1f} ms   forward+backward {tb:7.1f} ms")
+        print(f"{method:6s} {n}^3x{a.channels}: forward {tf[0]:7.1f} ms wall ({tf[1]:7.1f} cpu)   "
+              f"forward+backward {tb[0]:7.1f} ms wall ({tb[1]:7.1f} cpu)   load {os.getloadavg()[0]:.1f}")
 
 
 if __name__ == "__main__":

@@ -3,7 +3,8 @@
 Usage: .venv/bin/python benchmarks/raster.py [--quick] [--repeats N]
 Each row runs in its own subprocess so its peak RSS (resource.getrusage ru_maxrss) is its own;
 "base RSS" is the process after imports and mesh creation, before any rasterization.
-Wall times are medians of N warm runs (after the first, compiling, call).
+Wall and CPU times are medians of N warm runs (after the first, compiling, call); "compile" is
+the first call's wall time minus the warm median.
 """
 from __future__ import annotations
 
@@ -50,15 +51,17 @@ def run_raster(sub: int, res: int, repeats: int) -> dict:
     t = time.perf_counter()
     jax.block_until_ready(raster.rasterize(clip, F, (res, res)))
     first = time.perf_counter() - t
-    ts = []
+    ts, cs = [], []
     for _ in range(repeats):
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         r = raster.rasterize(clip, F, (res, res))
         jax.block_until_ready(r)
         ts.append(time.perf_counter() - t)
+        cs.append(time.process_time() - c)
     wall = float(np.median(ts))
     cov = float((np.asarray(r.tri_id) >= 0).mean())
-    return dict(name=f"icosphere sub {sub} ({len(F)} tris) @ {res}x{res}", wall=wall, compile=first - wall,
+    return dict(name=f"icosphere sub {sub} ({len(F)} tris) @ {res}x{res}", wall=wall, cpu=float(np.median(cs)),
+                compile=first - wall,
                 base=base, peak=_rss_mb(), note=f"coverage {cov:.2f}, min {min(ts) * 1e3:.0f} ms")
 
 
@@ -101,15 +104,16 @@ def run_lambert(sub: int, res: int, repeats: int) -> dict:
     t = time.perf_counter()
     jax.block_until_ready(g(*args))
     first = time.perf_counter() - t
-    ts = []
+    ts, cs = [], []
     for _ in range(repeats):
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         out = g(*args)
         jax.block_until_ready(out)
         ts.append(time.perf_counter() - t)
+        cs.append(time.process_time() - c)
     wall = float(np.median(ts))
     gv = float(jnp.abs(out[1]).sum())
-    return dict(name=f"Lambert fwd+bwd, sub {sub} ({len(F)} tris) @ {res}x{res}", wall=wall,
+    return dict(name=f"Lambert fwd+bwd, sub {sub} ({len(F)} tris) @ {res}x{res}", wall=wall, cpu=float(np.median(cs)),
                 compile=first - wall, base=base, peak=_rss_mb(),
                 note=f"static setup (raster+AA segs) {setup * 1e3:.0f} ms, |dL/dV|={gv:.2e}")
 
@@ -126,7 +130,9 @@ def main() -> None:
         print(json.dumps(fn(sub, res, a.repeats)))
         return
     jobs = [("raster", s, r) for s, r in ROWS if not (a.quick and s == 8)] + [("lambert", 6, 512)]
-    print(f"{'case':<44} {'wall ms':>9} {'compile s':>10} {'base MB':>8} {'peak MB':>8}  notes")
+    print(f"load average at start: {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores "
+          "(wall times stretch under load; cpu = process CPU time, all threads)")
+    print(f"{'case':<44} {'wall ms':>9} {'cpu ms':>8} {'compile s':>10} {'base MB':>8} {'peak MB':>8}  notes")
     for kind, sub, res in jobs:
         p = subprocess.run([sys.executable, __file__, "--one", kind, str(sub), str(res), "--repeats", str(a.repeats)],
                            capture_output=True, text=True)
@@ -134,7 +140,8 @@ def main() -> None:
             print(f"{kind} {sub} {res}: FAILED\n{p.stderr[-2000:]}")
             continue
         d = json.loads(p.stdout.strip().splitlines()[-1])
-        print(f"{d['name']:<44} {d['wall'] * 1e3:>9.1f} {d['compile']:>10.2f} {d['base']:>8.0f} {d['peak']:>8.0f}  {d['note']}")
+        print(f"{d['name']:<44} {d['wall'] * 1e3:>9.1f} {d['cpu'] * 1e3:>8.1f} {d['compile']:>10.2f} "
+              f"{d['base']:>8.0f} {d['peak']:>8.0f}  {d['note']}")
 
 
 if __name__ == "__main__":

@@ -143,6 +143,7 @@ def _plane_hit(card: Card, p, r):
     return rel @ card.right, rel @ card.up, ok
 
 
+@jax.jit
 def card_radiance(card: Card, positions, reflect_dirs, softness):
     """Radiance (N,3) one card contributes along reflected rays (positions (N,3), unit
     reflect_dirs (N,3)); softness scalar or (N,)."""
@@ -302,7 +303,8 @@ def specular(normals, view_dirs, light_dirs, light_irradiance, strength, roughne
         ior_b = jnp.asarray(ior, jnp.float32)
         ior_b = ior_b[:, None] if ior_b.ndim == 1 else ior_b
         hv = jnp.sum(h * v, -1)
-        w = w * fresnel(hv, ior_b) / fresnel(jnp.ones_like(hv), ior_b)
+        # normalised by F(1); at ior = 1 both are 0 and the lobe is simply off (no 0/0)
+        w = w * fresnel(hv, ior_b) / jnp.maximum(fresnel(jnp.ones_like(hv), ior_b), 1e-8)
     return _col(strength) * jnp.sum(w[..., None] * E, axis=1)
 
 
@@ -316,18 +318,24 @@ def _get(obj, name, default=None):
 
 def cards_from_lights(lights):
     """Every rect light implies a rect card (same place, size, radiance = colour*intensity),
-    every sphere light a sphere card. Duck-typed lights (kind, position, look_at, up, size,
+    every sphere light a sphere card, and a dome light a dome card covering the whole sky. Duck-typed lights (kind, position, look_at, up, size,
     color, intensity, extras) or dicts; ``card = false`` (attribute or extras key) disables.
     Returns a tuple of Card."""
     out = []
     for L in lights:
         kind = _get(L, "kind")
         extras = _get(L, "extras", {}) or {}
-        if kind not in ("rect", "sphere"):
+        if kind not in ("rect", "sphere", "dome"):
             continue
         if _get(L, "card", True) is False or extras.get("card", True) is False:
             continue
         rad = np.asarray(_get(L, "color", (1, 1, 1)), np.float64) * float(_get(L, "intensity", 1.0))
+        if kind == "dome":
+            # the uniform sky reflects everywhere: an all-covering dome card with a hard edge
+            # (softness_scale 0) beyond every direction, so softness never dims it
+            out.append(make_card("dome", (0, 0, 0), (0, 0, 1), (0, 1, 0), (1.5 * np.pi, 1.5 * np.pi), rad,
+                                 softness_scale=0.0))
+            continue
         pos = np.asarray(_get(L, "position"), np.float64)
         size = np.asarray(_get(L, "size", (1.0, 1.0)), np.float64).reshape(-1)
         if kind == "rect":

@@ -4,13 +4,20 @@ from __future__ import annotations
 from pathlib import Path
 
 from rich.console import Console
+from rich.markup import escape
 from rich.table import Table as RichTable
 
 from .errors import LookdevError
 
 
-def _console() -> Console:
-    return Console(highlight=False, soft_wrap=True)
+def _console(stderr: bool = False) -> Console:
+    # markup off: names, descriptions and table cells are user text ("[/]" must not be rich markup)
+    return Console(highlight=False, soft_wrap=True, stderr=stderr, markup=False)
+
+
+def _fail(message: str) -> None:
+    """One FAIL line on stderr; the message is escaped (keys like [[photos]] are not rich markup)."""
+    _console(stderr=True).print(f"[red]FAIL[/red] {escape(message)}", markup=True)
 
 
 def packet_check(path: Path) -> bool:
@@ -26,9 +33,9 @@ def packet_check(path: Path) -> bool:
             load_photo(pk, ph)
             load_mask(pk, ph)
     except LookdevError as e:
-        con.print(f"[red]FAIL[/red] {path}: {e}", markup=True)
+        _fail(f"{path}: {e}")
         return False
-    con.print(f"[bold]{pk.name}[/bold]  ({pk.units})  {pk.description}", markup=True)
+    con.print(f"[bold]{escape(pk.name)}[/bold]  ({pk.units})  {escape(pk.description)}", markup=True)
     t = RichTable("object", "slot", "mesh", "triangles", "closed", title="objects")
     for o in scene.objects:
         t.add_row(o.name, o.slot, str(Path(o.mesh_file).relative_to(pk.root)) if o.mesh_file else "",
@@ -59,7 +66,7 @@ def presets_check(files: list[Path]) -> bool:
         try:
             p = load_preset(f)
         except LookdevError as e:
-            con.print(f"[red]FAIL[/red] {e}", markup=True)
+            _fail(str(e))
             ok = False
             continue
         v = p.values

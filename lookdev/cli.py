@@ -24,6 +24,36 @@ def _bind_args(values: list[str] | None) -> dict[str, Path]:
     return out
 
 
+class _Parser(argparse.ArgumentParser):
+    """Usage errors are one line too: ``lookdev: error: argument --size: must be an integer >= 1, got '0'``."""
+
+    def error(self, message):
+        self.exit(2, f"lookdev: error: {message} (see '{self.prog} --help')\n")
+
+
+def _number(kind, lo, lo_open=False):
+    """argparse type: a finite int/float >= lo (> lo when lo_open)."""
+    import math
+
+    def conv(s: str):
+        try:
+            v = kind(s)
+        except ValueError:
+            v = None
+        if v is None or not math.isfinite(v) or v < lo or (lo_open and v <= lo):
+            what = "an integer" if kind is int else "a finite number"
+            raise argparse.ArgumentTypeError(f"must be {what} {'>' if lo_open else '>='} {lo:g}, got {s!r}")
+        return v
+    conv.__name__ = kind.__name__
+    return conv
+
+
+_POSITIVE = _number(float, 0.0, lo_open=True)
+_NONNEG = _number(float, 0.0)
+_COUNT = _number(int, 1)
+_COUNT0 = _number(int, 0)
+
+
 def cmd_render(a) -> int:
     from .render import render_to_files
 
@@ -85,7 +115,7 @@ def cmd_references_build(a) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="lookdev", description="Differentiable look development for food.")
+    ap = _Parser(prog="lookdev", description="Differentiable look development for food.")
     ap.add_argument("--version", action="version", version="lookdev 0.1.0")
     sub = ap.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
@@ -99,7 +129,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("-o", "--output", type=Path, required=True, help="output EXR path")
     r.add_argument("--png", type=Path, help="also write an sRGB preview PNG")
     r.add_argument("--quality", choices=("draft", "final"), default="final")
-    r.add_argument("--resolution", type=float, default=1.0, help="scale of the photo resolution (default 1)")
+    r.add_argument("--resolution", type=_POSITIVE, default=1.0, help="scale of the photo resolution (default 1)")
     r.set_defaults(fn=cmd_render)
 
     pk = sub.add_parser("packet", help="packet tools").add_subparsers(dest="packet_command", metavar="ACTION")
@@ -124,19 +154,20 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("-o", "--output", type=Path, required=True, help="output folder")
     f.add_argument("--params", help="comma-separated parameter keys to fit (default: all the photos inform)")
     f.add_argument("--solver", choices=("lm", "gauss-newton", "bfgs"), default="lm")
-    f.add_argument("--max-steps", type=int, default=60)
-    f.add_argument("--resolution", type=float, default=1.0, help="scale of the photo resolution for the final level")
+    f.add_argument("--max-steps", type=_COUNT, default=60)
+    f.add_argument("--resolution", type=_POSITIVE, default=1.0, help="scale of the photo resolution for the final level")
     f.set_defaults(fn=cmd_fit)
 
     v = sub.add_parser("variants", help="raw -> cooked -> rotten shader variants",
                        description="Derive cooked or rotten variants of presets (continuous amount t in [0, 1]).")
     v.add_argument("presets", nargs="+", type=Path)
     v.add_argument("--to", choices=("cooked", "rotten"), required=True)
-    v.add_argument("--steps", type=int, default=3)
+    v.add_argument("--steps", type=_COUNT, default=3)
     v.add_argument("--together", action="store_true", help="presets cooked together share a coat and converge in palette")
-    v.add_argument("--turntable", type=int, default=0, metavar="FRAMES", help="also render turntable frames")
+    v.add_argument("--turntable", type=_COUNT0, default=0, metavar="FRAMES", help="also render turntable frames")
     v.add_argument("--rules", type=Path, help="TOML with [cooked]/[rotten] rule strengths (docs/variants.md)")
-    v.add_argument("--size", type=int, default=128, help="tile size in pixels of strip.png (default 128)")
+    v.add_argument("--size", type=_COUNT, default=128, help="tile size in pixels of strip.png (default 128)")
+    v.add_argument("--quality", choices=("preview", "draft", "final"), default="draft", help="render quality of the strip")
     v.add_argument("-o", "--output", type=Path, required=True)
     v.set_defaults(fn=cmd_variants)
 
@@ -146,12 +177,12 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--presets", type=Path, required=True)
     rp.add_argument("--bind", action="append", metavar="PACKET:SLOT=FILE")
     rp.add_argument("-o", "--output", type=Path, required=True)
-    rp.add_argument("--workers", type=int, default=1)
-    rp.add_argument("--max-delta-e", type=float, default=2.0)
-    rp.add_argument("--max-holdout-delta-e", type=float, default=3.0)
+    rp.add_argument("--workers", type=_COUNT, default=1)
+    rp.add_argument("--max-delta-e", type=_NONNEG, default=2.0)
+    rp.add_argument("--max-holdout-delta-e", type=_NONNEG, default=3.0)
     rp.add_argument("--turntable", action="store_true")
     rp.add_argument("--scheduler", help="address of an existing Dask distributed scheduler")
-    rp.add_argument("--resolution", type=float, default=1.0)
+    rp.add_argument("--resolution", type=_POSITIVE, default=1.0)
     rp.add_argument("--quality", choices=("draft", "final"), default="final")
     rp.set_defaults(fn=cmd_report)
 
@@ -159,7 +190,8 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Render presets on a default rig (softbox key, fill, back light, card) into a sheet.")
     g.add_argument("presets", nargs="*", type=Path)
     g.add_argument("-o", "--output", type=Path, required=True)
-    g.add_argument("--size", type=int, default=160)
+    g.add_argument("--size", type=_COUNT, default=160)
+    g.add_argument("--quality", choices=("preview", "draft", "final"), default="draft")
     g.set_defaults(fn=cmd_gallery)
 
     rf = sub.add_parser("references", help="reference packet tools").add_subparsers(dest="ref_command", metavar="ACTION")

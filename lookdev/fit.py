@@ -221,7 +221,8 @@ class _Args(eqx.Module):
 
 
 BLUR_KEYS = ("scatter.distance", "scatter.pre_tint", "diffuse.softening_distance")
-PRIOR = 1e-4   # weak pull toward the start in z: pins directions the photos do not see
+PRIOR = 3e-3   # weak pull toward the start in z: pins directions the photos do not see
+SCALE = 30.0   # residual scale: keeps J^T J >> the solver's initial damping (1), else LM stops early
 
 
 def _params(za, zb, a: _Args) -> dict:
@@ -260,6 +261,13 @@ def _data(za, zb, a: _Args):
     return jnp.concatenate(rs)
 
 
+class _Hold:
+    """Identity-hashed holder of the static (non-array) half of _Args for custom_jvp."""
+
+    def __init__(self, v):
+        self.v = v
+
+
 def _data_residual(z, a: _Args):
     """The data residual with a Jacobian-materialising JVP rule.
 
@@ -267,26 +275,36 @@ def _data_residual(z, a: _Args):
     the scatter blurs. Here the rule builds J in two groups: the few variables that feed a
     blur (group 0), and the rest (group 1), whose tangents then skip the blurs (symbolic
     zeros); the tangent returned is ``J @ t``, so batching over tangents costs a matmul.
+    The arrays of ``a`` are explicit arguments (a closure over tracers would leak); their
+    tangents are taken as zero (nothing differentiates with respect to the data).
     """
+    dyn, static = eqx.partition(a, eqx.is_array)
+    return _data_cj(_Hold(static), z, dyn)
+
+
+def _data_cj_impl(hold, z, dyn):
+    a = eqx.combine(dyn, hold.v)
     ia, ib = np.array(a.group_a, np.int32), np.array(a.group_b, np.int32)
+    return _data(z[ia], z[ib], a)
 
-    @jax.custom_jvp
-    def f(z):
-        return _data(z[ia], z[ib], a)
 
-    @f.defjvp
-    def f_jvp(primals, tangents):
-        (z,), (t,) = primals, tangents
-        za, zb = z[ia], z[ib]
-        r = _data(za, zb, a)
-        cols = jnp.zeros((r.shape[0], z.shape[0]), r.dtype)
-        if len(ia):
-            cols = cols.at[:, ia].set(jax.jacfwd(lambda q: _data(q, zb, a))(za))
-        if len(ib):
-            cols = cols.at[:, ib].set(jax.jacfwd(lambda q: _data(za, q, a))(zb))
-        return r, cols @ t
+_data_cj = jax.custom_jvp(_data_cj_impl, nondiff_argnums=(0,))
 
-    return f(z)
+
+@_data_cj.defjvp
+def _data_cj_jvp(hold, primals, tangents):
+    z, dyn = primals
+    t = tangents[0]
+    a = eqx.combine(dyn, hold.v)
+    ia, ib = np.array(a.group_a, np.int32), np.array(a.group_b, np.int32)
+    za, zb = z[ia], z[ib]
+    r = _data(za, zb, a)
+    cols = jnp.zeros((r.shape[0], z.shape[0]), r.dtype)
+    if len(ia):
+        cols = cols.at[:, ia].set(jax.jacfwd(lambda q: _data(q, zb, a))(za))
+    if len(ib):
+        cols = cols.at[:, ib].set(jax.jacfwd(lambda q: _data(za, q, a))(zb))
+    return r, cols @ t
 
 
 def _residual(z, a: _Args):
@@ -463,7 +481,7 @@ def _make_args(levels: list[_PhotoLevel], base: dict, vars_: list, n_exp: int, l
             raise LookdevError("no pixel of this fit photo is both inside its mask and covered by the food",
                                file=pl.photo.file, key=f"{pl.photo.key}.mask")
         tgt = np.asarray(srgb_encode(jnp.asarray(pl.target_lin.reshape(-1, 3)[idx])), np.float32)
-        w = 1.0 / math.sqrt(3.0 * len(idx) * len(fits))
+        w = SCALE / math.sqrt(3.0 * len(idx) * len(fits))
         data.append(_PhotoData(pl.static, jnp.asarray(idx), jnp.asarray(tgt), jnp.float32(w), pl.exp_index))
     slots = list(dict.fromkeys(v.slot for v in vars_))
     all_slots = levels[0].static.slot_names
@@ -523,6 +541,7 @@ def _uncertainty(J: np.ndarray, r: np.ndarray, z: np.ndarray, vars_: list[_Var],
     for j in range(n):
         if not live[j]:
             degenerate.append([vars_[j].label])
+    degenerate = [list(g) for g in dict.fromkeys(tuple(g) for g in degenerate)]
     return {"values": vals, "stderr": se_p, "stderr_natural": se_u, "sensitivity": sens, "flagged": flagged,
             "degenerate": degenerate, "residual_variance": s2, "singular_values": (S / smax).tolist()}
 
@@ -706,7 +725,7 @@ def fit(packet, start: Preset | str | Path, bind: dict[str, Preset | str | Path]
     a = final_args
     tt = time.perf_counter()
     J, r = _jacobian(jnp.asarray(z), a)
-    J, r = np.asarray(J), np.asarray(r)
+    J, r = np.asarray(J) / SCALE, np.asarray(r) / SCALE   # per-pixel mean units (thresholds)
     unc = _uncertainty(J, r, z, vars_, lo, hi, is_log)
 
     # ---- before / after images and CIEDE2000 at the final level
@@ -831,8 +850,19 @@ def write_outputs(res: FitResult, out: str | Path, inputs: tuple[Path, ...] = ()
         for kind in ("reference", "before", "after"):
             write_png(out / f"{name}.{kind}.png", ims[kind])
     loss_curve(res.losses, res.levels, out / "loss.png", level_names, title=f"{res.report['packet_name']}: {res.result}")
-    atomic_write_text(out / "fit.json", json.dumps(res.report, indent=2, allow_nan=False, default=_json_default) + "\n")
+    atomic_write_text(out / "fit.json", json.dumps(_finite(res.report), indent=2, allow_nan=False, default=_json_default) + "\n")
     return out
+
+
+def _finite(v):
+    """JSON has no inf/NaN: non-finite numbers (e.g. the stderr of an unconstrained value) -> null."""
+    if isinstance(v, dict):
+        return {k: _finite(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_finite(x) for x in v]
+    if isinstance(v, (float, np.floating)):
+        return float(v) if math.isfinite(v) else None
+    return v
 
 
 def _json_default(o):
@@ -870,7 +900,7 @@ def _progress_line(con, label):
     def cb(n, acc, this):
         if math.isfinite(this):
             best[0] = min(best[0], this)
-        rms = math.sqrt(2.0 * best[0]) * 255 if math.isfinite(best[0]) else float("nan")
+        rms = math.sqrt(2.0 * best[0]) / SCALE * 255 if math.isfinite(best[0]) else float("nan")
         line = (f"  [{label}] step {n:3d}  loss {best[0]:.5g}  this step {this:.5g}  "
                 f"rms error {rms:.2f}/255 sRGB  {time.perf_counter() - t0:.1f} s")
         if con.is_terminal:

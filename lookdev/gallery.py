@@ -74,35 +74,34 @@ def shape_mesh(kind: str = "sphere", size: float = 50.0, subdivisions: int = 4):
 def rig_lights(radius: float, kind: str = "gallery") -> tuple[list[dict], list[dict]]:
     """(lights, cards) dicts in packet form for an object of bounding radius ``radius``.
 
-    ``kind``: "gallery" (key, fill, back, card, dome), "backlit" (one soft rect straight
-    behind the object, facing the camera: what the tests use to measure scatter reach) or
-    "key" (the softbox key alone: one card reflection, to measure highlights).
+    ``kind``: "gallery" (key, fill, back, card, dome); "key" (the softbox key alone: one card
+    reflection, to measure highlights); "backlit" (one soft rect straight behind the object,
+    facing the camera: to measure how far scatter and Gummi carry light to the dark side).
+    Every kind has the same lights and cards (the unused ones at intensity 0), so all three
+    share one shading compile.
     """
+    if kind not in ("gallery", "key", "backlit"):
+        raise LookdevError(f"unknown rig {kind!r} (gallery | key | backlit)", key="rig")
     R = float(radius)
     o = [0.0, 0.0, 0.0]
-    if kind == "backlit":
-        return [{"kind": "rect", "position": [0.0, 0.0, -5 * R], "look_at": o, "up": [0.0, 1.0, 0.0],
-                 "size": [2.5 * R, 2.5 * R], "color": [1.0, 1.0, 1.0], "intensity": 12.0, "card": False}], []
-    if kind == "key":  # the softbox key alone (no dome): isolates one card reflection
-        return [{"kind": "rect", "position": [-3 * R, 4 * R, 3 * R], "look_at": o, "up": [0.0, 1.0, 0.0],
-                 "size": [3 * R, 3 * R], "color": [1.0, 1.0, 1.0], "intensity": 7.0}], []
-    if kind != "gallery":
-        raise LookdevError(f"unknown rig {kind!r} (gallery | backlit | key)", key="rig")
+    on = lambda *kinds: 1.0 if kind in kinds else 0.0  # noqa: E731
+    back_pos = [0.0, 0.0, -5 * R] if kind == "backlit" else [1.5 * R, 3 * R, -5 * R]
     lights = [
         # softbox key, upper left front: soft wrap, broad sharp-edged card reflection (wet look)
         {"kind": "rect", "position": [-3 * R, 4 * R, 3 * R], "look_at": o, "up": [0.0, 1.0, 0.0],
-         "size": [3 * R, 3 * R], "color": [1.0, 0.97, 0.92], "intensity": 7.0},
+         "size": [3 * R, 3 * R], "color": [1.0, 0.97, 0.92], "intensity": 7.0 * on("gallery", "key")},
         # large dim fill from the right; its scatter turned down (lighting §3.1)
         {"kind": "rect", "position": [6 * R, 0.5 * R, 3 * R], "look_at": o, "up": [0.0, 1.0, 0.0],
-         "size": [5 * R, 5 * R], "color": [0.92, 0.96, 1.0], "intensity": 0.6, "scatter": 0.4, "gummi": 0.0},
+         "size": [5 * R, 5 * R], "color": [0.92, 0.96, 1.0], "intensity": 0.6 * on("gallery"), "scatter": 0.4,
+         "gummi": 0.0},
         # soft back light above and behind: translucency (scatter + Gummi), a rim
-        {"kind": "rect", "position": [1.5 * R, 3 * R, -5 * R], "look_at": o, "up": [0.0, 1.0, 0.0],
-         "size": [2.5 * R, 2.5 * R], "color": [1.0, 0.95, 0.88], "intensity": 9.0},
-        {"kind": "dome", "color": [1.0, 1.0, 1.0], "intensity": 0.06},
+        {"kind": "rect", "position": back_pos, "look_at": o, "up": [0.0, 1.0, 0.0],
+         "size": [2.5 * R, 2.5 * R], "color": [1.0, 0.95, 0.88], "intensity": 9.0 * on("gallery", "backlit")},
+        {"kind": "dome", "color": [1.0, 1.0, 1.0], "intensity": 0.06 * on("gallery")},
     ]
     cards = [  # white bounce card front right: secondary highlights (lighting §4)
         {"shape": "rect", "position": [3 * R, 2 * R, 4.5 * R], "look_at": o, "up": [0.0, 1.0, 0.0],
-         "size": [2.5 * R, 1.6 * R], "color": [1.0, 1.0, 1.0], "intensity": 2.5},
+         "size": [2.5 * R, 1.6 * R], "color": [1.0, 1.0, 1.0], "intensity": 2.5 * on("gallery")},
     ]
     return lights, cards
 
@@ -163,6 +162,17 @@ def gallery_hints(preset: Preset) -> tuple[str, float]:
 
 # --------------------------------------------------------------------------- rendering
 
+def quality_settings(name):
+    """'preview' (quick look: small shadow maps, few dome directions) | 'draft' | 'final' | a RenderSettings."""
+    from .lights import Quality
+    from .shading import RenderSettings
+
+    if name == "preview":
+        return RenderSettings(ss=2, grid=32, surface_samples=1500, gummi_res=64, gummi_layers=4,
+                              lights=Quality(shadow_res=128, area_samples=2, dome_dirs=8, dome_res=48, pcf=3))
+    return name
+
+
 CANON_MM = 50.0  # every food is rendered on one canonical mesh per shape, its preset scaled to match
 
 
@@ -186,7 +196,7 @@ def scaled_preset(preset: Preset, factor: float) -> Preset:
 class Rig:
     """Packets of the rig, written once per (shape, px, frames, rig) in a temp folder, and a render cache.
 
-    ``quality``: 'draft' | 'final' | a shading.RenderSettings. Each food is rendered on the
+    ``quality``: 'preview' | 'draft' | 'final' | a shading.RenderSettings. Each food is rendered on the
     shape's canonical mesh (CANON_MM) with its preset's lengths scaled by CANON_MM / real size
     (:func:`scaled_preset`), so shadow maps and the shading compile are shared by all foods of
     one shape. Use as a context manager (or call close()) to delete the temp folder.
@@ -195,7 +205,7 @@ class Rig:
     def __init__(self, quality="draft"):
         from .render import RenderCache
 
-        self.quality = quality
+        self.quality = quality_settings(quality)
         self._tmp = tempfile.TemporaryDirectory(prefix="lookdev-gallery-")
         self._packets: dict = {}
         self.cache = RenderCache()
@@ -302,9 +312,10 @@ def contact_sheet(tiles: Sequence[Sequence[np.ndarray]], labels: Sequence[Sequen
     ax = fig.add_axes([0, 0, 1, 1])
     ax.imshow(sheet, interpolation="nearest")
     ax.set_axis_off()
-    fs = max(5.0, min(9.0, tw / 16.0))
     for i, r in enumerate(labels):
         for j, s in enumerate(r):
+            # DejaVu Sans averages ~0.6 em per character; 1 pt = dpi/72 px: fit the label in the tile
+            fs = max(4.0, min(9.0, 0.95 * tw / (0.6 * (dpi / 72.0) * max(len(s), 1))))
             y, x = pad + i * ch + th + label_px * 0.5, pad + j * cw + tw * 0.5
             ax.text(x, y, s, color="white", ha="center", va="center", fontsize=fs, family="DejaVu Sans")
     out = Path(out)
@@ -332,6 +343,6 @@ def gallery(presets: Sequence[Preset | str | Path], out: str | Path, size: int =
 
 def gallery_cli(a) -> int:
     files = list(a.presets) or sorted(Path("materials").glob("*.toml"))
-    out = gallery(files, a.output, size=a.size)
+    out = gallery(files, a.output, size=a.size, quality=getattr(a, "quality", None) or "draft")
     print(f"wrote {out} ({len(files)} presets)")
     return 0

@@ -55,7 +55,13 @@ def read_image(path: str | Path, key: str | None = None) -> np.ndarray:
     """
     oiio = _oiio()
     h, w, c = image_size(path, key)
-    inp = oiio.ImageInput.open(str(path))
+    # values as stored: PNG/TIFF alpha is unassociated and must not be multiplied into RGB
+    # (to_rgb drops alpha; a premultiplied, then sRGB-decoded colour would be wrong)
+    config = oiio.ImageSpec()
+    config.attribute("oiio:UnassociatedAlpha", 1)
+    inp = oiio.ImageInput.open(str(path), config)
+    if inp is None:
+        raise LookdevError(f"cannot read image: {oiio.geterror() or 'unknown format'}", file=path, key=key)
     try:
         pixels = inp.read_image(0, 0, 0, c, "float")
         err = inp.geterror()

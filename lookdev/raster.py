@@ -1,32 +1,34 @@
 """Binned triangle rasterizer with nvdiffrast-style primitives (rasterize / interpolate / antialias).
 
-Algorithm (why: XLA on CPU has no rasterizer; testing every triangle at every pixel is
-O(F*H*W), hopeless at 1M triangles, so the work is binned by triangle size):
+Algorithm (why: XLA on CPU has no rasterizer, and testing every triangle at every pixel is
+O(F*H*W), hopeless at 1M triangles, so every triangle only tests the pixels of its own box):
 
-1. Setup, in numpy outside jit (geometry is static for a given camera):
-   - clip (V,4) -> per-vertex pixel coordinates sx = (x/w+1)W/2, sy = (1-y/w)H/2 (row 0 = top)
-     and NDC depth zn = z/w, all float32 (every triangle sees bit-identical vertex values).
-   - Triangles entirely outside one clip plane are dropped. Triangles that cross the near
-     plane (z < -w) or have w <= 0 are clipped in homogeneous space (Sutherland-Hodgman) into
-     sub-triangles that keep the original triangle id.
-   - Per triangle: three edge functions in a canonical form: each edge is evaluated from its
+1. Triangle setup, one jit kernel over all faces (`_tri_setup`; sizes padded to buckets):
+   - per-vertex pixel coordinates sx = (x/w+1)W/2, sy = (1-y/w)H/2 (row 0 = top), NDC
+     depth zn = z/w, float32; every triangle sees bit-identical vertex values.
+   - triangles wholly outside one clip plane are dropped; the rare ones crossing the near
+     plane (z < -w) or the eye plane are clipped on the host (Sutherland-Hodgman) into
+     sub-triangles that keep the original face id.
+   - three edge functions per triangle in a canonical form: each edge is evaluated from its
      lexicographically smaller endpoint, so the two triangles sharing an edge compute exactly
-     negated values (watertight, no double coverage), plus a tie rule for pixel centres
-     exactly on an edge (accept iff the inward edge normal is lexicographically positive:
-     the top-left rule in disguise; exactly one of two neighbours accepts). Depth is a plane
-     zn = z0 + A (x - x0) + B (y - y0) (NDC z is affine in screen space).
-   - Bounding box in pixel centres -> size class k in {1,2,4,8,16}: the triangle becomes one
-     work item (tri, x0, y0) that tests the k x k candidate pixels at (x0, y0). Triangles with a
-     bigger box become several 16x16 chunk items (chunks wholly outside one edge are culled).
-   - Item lists and the triangle table are padded to powers of two, so similar meshes reuse
-     the compiled kernels (compile key: k, item bucket, table bucket, H, W).
-2. Pass 1 (jit, per class): coverage by edge functions, depth, near/far and depth_floor tests;
-   z-buffer by scatter-min into a flat (H*W + 1) buffer (slot H*W is a trash slot).
-3. Pass 2 (jit, per class): among candidates whose depth equals the z-buffer, scatter-max the
-   original triangle id -> deterministic ties (largest id wins).
-4. Finish (jit): perspective-correct barycentrics of the winning triangle at each pixel
-   centre with the 2D-homogeneous formula (works for vertices behind the eye, differentiable
-   in clip), depth = the z-buffer value.
+     negated values (watertight: no cracks, no double coverage); pixel centres exactly on an
+     edge go to the side whose inward normal is lexicographically positive (a top-left rule:
+     exactly one of two neighbours takes them).
+   - the bounding box of covered pixel centres, and a tile size k in {1, 2, 4, 8} minimising a
+     cost model (per-tile gathers vs per-pixel tests), with ceil(nx/k)*ceil(ny/k) tiles.
+2. Host: np.repeat expands triangles to work items (tri, tile number) per tile class.
+   Data is kept structure-of-arrays because column gathers are ~7x faster than row gathers
+   on XLA:CPU; item lists are padded to buckets so similar meshes reuse compiled kernels.
+3. Raster kernel (one jit, or windowed passes for huge inputs): per tile, edge tests at the
+   k*k pixel centres, depth as the barycentric (convex) combination of vertex NDC depths,
+   near/far and depth_floor tests; z-buffer by scatter-min into a flat (H*W + 1) buffer
+   (slot H*W is a trash slot), then among candidates whose depth equals the z-buffer a
+   scatter-max of the face id: deterministic ties (largest id wins).
+4. Finish: perspective-correct barycentrics of the winning face at each pixel centre with
+   the 2D-homogeneous formula (valid for vertices behind the eye, differentiable in clip;
+   public as `barycentrics`), depth = the z-buffer value (so depth peeling compares exactly).
+
+antialias walks silhouette edges in screen space (see its docstring).
 
 Conventions: clip space is OpenGL-style (-w <= x,y,z <= w visible). Pixel (row i, col j) has its
 centre at NDC x = (j+0.5)/W*2-1, y = 1-(i+0.5)/H*2: row 0 is the TOP of the image (unlike
@@ -35,7 +37,6 @@ in NDC (OpenGL convention).
 """
 from __future__ import annotations
 
-import math
 from functools import partial
 from typing import NamedTuple
 
@@ -50,6 +51,7 @@ __all__ = [
     "rasterize",
     "rasterize_depth",
     "depth_peel",
+    "depth_map",
     "barycentrics",
     "interpolate",
     "antialias",
@@ -62,7 +64,7 @@ __all__ = [
 
 _WINDOW = 1 << 23  # candidates per kernel launch (bounds temporary memory to a few hundred MB)
 _TILES = (1, 2, 4, 8)  # tile sides; each triangle's box is covered by tiles of one size
-_TILE_COST = 48.0  # modelled cost of one tile's setup (gathers) in units of one pixel test
+_TILE_COST = 4.0  # modelled cost of one tile's setup (gathers) in units of one pixel test (measured)
 _BBOX_EPS = 1e-3  # px; widen candidate boxes so float rounding never loses a covered centre
 
 
@@ -174,7 +176,9 @@ def _tri_setup(clip, faces, ex, ex_ok, *, H, W, cull):
     f = [faces[:, i] for i in range(3)]
     c = [code[v] for v in f]
     ok = ((c[0] & c[1] & c[2] & 63) == 0) & (((c[0] | c[1] | c[2]) & 64) == 0)
-    cat = (lambda a, b: jnp.concatenate([a, b])) if ex.shape[2] else (lambda a, b: a)
+    def cat(a, b):
+        return jnp.concatenate([a, b])
+
     X = [cat(sx[f[i]], ex[0, i]) for i in range(3)]
     Y = [cat(sy[f[i]], ex[1, i]) for i in range(3)]
     Z = [cat(zn[f[i]], ex[2, i]) for i in range(3)]
@@ -332,12 +336,12 @@ def _finish(clip, faces, tbuf, zbuf, H, W, with_bary):
 def _raster_one(table, meta, items, orig, floor, depth_eps, clip, faces, *, H, W, with_bary):
     """Everything in one kernel: items is a tuple with one (2, N_c) array per tile class."""
     cover = [_cover(table, meta, it, floor, depth_eps, k, H, W) for it, k in zip(items, _TILES)]
-    zbuf = jnp.full((H * W + 1,), jnp.inf, jnp.float32)
-    for idx, z in cover:
-        zbuf = _zmin(zbuf, idx, z)
-    tbuf = jnp.full((H * W + 1,), -1, jnp.int32)
-    for (idx, z), it, k in zip(cover, items, _TILES):
-        tbuf = _idmax(tbuf, orig, _tile_tri(it, k), idx, z, zbuf)
+    # one scatter per buffer (fewer fusions: compile time matters as much as run time here)
+    idx = jnp.concatenate([c[0] for c in cover])
+    z = jnp.concatenate([c[1] for c in cover])
+    tri = jnp.concatenate([_tile_tri(it, k) for it, k in zip(items, _TILES)])
+    zbuf = _zmin(jnp.full((H * W + 1,), jnp.inf, jnp.float32), idx, z)
+    tbuf = _idmax(jnp.full((H * W + 1,), -1, jnp.int32), orig, tri, idx, z, zbuf)
     return _finish(clip, faces, tbuf, zbuf, H, W, with_bary)
 
 
@@ -391,7 +395,7 @@ def _raster(clip, faces, resolution, depth_floor, cull, depth_eps, with_bary):
 
     # pad to size buckets so compiled kernels are reused across similar meshes; padding
     # faces are degenerate (0, 0, 0) and never cover
-    Vp, Fp = _bucket(V + 1), _bucket(F + 1)
+    Vp, Fp = _bucket(V + 1, 2048), _bucket(F + 1, 2048)
     cp = np.zeros((Vp, 4), np.float32)
     cp[:V] = clip_np
     cp[V:, 3] = 1.0
@@ -402,7 +406,7 @@ def _raster(clip, faces, resolution, depth_floor, cull, depth_eps, with_bary):
     else:
         ex_x = ex_y = ex_z = np.zeros((3, 0), np.float32)
         ex_id = np.zeros((0,), np.int32)
-    Ep = _bucket(len(ex_id), 16) if len(ex_id) else 0
+    Ep = _bucket(len(ex_id), 16)  # always >= 16 slots: no recompile when a mesh starts to need clipping
     ex = np.zeros((3, 3, Ep), np.float32)
     n_ex = len(ex_id)
     ex[0, :, :n_ex], ex[1, :, :n_ex], ex[2, :, :n_ex] = ex_x, ex_y, ex_z
@@ -443,7 +447,7 @@ def _raster(clip, faces, resolution, depth_floor, cull, depth_eps, with_bary):
             work.append((c, items[:, i: i + per]))
 
     def padded(it):
-        out = np.zeros((2, _bucket(it.shape[1], 64)), np.int32)
+        out = np.zeros((2, _bucket(it.shape[1], 512)), np.int32)
         out[0] = dummy
         out[:, : it.shape[1]] = it
         return jnp.asarray(out)
@@ -492,6 +496,18 @@ def rasterize_depth(clip, faces, resolution, depth_floor=None, cull=None, depth_
     orthographic or perspective `proj`; compare with camera.project(points, view, proj, H, W).
     """
     return _raster(clip, faces, resolution, depth_floor, cull, depth_eps, False).depth
+
+
+def depth_map(vertices, faces, view, proj, resolution, cull=None, depth_floor=None):
+    """Shadow-map convenience: depth (H, W) float32 NDC z of world-space `vertices` (V, 3) seen
+    through `view` / `proj` (camera.view_matrix + camera.orthographic or camera.perspective),
+    +inf where empty. Look points up with camera.project(points, view, proj, H, W): a point is lit
+    where its projected depth <= the map's depth (+ a bias of your choice) at its pixel.
+    """
+    from lookdev.camera import to_clip
+
+    clip = to_clip(np.asarray(_concrete(vertices, "vertices"), np.float32), np.asarray(view), np.asarray(proj))
+    return rasterize_depth(clip, faces, resolution, depth_floor=depth_floor, cull=cull)
 
 
 def depth_peel(clip, faces, resolution, max_layers=8, cull=None, depth_eps=1e-6):

@@ -80,6 +80,25 @@ def static_key(photo, presets: dict[str, Preset], quality, scale: float) -> tupl
     return (photo.name, str(photo.file), stat, str(quality), float(scale))
 
 
+def check_scale(photo, scale) -> None:
+    """Refuse a resolution scale that is not a finite number > 0 or that asks for a gigantic image."""
+    import math
+
+    from .imageio import MAX_PIXELS
+
+    try:
+        ok = not isinstance(scale, bool) and math.isfinite(float(scale)) and float(scale) > 0
+    except (TypeError, ValueError):
+        ok = False
+    if not ok:
+        raise LookdevError(f"must be a finite number > 0, got {scale!r}", key="--resolution")
+    scale = float(scale)
+    h, w = round(photo.height * scale), round(photo.width * scale)
+    if h < 1 or w < 1 or h * w > MAX_PIXELS:
+        raise LookdevError(f"{scale:g} x {photo.width}x{photo.height} gives a {w}x{h} image (limit: 1 to {MAX_PIXELS} pixels)",
+                           key="--resolution")
+
+
 def render(packet, photo: str, presets: dict[str, Preset], *, quality="final", scale: float = 1.0,
            cache: RenderCache | None = None) -> RenderResult:
     """Render one photo of a packet with bound presets.
@@ -92,6 +111,7 @@ def render(packet, photo: str, presets: dict[str, Preset], *, quality="final", s
     t0 = time.perf_counter()
     pk = _as_packet(packet)
     ph = pk.photo(photo) if isinstance(photo, str) else photo
+    check_scale(ph, scale)
     cache = cache or RenderCache()
     scene = cache.scene(pk)
     key = (str(pk.root),) + static_key(ph, presets, quality, scale)

@@ -28,7 +28,7 @@ other two axes and the channels vectorised), with the 4th-order pole set of van 
 Young & Verbeek (1998) because the 1995 3rd-order coefficients deviate 4-9 % from a
 Gaussian at the peak (measured) and would break radial symmetry. The pole scale q is solved
 (Newton, implicit-function gradient) so that the discrete impulse response's variance is
-exactly sigma^2: smooth in sigma, which is a fitted parameter. Below sigma ~0.5 voxel the
+exactly sigma^2: smooth in sigma, which is a fitted parameter. Below sigma ~0.7 voxel the
 pass is blended smoothly toward the identity with the variance kept exact, so distance -> 0
 works and gradients stay finite. Boundaries: the signal is zero outside the grid (there is
 no material there); the forward pass starts from a zero state (exact) and the backward pass
@@ -321,7 +321,7 @@ def iir_gaussian(grid, sigma_vox, method: str = "matrix"):
     The impulse response's variance is exactly sigma_vox^2 on every axis for all sigma
     (infinite domain); the shape matches a sampled Gaussian to ~0.5 % of the peak for
     sigma >= 2 and ~2 % at sigma = 1; below sigma ~0.5 it blends smoothly to the identity
-    (finite gradients at sigma = 0).
+    (finite gradients at sigma = 0; the blend starts below sigma ~0.85).
     """
     s = jnp.asarray(sigma_vox, jnp.float32)
     return iir_gaussian_var(grid, s * s, method)

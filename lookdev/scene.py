@@ -110,6 +110,49 @@ def smooth_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     return out.astype(np.float32)
 
 
+CREASE_DEG = 60.0  # faces meeting at a sharper angle keep their own normals (box edges, wedge cuts)
+
+
+def crease_normals(vertices: np.ndarray, faces: np.ndarray, crease_deg: float = CREASE_DEG):
+    """Smooth normals that stay sharp across creases, splitting vertices where they must.
+
+    Each corner averages (area-weighted, welded across seams) the normals of the faces around
+    its vertex that lie within ``crease_deg`` of its own face. Returns (index (V',) into the
+    input vertices, faces (F,3) into the new vertices, normals (V',3) f32). A smooth mesh (a
+    sphere) comes back unchanged; a box gets flat faces instead of a pillow shading.
+    """
+    v = np.asarray(vertices, np.float64)
+    f = np.asarray(faces, np.int64)
+    if len(f) > 400_000:  # huge scans are smooth enough; skip the pair expansion
+        return np.arange(len(v)), f, smooth_normals(v, f)
+    c = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    fn = c / np.maximum(np.linalg.norm(c, axis=1, keepdims=True), 1e-30)
+    weld = _weld_index(v)
+    cf = np.repeat(np.arange(len(f)), 3)          # corner -> face
+    cv = f.reshape(-1)                            # corner -> original vertex
+    cw = weld[cv]                                 # corner -> welded vertex
+    order = np.argsort(cw, kind="stable")
+    cw_s = cw[order]
+    first = np.r_[True, cw_s[1:] != cw_s[:-1]]
+    gstart = np.maximum.accumulate(np.where(first, np.arange(len(cw_s)), 0))
+    deg = np.bincount(cw_s)[cw_s]
+    i = np.repeat(np.arange(len(cw_s)), deg)
+    j = np.repeat(gstart, deg) + (np.arange(len(i)) - np.repeat(np.cumsum(deg) - deg, deg))
+    fi, fj = cf[order[i]], cf[order[j]]
+    ok = np.einsum("nc,nc->n", fn[fi], fn[fj]) > np.cos(np.radians(crease_deg))
+    acc = np.zeros((len(cw_s), 3))
+    for k in range(3):
+        acc[:, k] = np.bincount(i[ok], weights=c[fj[ok], k], minlength=len(cw_s))
+    n_corner = np.empty_like(acc)
+    n_corner[order] = acc
+    ln = np.linalg.norm(n_corner, axis=1, keepdims=True)
+    n_corner = np.where(ln > 1e-30, n_corner / np.maximum(ln, 1e-30), fn[cf])
+    key = np.concatenate([cv[:, None].astype(np.float64), np.round(n_corner * 1e4)], axis=1)
+    _, first_idx, inv = np.unique(key, axis=0, return_index=True, return_inverse=True)
+    index = cv[first_idx]
+    return index, inv.reshape(-1, 3), n_corner[first_idx].astype(np.float32)
+
+
 def _is_closed(vertices: np.ndarray, faces: np.ndarray) -> bool:
     """Watertight (every welded edge shared by exactly two faces) and consistently wound."""
     f = _weld_index(vertices)[np.asarray(faces, np.int64)]
@@ -185,8 +228,14 @@ def _load_object(obj: Any, index: int, root: Path | None) -> SceneObject:
     if face_areas(v_obj, faces).max(initial=0.0) <= 0.0:
         raise LookdevError("mesh has only degenerate (zero-area) triangles", file=path, key=key)
 
-    # Normals: area-weighted in object space, then inverse-transpose (correct for any affine map).
-    n_obj = smooth_normals(v_obj, faces).astype(np.float64)
+    closed = _is_closed(v_obj, faces)
+    # Normals: area-weighted in object space with creases kept sharp (vertices split there),
+    # then inverse-transpose (correct for any affine map).
+    index, faces, n_obj = crease_normals(v_obj, faces)
+    n_obj = n_obj.astype(np.float64)
+    v_obj_full = v_obj
+    v_obj = v_obj[index]
+    v_world = v_world[index]
     n_world = n_obj @ np.linalg.inv(A)  # == (inv(A).T @ n.T).T
     if np.linalg.det(A) < 0:  # mirrored transform flips the winding; keep normals outward
         faces = faces[:, [0, 2, 1]]
@@ -194,8 +243,8 @@ def _load_object(obj: Any, index: int, root: Path | None) -> SceneObject:
 
     uv = None
     vis_uv = getattr(getattr(mesh, "visual", None), "uv", None)
-    if vis_uv is not None and len(vis_uv) == len(v_obj):
-        uv = np.asarray(vis_uv, np.float32)
+    if vis_uv is not None and len(vis_uv) == len(v_obj_full):
+        uv = np.asarray(vis_uv, np.float32)[index]
 
     primvars: dict[str, np.ndarray] = {}
     for name, arr in _ply_vertex_props(mesh).items():
@@ -204,8 +253,8 @@ def _load_object(obj: Any, index: int, root: Path | None) -> SceneObject:
         arr = np.asarray(arr)
         if arr.ndim == 2 and arr.shape[1] == 1:   # trimesh's ascii reader keeps a column axis
             arr = arr[:, 0]
-        if arr.ndim == 1 and len(arr) == len(v_obj) and np.issubdtype(arr.dtype, np.number):
-            primvars[name] = arr.astype(np.float32)
+        if arr.ndim == 1 and len(arr) == len(v_obj_full) and np.issubdtype(arr.dtype, np.number):
+            primvars[name] = arr.astype(np.float32)[index]
 
     v32 = v_world.astype(np.float32)
     return SceneObject(
@@ -216,7 +265,7 @@ def _load_object(obj: Any, index: int, root: Path | None) -> SceneObject:
         normals=n_world.astype(np.float32),
         uv=uv,
         primvars=primvars,
-        closed=_is_closed(v_obj, faces),
+        closed=closed,
         bounds=np.stack([v32.min(0), v32.max(0)]),
         mesh_file=path,
     )

@@ -57,7 +57,7 @@ class RenderSettings:
     surface_samples: int = 6000
     gummi_res: int = 192
     gummi_layers: int = 8
-    gummi_blur: float = 0.01
+    gummi_blur: float = 1.0  # texels (the seed's mapBlur)
     lights: Quality = dataclasses.field(default_factory=Quality)
 
     @classmethod
@@ -205,11 +205,17 @@ def _textures(points_obj: np.ndarray, preset: Preset):
     from . import textures as _tex
 
     v = preset.values
-    cell = np.asarray(_tex.cellular(points_obj / v["texture.cellular_scale"])[0], np.float32)
-    noise = np.asarray(_tex.fbm(points_obj / v["texture.noise_scale"]), np.float32)
-    brown = np.asarray(_tex.fbm(points_obj / v["browning.scale"] + 17.3), np.float32)
-    return (np.clip(cell, 0, 1), np.clip(noise * 0.5 + 0.5, 0, 1),
-            np.clip((brown * 0.5 + 0.5 - 0.35) / 0.4, 0, 1))
+    zero = np.zeros(len(points_obj), np.float32)
+    # a texture whose amounts are all 0 cannot change the picture: skip it (most presets)
+    cell, noise, brown = zero, zero, zero
+    if v["texture.cellular_color"] > 0 or v["texture.cellular_scatter"] > 0:
+        cell = np.clip(np.asarray(_tex.cellular(points_obj / v["texture.cellular_scale"])[0], np.float32), 0, 1)
+    if v["texture.noise_color"] > 0 or v["texture.noise_scatter"] > 0:
+        noise = np.clip(np.asarray(_tex.fbm(points_obj / v["texture.noise_scale"]), np.float32) * 0.5 + 0.5, 0, 1)
+    if v["browning.amount"] > 0:
+        brown = np.asarray(_tex.fbm(points_obj / v["browning.scale"] + 17.3), np.float32)
+        brown = np.clip((brown * 0.5 + 0.5 - 0.35) / 0.4, 0, 1)
+    return cell, noise, brown
 
 
 def _object_space(scene_obj, packet_obj, points: np.ndarray) -> np.ndarray:
@@ -336,9 +342,8 @@ def build_static(packet, scene: Scene, photo, presets: dict[str, Preset], settin
         if not P or not closed:
             continue
         tmap, frame = _thickness_map(L, scene, closed, st)
-        uv, depth = frame.uv_depth(pos)
-        ext = float(frame.far - frame.near)
-        gummi_t[:, i] = _gummi.thickness_at(tmap, uv, depth, bias=2e-3 * ext, blur=st.gummi_blur)
+        # with normals, thickness_at biases by one texel toward the right side per point
+        gummi_t[:, i] = _gummi.thickness_at(tmap, pos, blur=st.gummi_blur, normals=nrm)
         gummi_e[:, i] = _gummi_light(L, pos, nrm, frame.to_light)
     for s in slots:
         if pre[s].values["gummi.amount"] > 0 or pre[s].values["scatter.amount"] > 0:

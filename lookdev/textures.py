@@ -11,7 +11,10 @@ differentiable w.r.t. their amplitude parameters (not necessarily w.r.t. positio
 """
 from __future__ import annotations
 
+import functools
 import hashlib
+
+import jax
 
 import jax.numpy as jnp
 import numpy as np
@@ -34,6 +37,7 @@ def _u01(h):
     return (h >> _U32(8)).astype(jnp.float32) * jnp.float32(1.0 / (1 << 24))
 
 
+@functools.partial(jax.jit, static_argnames=("seed",))
 def cellular(points, frequency=1.0, seed: int = 0, jitter: float = 1.0):
     """Worley F1, F2 at ``points`` (N,3): distances to the nearest and second-nearest feature
     point, in units of cells (cell size = 1/frequency). Returns (F1 (N,), F2 (N,)) float32,
@@ -76,6 +80,7 @@ _GRADS = np.array([[1, 1, 0], [-1, 1, 0], [1, -1, 0], [-1, -1, 0], [1, 0, 1], [-
                    [1, 1, 0], [-1, 1, 0], [0, -1, 1], [0, -1, -1]], np.float32)
 
 
+@functools.partial(jax.jit, static_argnames=("seed",))
 def gradient_noise(points, seed: int = 0):
     """3D gradient noise (Perlin-style, 12 edge gradients, quintic fade). (N,) ~[-1, 1]."""
     p = jnp.asarray(points, jnp.float32).reshape(-1, 3)
@@ -97,6 +102,7 @@ def gradient_noise(points, seed: int = 0):
     return out  # |value| <= ~1 (max |g.d| over a cell is < 1.0 for these gradients)
 
 
+@functools.partial(jax.jit, static_argnames=("octaves", "lacunarity", "gain", "seed"))
 def fbm(points, octaves: int = 4, lacunarity: float = 2.0, gain: float = 0.5, amplitude=1.0,
         frequency=1.0, seed: int = 0):
     """Fractal Brownian motion of gradient noise, normalised by the sum of octave weights so

@@ -133,8 +133,8 @@ class RottenRules:
     gummi_keep: float = 0.4          # gummi.amount multiplied by lerp(1, keep, t)
     gummi_falloff_scale: float = 4.0  # gummi.falloff multiplied by lerp(1, scale, t): steeper falloff
     # "The lighting emphasizes the dimpled, pitted appearance that hints at a dry, rough texture"
-    dimple: float = 0.6              # [surface] dimple at t = 1
-    dimple_scale: float = 1.5        # mm
+    dimple: float = 0.25             # [surface] dimple at t = 1 (tilts normals by ~0.25 x the fBm slope)
+    dimple_scale: float = 4.0        # mm, pit size
     softening_keep: float = 0.5      # less diffuse blur so the pits are not softened away
     # "the strawberries are a more brick red and the green vegetables look yellowish or pale"
     brick_red: tuple = (0.33, 0.09, 0.05)
@@ -365,7 +365,7 @@ def write_variants(presets: Sequence[Preset | str | Path], to: str, out_dir: str
                    together: bool = False, turntable: int = 0, rules: Rules | str | Path | None = None,
                    size: int = 128, strip: bool = True, quality="draft") -> dict:
     """``lookdev variants``: OUTDIR/NAME-TO-TTT.toml, OUTDIR/strip.png, OUTDIR/turntable/NAME-tTTT-fNN.png."""
-    from .gallery import Rig, contact_sheet, display, turntable_strip
+    from .gallery import Rig, contact_sheet, display
     from .imageio import write_png
 
     out_dir = Path(out_dir)
@@ -378,18 +378,19 @@ def write_variants(presets: Sequence[Preset | str | Path], to: str, out_dir: str
     res = {"presets": files}
     ts = amounts(steps)
     with Rig(quality) as rig:  # one rig: shadow maps and the shading compile are shared
+        # with a turntable, its frame 0 (the gallery camera) is the strip tile: one packet, one set of maps
+        n = max(1, int(turntable))
+        frames = [rig.render(v, size, frames=n) for v, _ in vs]
         if strip:
-            tiles = [[rig.render(v, size)[0] for v, t in vs[i * len(ts):(i + 1) * len(ts)]] for i in range(len(parents))]
-            labels = [[f"{p.name} {to} t={t:.2f}" for t in ts] for p in parents]
+            tiles = [[f[0] for f in frames[i * len(ts):(i + 1) * len(ts)]] for i in range(len(parents))]
+            labels = [[f"{p.name} t={t:.2f}" for t in ts] for p in parents]
             res["strip"] = contact_sheet(tiles, labels, out_dir / "strip.png")
         if turntable:
             tt = []
-            for v, t in vs:
-                frames = turntable_strip(v, frames=turntable, size=size, as_frames=True, rig=rig)
-                for i, fr in enumerate(frames):
-                    parent = v.provenance["parent"]
-                    tt.append(write_png(out_dir / "turntable" / f"{parent}-t{int(round(t * 100)):03d}-f{i:02d}.png",
-                                        display(fr), encoded=True))
+            for (v, t), fr in zip(vs, frames):
+                for i, im in enumerate(fr):
+                    name = f"{v.provenance['parent']}-t{int(round(t * 100)):03d}-f{i:02d}.png"
+                    tt.append(write_png(out_dir / "turntable" / name, display(im), encoded=True))
             res["turntable"] = tt
     return res
 
@@ -397,7 +398,7 @@ def write_variants(presets: Sequence[Preset | str | Path], to: str, out_dir: str
 def variants_cli(a) -> int:
     rules = getattr(a, "rules", None)
     res = write_variants(a.presets, a.to, a.output, steps=a.steps, together=a.together, turntable=a.turntable,
-                         rules=rules, size=getattr(a, "size", 128) or 128)
+                         rules=rules, size=getattr(a, "size", 128) or 128, quality=getattr(a, "quality", None) or "draft")
     print(f"wrote {len(res['presets'])} presets to {a.output}" + (f", {res['strip']}" if res.get("strip") else "")
           + (f", {len(res['turntable'])} turntable frames" if res.get("turntable") else ""))
     return 0

@@ -296,23 +296,21 @@ RECIPES = [
         ],
     },
     {
-        "name": "chicken-cream",
-        "description": "Two slots: chicken slab 36x10x26 mm (Chicken1) with a cream dollop r=7 mm (Cream) on top",
+        "name": "chicken-ketchup",
+        "description": "Two slots: chicken slab 36x10x26 mm (Chicken1) with a ketchup dollop 16x6x14 mm (Ketchup) on top",
         "objects": [
             {"name": "chicken", "slot": "chicken",
              "geo": {"shape": "slab", "size": (36.0, 10.0, 26.0), "round": 2.5}},
-            {"name": "cream", "slot": "cream",
-             "geo": {"shape": "sphere", "radius": 1.0, "scale": (8.0, 5.0, 8.0), "center": (3.0, 10.1, 1.0)}},
+            {"name": "ketchup", "slot": "ketchup",
+             "geo": {"shape": "sphere", "radius": 1.0, "scale": (8.0, 3.0, 7.0), "center": (3.0, 8.1, 1.0)}},
         ],
         "slots": {"chicken": {"medium": "Chicken1", "roughness": 0.2},
-                  "cream": {"medium": "Cream", "roughness": 0.1}},
+                  "ketchup": {"medium": "Ketchup", "roughness": 0.08}},
         "photos": [
             {"name": "top-key", "role": "fit", "camera": cam((0, 60, 100), (0, 3, 0)),
              "lights": [rect((-40, 90, 30), (50, 50), i=15), dome(0.05)]},
             {"name": "side-key", "role": "fit", "camera": cam((50, 40, 100), (0, 3, 0)),
              "lights": [rect((-90, 40, 20), (40, 40), color=WARM, i=15), dome(0.04, COOL)]},
-            {"name": "point-top", "role": "fit", "camera": cam((-30, 70, 90), (0, 3, 0)),
-             "lights": [point((10, 90, 10), i=1e4), dome(0.04)]},
             {"name": "rim-back", "role": "holdout", "backlit": True, "camera": cam((0, 40, 110), (0, 3, 0)),
              "lights": [rect((0, 30, -90), (60, 30), i=15), dome(0.03)]},
         ],
@@ -371,8 +369,8 @@ class Quality:
         self.opaque_spp = max(8, int(round(64 * s / 8)) * 8)   # direct-only scenes
         self.refl_spp = max(8, int(round(32 * s / 8)) * 8)    # reflection pass
         self.rounds = (1,) if quick else (1, 1, 2, 4, 8)
-        self.noise_stop = 0.42
-        self.photo_seconds = 150.0   # no round starts that would end after this (noise then recorded as is)
+        self.noise_stop = 0.45
+        self.photo_seconds = 200.0   # no round starts that would end after this (noise then recorded as is)
         self.aux_spp = 16 if quick else 64
         self.expose_spp = 8 if quick else 16
         self.max_depth = 1024
@@ -463,15 +461,35 @@ def aux_images(pdir, photo, recipe, spp):
     return cov, np.clip(albedo, 0, 1).astype(np.float32), np.clip(normal, -1, 1).astype(np.float32)
 
 
-def render_passes(pdir, photo_name, recipe, q, seed, scale_spp=1.0):
+NAN_PIXELS = [0]
+
+
+def render_passes(pdir, photo_name, recipe, q, seed, scale_spp=1.0, crop=None):
+    """Sum of the photo's passes; crop = (x0, y0, w, h) renders only that window."""
     total = None
     for label, bs, inter, integ, kind in passes_for(recipe):
         spp = {"medium": q.med_spp, "refl": q.refl_spp, "opaque": q.opaque_spp}[kind]
         spp = max(4, int(spp * scale_spp))
         d = mb.photo_to_mitsuba_dict(pdir, photo_name, bsdfs=bs, interiors=inter, integrator=integ, spp=spp)
+        if crop is not None:
+            d["sensor"]["film"].update({"crop_offset_x": int(crop[0]), "crop_offset_y": int(crop[1]),
+                                        "crop_width": int(crop[2]), "crop_height": int(crop[3])})
         img = mb.render_mitsuba(d, spp, seed=seed * 7919 + {"medium": 0, "reflection": 101, "direct": 202}[label])
+        bad = ~np.isfinite(img).all(-1)
+        if bad.any():  # rare invalid path samples poison a pixel; count them, treat as black
+            NAN_PIXELS[0] += int(bad.sum())
+            img = np.where(bad[..., None], 0.0, img).astype(np.float32)
         total = img if total is None else total + img
     return total
+
+
+def crop_box(mask_any, margin=10):
+    """(x0, y0, w, h) around the food plus a margin (denoiser context), inside the frame."""
+    ys, xs = np.nonzero(mask_any)
+    H, W = mask_any.shape
+    x0, x1 = max(0, xs.min() - margin), min(W, xs.max() + 1 + margin)
+    y0, y1 = max(0, ys.min() - margin), min(H, ys.max() + 1 + margin)
+    return int(x0), int(y0), int(x1 - x0), int(y1 - y0)
 
 
 def denoise(img, albedo, normal):
@@ -601,7 +619,7 @@ def build_packet(recipe, out_root, q, size=160, log=print):
         # auto exposure from a cheap pre-pass
         pre = render_passes(tmp, pn, recipe, q, seed=1000 + k, scale_spp=q.expose_spp / max(q.med_spp, q.opaque_spp))
         lum = pre[..., 0] * 0.2126 + pre[..., 1] * 0.7152 + pre[..., 2] * 0.0722
-        m_mean = float(lum[mask].mean())
+        m_mean = float(np.nanmean(lum[mask]))
         target = EXPOSE_TARGET_BACKLIT if p.get("backlit") else EXPOSE_TARGET
         scale = _round_sig(target / max(m_mean, 1e-6), 2)
         for l in lights[pn]:
@@ -609,17 +627,32 @@ def build_packet(recipe, out_root, q, size=160, log=print):
         write_toml(tmp / "packet.toml", packet_dict(recipe, lights, size))
         # Adaptive: add rounds of samples (1, 1, 2, 4 x base spp per half) until the noise figure
         # is under NOISE_STOP or the cap is reached; halves stay independent (distinct seeds).
-        sums, spp_done, rounds, seeds = [None, None], 0, 0, []
+        # Round 1 covers the frame; later rounds only the food's box (+margin): the background is
+        # never fitted, so its samples are not worth the time.  counts = spp multiple per pixel.
+        NAN_PIXELS[0] = 0
+        box = crop_box(mask_any)
+        x0, y0, bw, bh = box
+        sums = [np.zeros((size, size, 3), np.float32) for _ in (0, 1)]
+        counts = np.zeros((size, size), np.float32)
+        spp_done, rounds, seeds = 0, 0, []
         for mult in q.rounds:
             t_round = time.time()
+            crop = None if rounds == 0 else box
             for h in (0, 1):
                 sd = 100 * k + 10 * rounds + h + 1
                 seeds.append(sd)
-                img = render_passes(tmp, pn, recipe, q, seed=sd, scale_spp=mult) * mult
-                sums[h] = img if sums[h] is None else sums[h] + img
+                img = render_passes(tmp, pn, recipe, q, seed=sd, scale_spp=mult, crop=crop) * mult
+                if crop is None:
+                    sums[h] += img
+                else:
+                    sums[h][y0:y0 + bh, x0:x0 + bw] += img
+            if crop is None:
+                counts += mult
+            else:
+                counts[y0:y0 + bh, x0:x0 + bw] += mult
             spp_done += mult
             rounds += 1
-            halves = [sm / spp_done for sm in sums]
+            halves = [sm / counts[..., None] for sm in sums]
             den = [denoise(h, albedo, normal) for h in halves]
             nf = noise_figure(den[0], den[1], mask)
             nf_any = noise_figure(den[0], den[1], mask_any)
@@ -642,7 +675,9 @@ def build_packet(recipe, out_root, q, size=160, log=print):
             "noise_delta_e2000_with_silhouette": round(nf_any, 4),
             "spp_per_half": spp_info, "halves": 2, "seeds": seeds, "rounds": rounds,
             "render_seconds": round(dt, 1), "light_scale": scale, "masked_mean_luminance": round(fm, 4),
-            "mask_pixels": int(mask.sum()),
+            "mask_pixels": int(mask.sum()), "nan_pixels_zeroed": NAN_PIXELS[0],
+            "food_box_xywh": list(box), "background_spp_per_half": (
+                {"direct": q.opaque_spp} if recipe.get("opaque") else {"medium": q.med_spp, "reflection": q.refl_spp}),
         }
         noise_desc.append(f"{pn}={nf:.2f}")
         log(f"  [{name}] {k + 1}/{len(recipe['photos'])} {pn}: noise dE2000 {nf:.3f}, "
@@ -684,6 +719,8 @@ def main(argv=None):
     ap.add_argument("--spp-scale", type=float, default=1.0)
     ap.add_argument("--out", type=Path, default=None)
     ap.add_argument("--size", type=int, default=160)
+    ap.add_argument("--photo-seconds", type=float, default=None,
+                    help="time budget per photo before no new sample round starts (default 150)")
     ap.add_argument("--list", action="store_true")
     ap.add_argument("--skip-existing", action="store_true", help="keep packets already built")
     a = ap.parse_args(argv)
@@ -695,7 +732,10 @@ def main(argv=None):
     out.mkdir(parents=True, exist_ok=True)
     variant = mb.ensure_variant()
     q = Quality(a.quick, a.spp_scale)
-    todo = [r for r in RECIPES if not a.packets or r["name"] in a.packets]
+    if a.photo_seconds is not None:
+        q.photo_seconds = a.photo_seconds
+    by_name = {r["name"]: r for r in RECIPES}
+    todo = [by_name[n] for n in a.packets if n in by_name] if a.packets else list(RECIPES)
     unknown = set(a.packets) - {r["name"] for r in RECIPES}
     if unknown:
         print("unknown packets:", ", ".join(sorted(unknown)), file=sys.stderr)

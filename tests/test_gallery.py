@@ -4,16 +4,13 @@ import pytest
 
 from lookdev.errors import LookdevError
 from lookdev.gallery import (CANON_MM, SHAPES, Rig, contact_sheet, gallery, gallery_hints, rig_packet, scaled_preset,
-                             shape_mesh, turntable_strip)
+                             quality_settings, shape_mesh, turntable_strip)
 from lookdev.imageio import read_image
-from lookdev.lights import Quality
 from lookdev.packet import load_packet
 from lookdev.preset import load_preset, preset_from_dict
 from lookdev.render import RenderCache, render
-from lookdev.shading import RenderSettings
 
-FAST = RenderSettings(ss=2, grid=32, surface_samples=1500, gummi_res=64, gummi_layers=4,
-                      lights=Quality(shadow_res=128, area_samples=2, dome_dirs=8, dome_res=48, pcf=3))
+FAST = quality_settings("preview")  # small shadow maps, few dome directions, 2x2 supersampling
 
 
 def _preset(**prov):
@@ -44,7 +41,9 @@ def test_rig_packet_orbit_and_cards(tmp_path):
     assert len(ph.cards) == 1 and [L.kind for L in ph.lights] == ["rect", "rect", "rect", "dome"]
     assert ph.lights[1].scatter < 1.0  # fill light's scatter turned down (lighting chapter §3.1)
     bl = load_packet(rig_packet(tmp_path / "b", "sphere", 30.0, px=16, rig="backlit")).photos[0]
-    assert len(bl.lights) == 1 and bl.lights[0].position[2] < 0 < bl.camera.position[2]
+    lit = [L for L in bl.lights if L.intensity > 0]
+    assert len(lit) == 1 and lit[0].position[0] == lit[0].position[1] == 0 and lit[0].position[2] < 0
+    assert all(c.intensity == 0 for c in bl.cards) and bl.camera.position[2] > 0
 
 
 def test_hints_and_errors():

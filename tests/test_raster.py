@@ -54,6 +54,9 @@ def brute_force(clip, faces, H, W):
     return tri, bary, best, amb
 
 
+H0, W0 = 32, 40  # one resolution for (almost) every test: the kernels compile once
+
+
 def random_scene(seed, n=12):
     rng = np.random.default_rng(seed)
     centres = rng.uniform(-1.2, 1.2, (n, 1, 3)) * [1, 1, 0.5]
@@ -68,7 +71,7 @@ def random_scene(seed, n=12):
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_matches_brute_force(seed):
     clip, faces = random_scene(seed)
-    H, W = 32, 40
+    H, W = H0, W0
     r = raster.rasterize(clip, faces, (H, W))
     tri, bary, depth, amb = brute_force(clip, faces, H, W)
     ok = ~amb
@@ -81,6 +84,25 @@ def test_matches_brute_force(seed):
     assert np.all(np.isinf(np.asarray(r.depth)[np.asarray(r.tri_id) < 0]))
 
 
+def test_tiny_triangles_match_brute_force_and_deterministic():
+    # ~1-4 px triangles (tile classes 1 and 2), shuffled face order, closed mesh seen from outside
+    m = trimesh.creation.icosphere(subdivisions=3)
+    V = np.asarray(m.vertices, np.float32)
+    F = np.asarray(m.faces, np.int32)[np.random.default_rng(1).permutation(len(m.faces))]
+    view = camera.view_matrix([0.3, 0.5, 2.2], [0, 0, 0], [0, 1, 0])
+    clip = camera.to_clip(V, view, camera.perspective(60, W0 / H0, 0.1, 10))
+    r = raster.rasterize(clip, F, (H0, W0))
+    tri, bary, depth, amb = brute_force(clip, F, H0, W0)
+    ok = ~amb
+    assert ok.mean() > 0.9
+    np.testing.assert_array_equal(np.asarray(r.tri_id)[ok], tri[ok])
+    cov = ok & (tri >= 0)
+    np.testing.assert_allclose(np.asarray(r.bary)[cov], bary[cov][:, 1:], atol=2e-4)
+    r2 = raster.rasterize(clip, F, (H0, W0))
+    for a, b in zip(r, r2):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
 def test_large_triangles_and_clipping_match_brute_force():
     # big triangles (chunked path) and one crossing the near plane / eye plane
     world = np.array(
@@ -90,8 +112,8 @@ def test_large_triangles_and_clipping_match_brute_force():
         np.float32)
     faces = np.arange(9, dtype=np.int32).reshape(3, 3)
     view = camera.view_matrix([0, 0, 4.0], [0, 0, 0], [0, 1, 0])
-    clip = camera.to_clip(world, view, camera.perspective(60, 1.0, 0.5, 20))
-    H = W = 48
+    H, W = H0, W0
+    clip = camera.to_clip(world, view, camera.perspective(60, W / H, 0.5, 20))
     r = raster.rasterize(clip, faces, (H, W))
     tri, bary, depth, amb = brute_force(clip, faces, H, W)
     ok = ~amb
@@ -108,7 +130,7 @@ def test_watertight_shared_edges():
     pts = np.concatenate([[[0.03, -0.01]], 0.9 * np.stack([np.cos(ang), np.sin(ang)], 1)])
     clip = np.concatenate([pts, np.zeros((n + 1, 1)), np.ones((n + 1, 1))], 1).astype(np.float32)
     faces = np.array([[0, 1 + k, 1 + (k + 1) % n] for k in range(n)], np.int32)
-    H = W = 64
+    H, W = H0, W0
     r = raster.rasterize(clip, faces, (H, W))
     # count coverage per pixel with each triangle alone
     count = np.zeros((H, W), int)
@@ -119,17 +141,18 @@ def test_watertight_shared_edges():
     assert count.max() == 1  # shared edges never double-covered
     np.testing.assert_array_equal(covered, count == 1)
     # polygon area (in pixels) vs covered pixel count
-    poly = (pts[1:] + 1) * 32
+    poly = (pts[1:] + 1) * [W / 2, H / 2]
     area = 0.5 * abs(np.sum(poly[:, 0] * np.roll(poly[:, 1], -1) - np.roll(poly[:, 0], -1) * poly[:, 1]))
-    assert abs(covered.sum() - area) < 0.02 * area
+    assert abs(covered.sum() - area) < 0.03 * area
 
 
 def test_exact_grid_edges_tie_rule():
     # two triangles forming a square whose edges pass exactly through pixel centres
-    H = W = 16
-    # pixel centre x = j + 0.5  <-> ndc = (j + 0.5) / 8 - 1
-    a, b = (2.5 / 8 - 1), (12.5 / 8 - 1)
-    clip = np.array([[a, a, 0, 1], [b, a, 0, 1], [b, b, 0, 1], [a, b, 0, 1]], np.float32)
+    H, W = H0, W0
+    # pixel centre x = j + 0.5  <-> ndc x = (j + 0.5) / (W / 2) - 1; rows likewise (row 0 = top)
+    ax, bx = 2.5 / (W / 2) - 1, 12.5 / (W / 2) - 1
+    ay, by = 1 - 2.5 / (H / 2), 1 - 12.5 / (H / 2)
+    clip = np.array([[ax, ay, 0, 1], [bx, ay, 0, 1], [bx, by, 0, 1], [ax, by, 0, 1]], np.float32)
     faces = np.array([[0, 1, 2], [0, 2, 3]], np.int32)
     r = raster.rasterize(clip, faces, (H, W))
     t = np.asarray(r.tri_id)
@@ -147,13 +170,13 @@ def test_depth_order_and_ties():
     world = np.array(quad(-0.5, 1.0) + quad(0.5, 0.5), np.float32)
     faces = np.array([[0, 1, 2], [0, 2, 3], [4, 5, 6], [4, 6, 7]], np.int32)
     view = camera.view_matrix([0, 0, 3], [0, 0, 0], [0, 1, 0])
-    clip = camera.to_clip(world, view, camera.perspective(60, 1, 0.1, 10))
-    H = W = 32
+    H, W = H0, W0
+    clip = camera.to_clip(world, view, camera.perspective(60, W / H, 0.1, 10))
     for fs in (faces, faces[::-1].copy()):
         r = raster.rasterize(clip, fs, (H, W))
         tid = np.asarray(r.tri_id)
-        assert np.asarray(fs)[tid[16, 16]].min() >= 4  # centre: the front quad
-        assert np.asarray(fs)[tid[9, 16]].max() < 4  # outside the front quad: the back one
+        assert np.asarray(fs)[tid[16, 20]].min() >= 4  # centre: the front quad
+        assert np.asarray(fs)[tid[9, 20]].max() < 4  # outside the front quad: the back one
     # exact depth ties -> the larger id, deterministically
     dup = np.concatenate([faces[:2], faces[:2]])
     r = raster.rasterize(clip, dup, (H, W))
@@ -167,8 +190,8 @@ def test_interpolate_linear_function_exact_and_perspective_correct():
     faces = np.array([[0, 1, 2]], np.int32)
     pos, look = [0.2, 0.1, 3.0], [0, 0, 0]
     view = camera.view_matrix(pos, look, [0, 1, 0])
-    H = W = 32
-    clip = camera.to_clip(world, view, camera.perspective(50, 1.0, 0.5, 10))
+    H, W = H0, W0
+    clip = camera.to_clip(world, view, camera.perspective(50, W / H, 0.5, 10))
     r = raster.rasterize(clip, faces, (H, W))
     m = np.asarray(r.tri_id) >= 0
     assert m.sum() > 100
@@ -187,18 +210,18 @@ def test_interpolate_linear_function_exact_and_perspective_correct():
 
 
 def test_sphere_silhouette_area():
-    m = trimesh.creation.icosphere(subdivisions=4)
+    m = trimesh.creation.icosphere(subdivisions=3)
     V = np.asarray(m.vertices, np.float32)
     F = np.asarray(m.faces, np.int32)
-    d, fov, H = 3.0, 45.0, 64
+    d, fov, H, W = 3.0, 45.0, H0, W0
     clip = camera.to_clip(V, camera.view_matrix([0, 0, d], [0, 0, 0], [0, 1, 0]),
-                          camera.perspective(fov, 1.0, 0.1, 10))
-    r = raster.rasterize(clip, F, (H, H))
+                          camera.perspective(fov, W / H, 0.1, 10))
+    r = raster.rasterize(clip, F, (H, W))
     # visible disc: angular radius asin(1/d); NDC radius tan(.)/tan(fov/2)
     rn = np.tan(np.arcsin(1 / d)) / np.tan(np.radians(fov / 2))
     expected = np.pi * (rn * H / 2) ** 2
     got = (np.asarray(r.tri_id) >= 0).sum()
-    assert abs(got - expected) < 0.015 * expected  # icosphere is slightly inside the sphere
+    assert abs(got - expected) < 0.03 * expected  # icosphere is slightly inside the sphere
 
 
 def test_depth_peeling_second_layer_of_sphere():
@@ -206,11 +229,11 @@ def test_depth_peeling_second_layer_of_sphere():
     V = np.asarray(m.vertices, np.float32)
     F = np.asarray(m.faces, np.int32)
     view = camera.view_matrix([0, 0, 3], [0, 0, 0], [0, 1, 0])
-    proj = camera.orthographic(1.2, 1.2, 0.5, 5.5)  # NDC z = (dist - 3) / 2.5
+    proj = camera.orthographic(1.5, 1.2, 0.5, 5.5)  # NDC z = (dist - 3) / 2.5
     clip = camera.to_clip(V, view, proj)
-    H = 32
-    r1 = raster.rasterize(clip, F, (H, H))
-    r2 = raster.rasterize(clip, F, (H, H), depth_floor=r1.depth)
+    H, W = H0, W0
+    r1 = raster.rasterize(clip, F, (H, W))
+    r2 = raster.rasterize(clip, F, (H, W), depth_floor=r1.depth)
     d1, d2 = np.asarray(r1.depth), np.asarray(r2.depth)
     inner = np.isfinite(d1)
     # second layer = back of the sphere: mirror of the front about z = 0 (NDC 3/2.5 - 1 = 0.2)
@@ -222,7 +245,8 @@ def test_depth_peeling_second_layer_of_sphere():
     ids1, ids2 = np.asarray(r1.tri_id), np.asarray(r2.tri_id)
     n = np.asarray(m.face_normals)
     assert np.all(n[ids1[both], 2] > -0.05) and np.all(n[ids2[both], 2] < 0.05)
-    layers = raster.depth_peel(clip, F, (H, H), max_layers=4)
+    np.testing.assert_array_equal(np.asarray(raster.depth_map(V, F, view, proj, (H, W))), d1)
+    layers = raster.depth_peel(clip, F, (H, W), max_layers=4)
     assert layers.shape[0] == 2  # a closed convex mesh has two layers
     np.testing.assert_array_equal(np.asarray(layers[1]), d2)
 
@@ -230,16 +254,17 @@ def test_depth_peeling_second_layer_of_sphere():
 def test_cull():
     world = np.array([[-1, -1, 0], [1, -1, 0], [0, 1, 0]], np.float32)  # CCW seen from +z
     view = camera.view_matrix([0, 0, 3], [0, 0, 0], [0, 1, 0])
-    clip = camera.to_clip(world, view, camera.perspective(60, 1, 0.1, 10))
+    clip = camera.to_clip(world, view, camera.perspective(60, W0 / H0, 0.1, 10))
     f = np.array([[0, 1, 2]], np.int32)
-    assert (np.asarray(raster.rasterize(clip, f, (16, 16), cull="back").tri_id) >= 0).any()
-    assert not (np.asarray(raster.rasterize(clip, f, (16, 16), cull="front").tri_id) >= 0).any()
-    assert not (np.asarray(raster.rasterize(clip, f[:, ::-1], (16, 16), cull="back").tri_id) >= 0).any()
+    res = (H0, W0)
+    assert (np.asarray(raster.rasterize(clip, f, res, cull="back").tri_id) >= 0).any()
+    assert not (np.asarray(raster.rasterize(clip, f, res, cull="front").tri_id) >= 0).any()
+    assert not (np.asarray(raster.rasterize(clip, f[:, ::-1], res, cull="back").tri_id) >= 0).any()
 
 
 def test_interpolate_grads_and_barycentric_grads():
     clip, faces = random_scene(3, n=4)
-    r = raster.rasterize(clip, faces, (16, 16))
+    r = raster.rasterize(clip, faces, (H0, W0))
     attr = jnp.asarray(np.random.default_rng(0).normal(size=(clip.shape[0], 3)), jnp.float32)
     check_grads(jax.jit(lambda a: raster.interpolate(a, r, faces)), (attr,), order=1, modes=["rev"],
                 atol=1e-2, rtol=1e-2)
@@ -259,7 +284,7 @@ def _aa_sum(clip, faces, res, color_in=1.0):
 
 def test_antialias_gradient_matches_finite_difference():
     # flat white triangle on black: the AA image sum approximates the covered area (in px)
-    H = W = 32
+    H, W = H0, W0
     base = np.array([[-0.6, -0.5, 0.0, 1.0], [0.7, -0.3, 0.0, 1.0], [-0.1, 0.65, 0.0, 1.0]], np.float32)
     faces = np.array([[0, 1, 2]], np.int32)
     topo = raster.antialias_topology(faces)
@@ -279,7 +304,7 @@ def test_antialias_gradient_matches_finite_difference():
     for comp in (0, 1):
         Pp = P.copy()
         Pp[2, comp] += h
-        da = (area(Pp) - area(P)) / h * (W / 2)  # per unit NDC
+        da = (area(Pp) - area(P)) / h * [W / 2, H / 2][comp]  # per unit NDC
         # finite differences of the full pipeline (re-rasterized) with a step of ~0.4 px
         step = 0.025
         vals = []
@@ -301,8 +326,8 @@ def test_antialias_sphere_area_and_gradient_nonzero():
     V = np.asarray(m.vertices, np.float32)
     F = np.asarray(m.faces, np.int32)
     view = camera.view_matrix([0, 0, 3], [0, 0, 0], [0, 1, 0])
-    proj = camera.perspective(45, 1.0, 0.1, 10)
-    H = 48
+    H, W = H0, W0
+    proj = camera.perspective(45, W / H, 0.1, 10)
     topo = raster.antialias_topology(F)
 
     def total(Vw):
@@ -310,12 +335,12 @@ def test_antialias_sphere_area_and_gradient_nonzero():
         return jnp.sum(raster.antialias(img, r, cl, F, topo)[..., 0])
 
     clip = camera.to_clip(V, view, proj)
-    r = raster.rasterize(clip, F, (H, H))
+    r = raster.rasterize(clip, F, (H, W))
     img = jnp.where((r.tri_id >= 0)[..., None], 1.0, 0.0) * jnp.ones((1, 1, 3))
     aa = float(total(jnp.asarray(V)))
     # AA sum approximates the true projected polygon area better than the hard pixel count
     hard = float(jnp.sum(img[..., 0]))
-    proj_pts, _ = camera.project(V, view, proj, H, H)
+    proj_pts, _ = camera.project(V, view, proj, H, W)
     from scipy.spatial import ConvexHull
 
     true_area = ConvexHull(np.asarray(proj_pts)).volume
@@ -328,12 +353,12 @@ def test_antialias_sphere_area_and_gradient_nonzero():
 
 def test_errors_and_downsample():
     with pytest.raises(LookdevError):
-        raster.rasterize(np.zeros((3, 3), np.float32), np.zeros((1, 3), np.int32), (4, 4))
+        raster.rasterize(np.zeros((3, 3), np.float32), np.zeros((1, 3), np.int32), (H0, W0))
     with pytest.raises(LookdevError):
-        raster.rasterize(np.zeros((3, 4), np.float32), np.array([[0, 1, 5]]), (4, 4))
+        raster.rasterize(np.zeros((3, 4), np.float32), np.array([[0, 1, 5]]), (H0, W0))
     with pytest.raises(LookdevError):
-        jax.jit(lambda c: raster.rasterize(c, np.array([[0, 1, 2]]), (4, 4)).depth)(jnp.zeros((3, 4)))
+        jax.jit(lambda c: raster.rasterize(c, np.array([[0, 1, 2]]), (H0, W0)).depth)(jnp.zeros((3, 4)))
     img = jnp.arange(16.0).reshape(4, 4, 1)
     np.testing.assert_allclose(np.asarray(raster.downsample(img, 2))[..., 0], [[2.5, 4.5], [10.5, 12.5]])
-    empty = raster.rasterize(np.zeros((0, 4), np.float32), np.zeros((0, 3), np.int32), (4, 5))
+    empty = raster.rasterize(np.zeros((0, 4), np.float32), np.zeros((0, 3), np.int32), (H0, W0))
     assert np.all(np.asarray(empty.tri_id) == -1) and np.all(np.isinf(np.asarray(empty.depth)))

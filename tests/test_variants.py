@@ -3,16 +3,13 @@
 Colour is measured in CIE LCh (lookdev.metrics.linear_to_lab, colour-science's CIELab), not in
 the Oklab space the rules use, on the mean a*/b* of fully covered food pixels.
 """
-import dataclasses
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from lookdev.errors import LookdevError
-from lookdev.lights import Quality
-from lookdev.shading import RenderSettings
-from lookdev.gallery import Rig
+from lookdev.gallery import Rig, quality_settings
 from lookdev.metrics import linear_to_lab
 from lookdev.preset import load_preset, with_values
 from lookdev.variants import RULES, load_rules, make_variant, make_variants, write_variants
@@ -23,8 +20,7 @@ TS = (0.0, 0.5, 1.0)
 
 
 # small, fast settings: every test render shares one packet per rig (one set of shadow maps, one compile)
-FAST = RenderSettings(ss=2, grid=32, surface_samples=1500, gummi_res=64, gummi_layers=4,
-                      lights=Quality(shadow_res=128, area_samples=2, dome_dirs=8, dome_res=48, pcf=3))
+FAST = quality_settings("preview")  # small shadow maps, few dome directions, 2x2 supersampling
 
 
 @pytest.fixture(scope="module")
@@ -83,10 +79,10 @@ def test_cooked_hue_moves_monotonically_toward_brown(rig):
     for name in ("strawberry", "leek"):
         parent = load_preset(MAT / f"{name}.toml")
         d = []
-        for t in (0.0, 1 / 3, 2 / 3, 1.0):
+        for t in TS:
             img, m = render(rig, make_variant(parent, "cooked", t))
             d.append(hue_dist(lch(img, m)[2], target))
-        assert all(d[i + 1] < d[i] - 1.0 for i in range(3)), (name, d)
+        assert d[0] > d[1] + 1.0 > d[2] + 2.0, (name, d)
 
 
 def test_cooked_together_family_converges(rig):
@@ -112,28 +108,31 @@ def test_cooked_together_family_converges(rig):
 # ----------------------------------------------------------------------------- rotten
 
 def _highlight(rig, p):
-    img, m = render(rig, p)
-    base, _ = render(rig, strip_highlights(p))
-    h = np.clip((img - base).mean(-1), 0, None)
-    return h
+    """The key softbox's reflection alone: render minus the same render with highlights off (key-only rig)."""
+    img, _ = render(rig, p, rigkind="key")
+    base, _ = render(rig, strip_highlights(p), rigkind="key")
+    return np.clip(img - base, 0, None).mean(-1)
 
 
-def _edge_width(h):
-    """How far a highlight's edge spreads: pixels above 10 % of its peak per pixel above 60 %.
-    A broad, sharp-edged (wet) card reflection is ~1; soft (waxy) edges grow a wide skirt."""
-    m = float(h.max())
-    return float((h > 0.1 * m).sum() / max((h > 0.6 * m).sum(), 1))
+def _spread(h):
+    """Energy-weighted radius (pixels) of the highlight about its centroid: a sharp-edged wet card
+    reflection keeps its energy in a compact shape; soft (waxy) edges and pits spread it out."""
+    w = h / h.sum()
+    Y, X = np.indices(h.shape)
+    cy, cx = (w * Y).sum(), (w * X).sum()
+    return float(np.sqrt((w * ((Y - cy) ** 2 + (X - cx) ** 2)).sum()))
 
 
 def test_rotten_highlights_fall_and_soften(rig):
-    parent = load_preset(MAT / "tomato.toml")
-    e, w = [], []
-    for t in TS:
-        h = _highlight(rig, make_variant(parent, "rotten", t))
-        e.append(float(h.sum()))
-        w.append(_edge_width(h))
-    assert e[0] > e[1] > e[2] and e[2] < 0.5 * e[0], e
-    assert w[0] < w[1] < w[2], w
+    for name in ("tomato",):
+        parent = load_preset(MAT / f"{name}.toml")
+        e, w = [], []
+        for t in TS:
+            h = _highlight(rig, make_variant(parent, "rotten", t))
+            e.append(float(h.sum()))
+            w.append(_spread(h))
+        assert e[0] > e[1] > e[2] and e[2] < 0.5 * e[0], (name, e)
+        assert w[0] < w[1] < w[2] and w[2] > 2 * w[0], (name, w)
 
 
 def _central(mask, frac=0.7):
@@ -208,7 +207,7 @@ def test_cli_writes_presets_strip_and_turntable(tmp_path):
 
     out = tmp_path / "v"
     rc = main(["variants", str(MAT / "grape-green.toml"), "--to", "rotten", "--steps", "2", "--turntable", "2",
-               "--size", "32", "-o", str(out)])
+               "--size", str(PX), "--quality", "preview", "-o", str(out)])
     assert rc == 0
     files = sorted(out.glob("*.toml"))
     assert [f.name for f in files] == ["grape-green-rotten-000.toml", "grape-green-rotten-100.toml"]

@@ -1,0 +1,204 @@
+"""lookdev.fit: parameter recovery on packets rendered by lookdev itself, bounds, solvers,
+compile counting, fit.json schema, the CLI, unconstrained flagging, input presets kept.
+
+Sizes are tiny (24-32 px, draft statics) so the file stays fast; the truth images come from
+``lookdev.render`` with the same quality the fit uses, so a perfect fit exists.
+"""
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+import trimesh
+
+from lookdev import preset as P
+from lookdev import synth
+from lookdev.cli import main
+from lookdev.errors import LookdevError
+from lookdev.fit import SOLVERS, TRACES, fit, select_params
+from lookdev.render import render
+
+Q = "draft"
+CAM0 = {"position": [0.0, 0.0, 60.0], "look_at": [0.0, 0.0, 0.0], "up": [0.0, 1.0, 0.0], "fov_y_deg": 30.0}
+CAM1 = {"position": [30.0, 10.0, 50.0], "look_at": [0.0, 0.0, 0.0], "up": [0.0, 1.0, 0.0], "fov_y_deg": 30.0}
+KEY = [{"kind": "rect", "position": [-40.0, 40.0, 50.0], "look_at": [0.0, 0.0, 0.0], "size": [30.0, 30.0],
+        "color": [1.0, 1.0, 1.0], "intensity": 4.0},
+       {"kind": "dome", "color": [1.0, 1.0, 1.0], "intensity": 0.1}]
+SIDE = [{"kind": "distant", "direction": [0.7, -0.2, -0.5], "color": [1.0, 0.9, 0.8], "intensity": 3.0},
+        {"kind": "dome", "color": [0.8, 0.9, 1.0], "intensity": 0.15}]
+
+
+def truth() -> P.Preset:
+    return P.preset_from_dict({
+        "format": "lookdev-material/1", "name": "truth", "units": "mm",
+        "diffuse": {"color": [0.6, 0.35, 0.2], "softening": 0.3, "softening_distance": 0.8},
+        "scatter": {"distance": 2.0, "pre_tint": [1.0, 0.7, 0.5], "post_tint": [1.0, 0.9, 0.8], "amount": 0.6,
+                    "blend": 0.3},
+        "gummi": {"falloff": [0.2, 0.4, 0.8], "amount": 0.5},
+        "reflection": {"strength": 1.0, "softness": 0.2, "ior": 1.33},
+        "specular": {"strength": 0.05, "roughness": 0.1}})
+
+
+def make_packet(folder, presets: dict, objects, size=32):
+    photos = [synth.SynthPhoto("key", CAM0, KEY, size=(size, size)),
+              synth.SynthPhoto("side", CAM1, SIDE, size=(size, size)),
+              synth.SynthPhoto("hold", CAM1, KEY, size=(size, size), role="holdout")]
+    synth.write_packet(folder, "recovery", objects, photos)
+    for ph in photos:
+        ph.image = render(folder, ph.name, presets, quality=Q).image
+    synth.write_packet(folder, "recovery", objects, photos)
+    return folder
+
+
+def ball(r=10.0, at=(0.0, 0.0, 0.0)):
+    m = trimesh.creation.icosphere(subdivisions=3, radius=r)
+    m.apply_translation(at)
+    return m
+
+
+def perturbed(p: P.Preset, keys, f=0.3) -> P.Preset:
+    """Every fitted value moved by +-30 % (alternating signs), kept in range."""
+    vals = {}
+    for i, k in enumerate(keys):
+        v = np.asarray(p.values[k], float)
+        vals[k] = v * (1 + f * (1 if i % 2 == 0 else -1) * np.where(np.arange(v.size) % 2 == 0, 1, -0.7).reshape(v.shape))
+    return P.with_values(p, vals)
+
+
+FIT_KEYS = ("diffuse.color", "scatter.distance", "scatter.amount", "scatter.blend", "scatter.pre_tint",
+            "scatter.post_tint", "reflection.strength")
+
+
+@pytest.fixture(scope="module")
+def sphere(tmp_path_factory):
+    return make_packet(tmp_path_factory.mktemp("sphere"), {"food": truth()}, [synth.SynthObject("ball", ball(), "food")])
+
+
+@pytest.fixture(scope="module")
+def main_fit(sphere, tmp_path_factory):
+    start = perturbed(truth(), FIT_KEYS)
+    out = tmp_path_factory.mktemp("fit-out")
+    before = TRACES["solve"]
+    res = fit(sphere, start, params=",".join(FIT_KEYS), max_steps=60, out=out, quality=Q, progress=False)
+    return res, out, TRACES["solve"] - before
+
+
+def _close(a, b, rel):
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    return np.all(np.abs(a - b) <= rel * np.abs(b) + 1e-6)
+
+
+def test_recovery_sphere(main_fit):
+    res, _, _ = main_fit
+    t = truth()
+    assert res.converged, res.result
+    flagged = {u.split("/", 1)[1] for u in res.unconstrained}
+    # the pre/post tint product is all a single-material grid shows: those must be flagged
+    assert {"scatter.pre_tint", "scatter.post_tint"} & flagged
+    constrained = [k for k in FIT_KEYS if k not in flagged]
+    assert {"diffuse.color", "scatter.distance", "scatter.blend", "reflection.strength"} <= set(constrained)
+    for k in constrained:
+        assert _close(res.params["food"][k], t.values[k], 0.02), (k, res.params["food"][k], t.values[k])
+    for p in res.photos:
+        assert p["delta_e2000_mean_after"] < 0.2, p
+        assert p["delta_e2000_mean_before"] > p["delta_e2000_mean_after"]
+
+
+def test_no_recompilation(main_fit):
+    res, _, traced = main_fit
+    assert res.steps > 3
+    assert res.compiles == [1] * len(res.compiles)   # one trace per level, however many steps
+    assert traced == len(res.compiles)
+
+
+def test_fit_json_schema(main_fit):
+    res, out, _ = main_fit
+    doc = json.loads((out / "fit.json").read_text())
+    for k in ("packet", "seconds", "steps", "result", "slots", "photos", "unconstrained"):
+        assert k in doc
+    assert doc["result"] in ("successful", "max_steps_reached", "nonfinite") and doc["steps"] == res.steps
+    s = doc["slots"]["food"]
+    assert set(s["params"]) == set(FIT_KEYS) and set(s["stderr"]) == set(FIT_KEYS)
+    assert {p["name"]: p["role"] for p in doc["photos"]} == {"key": "fit", "side": "fit", "hold": "holdout"}
+    for p in doc["photos"]:
+        assert isinstance(p["delta_e2000_mean_before"], float) and isinstance(p["delta_e2000_mean_after"], float)
+    for f in ("food.toml", "loss.png", "key.before.png", "key.after.png", "key.reference.png", "hold.after.png"):
+        assert (out / f).stat().st_size > 0, f
+    fitted = P.load_preset(out / "food.toml")
+    assert fitted.provenance["packet"] == doc["packet"] and "date" in fitted.provenance
+    assert _close(fitted.values["scatter.distance"], res.params["food"]["scatter.distance"], 1e-5)
+    assert fitted.values["specular.strength"] == truth().values["specular.strength"]  # unfitted: kept
+
+
+def test_recovery_two_materials(tmp_path):
+    bead = P.with_values(truth(), {"diffuse.color": (0.2, 0.5, 0.3), "scatter.distance": 1.0})
+    pk = make_packet(tmp_path / "pk", {"food": truth(), "bead": bead},
+                     [synth.SynthObject("ball", ball(), "food"), synth.SynthObject("bead", ball(5.0, (12, -5, 6)), "bead")],
+                     size=32)
+    keys = ("diffuse.color", "scatter.distance")
+    res = fit(pk, perturbed(truth(), keys), params=",".join(keys), max_steps=40, quality=Q, progress=False)
+    for slot, tp in (("food", truth()), ("bead", bead)):
+        for k in keys:
+            if f"{slot}/{k}" not in res.unconstrained:
+                assert _close(res.params[slot][k], tp.values[k], 0.02), (slot, k, res.params[slot][k])
+    assert all(f"{s}/diffuse.color" not in res.unconstrained for s in ("food", "bead"))
+    assert max(p["delta_e2000_mean_after"] for p in res.photos if p["role"] == "fit") < 0.2
+
+
+def test_bounds_from_absurd_start(sphere):
+    start = P.with_values(truth(), {"diffuse.color": (1.0, 0.0, 1.0), "scatter.distance": 5000.0, "scatter.amount": 100.0,
+                                    "reflection.strength": 100.0})
+    keys = ("diffuse.color", "scatter.distance", "scatter.amount", "reflection.strength")
+    res = fit(sphere, start, params=",".join(keys), max_steps=12, quality=Q, progress=False)
+    assert res.result in ("successful", "max_steps_reached")
+    for k in keys:
+        v = np.asarray(res.params["food"][k], float)
+        assert np.all(np.isfinite(v)) and np.all(v >= P.SPECS[k].lo) and np.all(v <= P.SPECS[k].hi), (k, v)
+    assert np.all(np.isfinite(res.losses)) and min(res.losses) <= res.losses[0]
+    for p in res.photos:
+        assert math.isfinite(p["delta_e2000_mean_after"])
+
+
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_solvers_tiny(sphere, solver):
+    start = P.with_values(truth(), {"diffuse.color": (0.4, 0.5, 0.3)})
+    res = fit(sphere, start, params="diffuse.color", solver=solver, max_steps=30, quality=Q, progress=False)
+    assert _close(res.params["food"]["diffuse.color"], truth().values["diffuse.color"], 0.01), res.params
+    assert res.report["solver"] == solver
+
+
+def test_cli_end_to_end(sphere, tmp_path):
+    start = tmp_path / "start.toml"
+    P.save_preset(P.with_values(truth(), {"diffuse.color": (0.4, 0.5, 0.3)}, name="start"), start)
+    out = tmp_path / "out"
+    rc = main(["fit", str(sphere), "--preset", str(start), "-o", str(out), "--params", "diffuse", "--max-steps", "30"])
+    assert rc in (0, 1)
+    doc = json.loads((out / "fit.json").read_text())
+    assert doc["converged"] == (rc == 0)
+    assert set(doc["slots"]["food"]["params"]) == {"diffuse.color", "diffuse.softening", "diffuse.softening_distance"}
+    assert P.load_preset(out / "food.toml").name == "food"
+
+
+def test_cli_errors(sphere, tmp_path, capsys):
+    start = tmp_path / "food.toml"
+    P.save_preset(truth(), start)
+    text = start.read_text()
+    # -o equal to the start preset's folder must not clobber START
+    assert main(["fit", str(sphere), "--preset", str(start), "-o", str(tmp_path)]) == 2
+    assert start.read_text() == text
+    assert "overwrite" in capsys.readouterr().err
+    assert main(["fit", str(sphere), "--preset", str(start), "-o", str(tmp_path / "o"), "--params", "scatter.distnce"]) == 2
+    err = capsys.readouterr().err
+    assert "--params" in err and "scatter.distance" in err
+
+
+def test_select_params():
+    assert select_params("scatter") == tuple(p.key for p in P.PARAMS if p.section == "scatter")
+    assert select_params("diffuse.color, scatter.distance") == ("diffuse.color", "scatter.distance")
+    assert "reflection.softness" in select_params(None)
+    with pytest.raises(LookdevError, match="--params"):
+        select_params("nope")
+    with pytest.raises(LookdevError, match="cannot be fitted"):
+        select_params("coat.strength")
