@@ -20,15 +20,27 @@ Method
   dominate. Each photo is weighted by ``1 / sqrt(3 K)`` (K its pixels) so every photo
   counts the same and the loss is a mean, independent of the resolution.
 * **Static work once.** ``shading.build_static`` (G-buffers, shadows, thickness, grids)
-  runs once per photo and level; each step only re-shades. The solver step is jitted once
-  per level (``FitResult.compiles`` counts the traces; it is 1 per level).
-* **Coarse to fine.** Level 0 at 0.5 x ``resolution`` (skipped when the photos would be
-  under 32 px), then level 1 at ``resolution``. ``max_steps`` applies to each level.
+  runs once per photo and level; each step only re-shades. Each level is ONE
+  ``optx.least_squares`` call (``throw=False``) inside a module-level ``eqx.filter_jit``:
+  the residual is traced and compiled once per level however many steps run, and a second
+  fit of the same problem structure reuses the compiled code (``TRACES`` counts traces,
+  ``FitResult.compiles`` per level). Live progress comes from the solver's ``verbose``
+  hook through ``jax.debug.callback``.
+* **Cheap Jacobians.** The data residual has a custom JVP that materialises J in two
+  groups (variables feeding a scatter/softening blur, and the rest, whose tangents skip the
+  blurs) and returns ``J @ t``; the solver's batched forward mode then costs a matmul.
+* **Scaling and a weak prior.** Residuals are multiplied by 30 so ``J^T J`` dwarfs the
+  solvers' initial damping (else LM takes a tiny first step and its Cauchy test stops
+  it), and ``3e-3 (z - z_start)`` rows pin directions the photos cannot see (the fit
+  leaves them at the start instead of drifting; they are then flagged).
+* **Coarse to fine.** Level 0 at 0.5 x ``resolution`` with ss <= 2 and a 48-voxel scatter
+  grid (skipped when the photos would be under 32 px), then level 1 at ``resolution`` with
+  the requested quality. ``max_steps`` applies to each level. Statics are built like
+  ``lookdev render`` builds them for the level's starting values.
 * **Solvers.** ``lm``: ``optx.LevenbergMarquardt``; ``gauss-newton``: ``optx.GaussNewton``
   (SVD least squares, so degenerate directions take the minimum-norm step); ``bfgs``:
-  ``optx.BFGS`` on the scalar loss. rtol 1e-3, atol 1e-6. The solver is driven step by
-  step (init / step / terminate, as ``optx.least_squares`` does) to show live progress and
-  keep the best point seen.
+  ``optx.BFGS`` on the scalar loss; each wrapped in ``optx.BestSoFar*`` so the best point
+  seen is kept. rtol 1e-3, atol 1e-6.
 * **Uncertainty.** ``J`` (jacfwd of the residual in z at the solution). Covariance
   ``s^2 (J^T J)^-1`` with ``s^2 = sum r^2 / (m - n)``, inverted by SVD of the column-
   normalised J with singular values floored at 1e-6 of the largest (degenerate directions
@@ -196,7 +208,7 @@ class _PhotoData(eqx.Module):
     static: Any               # shading.StaticPhoto
     idx: jax.Array            # (K,) i32 flat pixel index of residual pixels
     target: jax.Array         # (K,3) f32 sRGB-encoded photo
-    weight: jax.Array         # () f32, 1/sqrt(3K * n_photos)
+    weight: jax.Array         # () f32, SCALE / sqrt(3K * n_photos)
     exp_index: int = eqx.field(static=True)   # index into z of this photo's exposure, -1 none
 
 

@@ -6,6 +6,7 @@
 Optional keys this project adds (older tools ignore them, as the spec asks):
 
 * ``[[photos]] exposure_uncertain = true`` — the fitter may fit this photo's exposure.
+* ``[[photos]] width = 160``, ``height = 160`` — declared image size; checked against the file.
 * ``[[photos.lights]] scatter = 1.0`` — weight of this light in the scatter pass (the
   lighting chapter turns scatter down in rims and fills), ``>= 0``.
 * ``[[photos.lights]] gummi = 1.0`` — weight of this light's Gummi transmission, ``>= 0``.
@@ -157,8 +158,13 @@ def _parse_light(t: Table) -> Light:
         d = np.subtract(kw["look_at"], kw["position"])
         if np.linalg.norm(d) < 1e-9:
             raise t.err("look_at", "rect light look_at equals its position; it has no facing direction")
-        if np.linalg.norm(np.cross(d, kw["up"])) < 1e-9 * np.linalg.norm(d) * max(np.linalg.norm(kw["up"]), 1e-30):
-            raise t.err("up", "rect light up is parallel to its facing direction")
+        if np.linalg.norm(np.cross(d, kw["up"])) < 1e-6 * np.linalg.norm(d) * max(np.linalg.norm(kw["up"]), 1e-30):
+            # e.g. a softbox straight overhead with the default up: only its in-plane rotation
+            # is undefined, so pick one deterministically instead of refusing the packet
+            dn = d / np.linalg.norm(d)
+            kw["up"] = (0.0, 0.0, -1.0) if abs(dn[1]) > 0.9 else (0.0, 1.0, 0.0)
+            warn(f"rect light up is parallel to its facing direction; using up = {list(kw['up'])}",
+                 file=t.file, key=t.k("up"))
     if kind == "sphere":
         kw["size"] = t.vec("size", 1, lo=0.0, lo_open=True)
         known.add("size")
@@ -228,7 +234,13 @@ def _parse_photo(t: Table, root: Path) -> Photo:
         if L.position is not None and np.linalg.norm(np.subtract(L.position, cam.position)) < 1e-6:
             warn("light is at the camera position (its reflection card, if any, is skipped)",
                  file=t.file, key=f"{t.k('lights')}[{i}].position")
-    known = {"name", "file", "colorspace", "mask", "role", "exposure", "exposure_uncertain", "camera", "lights", "cards"}
+    for dim, have in (("width", w), ("height", h)):
+        if t.has(dim):
+            want = t.float(dim, lo=1.0)
+            if int(want) != have:
+                raise t.err(dim, f"declares {dim} {int(want)} but the image {t.data.get('file')!r} has {have}")
+    known = {"name", "file", "colorspace", "mask", "role", "exposure", "exposure_uncertain", "camera", "lights", "cards",
+             "width", "height"}
     photo = Photo(
         name=name, file=file, colorspace=t.str("colorspace", choices=COLORSPACES), role=t.str("role", choices=("fit", "holdout")),
         camera=cam, lights=lights, height=h, width=w, mask=mask, exposure=t.float("exposure", 0.0, lo=-30.0, hi=30.0),

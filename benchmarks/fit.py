@@ -1,0 +1,81 @@
+"""Benchmark ``lookdev fit`` on the reference packets (references/<name>/packet.toml).
+
+    python benchmarks/fit.py [PACKET ...] [--preset materials/generic.toml] [--max-steps 40]
+                             [--resolution 1.0] [--out /tmp/lookdev-fit-bench]
+
+Each packet is fitted in its own subprocess (so peak memory is per packet, ru_maxrss) from
+ONE generic start preset; prints a table: steps, seconds per step, total seconds (compile
+and static work included), peak RSS, mean CIEDE2000 on fit / holdout photos before -> after.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def _one(packet: str, preset: str, max_steps: int, resolution: float, out: str) -> None:
+    import resource
+
+    sys.path.insert(0, str(ROOT))
+    from lookdev.fit import fit
+
+    res = fit(packet, preset, max_steps=max_steps, resolution=resolution, out=out, progress=False)
+    fitp = [p for p in res.photos if p["role"] == "fit"]
+    hold = [p for p in res.photos if p["role"] == "holdout"]
+    mean = lambda rows, k: sum(r[k] for r in rows) / len(rows) if rows else float("nan")  # noqa: E731
+    row = {"packet": Path(packet).name, "steps": res.steps, "seconds": res.seconds,
+           "solve_seconds": sum(v for k, v in res.report["timings"].items() if k.startswith("solve")),
+           "result": res.result, "peak_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+           "fit_before": mean(fitp, "delta_e2000_mean_before"), "fit_after": mean(fitp, "delta_e2000_mean_after"),
+           "hold_before": mean(hold, "delta_e2000_mean_before"), "hold_after": mean(hold, "delta_e2000_mean_after"),
+           "timings": res.report["timings"], "unconstrained": res.unconstrained}
+    print("ROW " + json.dumps(row), flush=True)
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("packets", nargs="*")
+    ap.add_argument("--preset", default=str(ROOT / "materials" / "generic.toml"))
+    ap.add_argument("--max-steps", type=int, default=40)
+    ap.add_argument("--resolution", type=float, default=1.0)
+    ap.add_argument("--out", default="/tmp/lookdev-fit-bench")
+    ap.add_argument("--one", help=argparse.SUPPRESS)
+    a = ap.parse_args()
+    if a.one:
+        _one(a.one, a.preset, a.max_steps, a.resolution, a.out)
+        return 0
+    packets = a.packets or sorted(str(p.parent) for p in (ROOT / "references").glob("*/packet.toml"))
+    rows = []
+    env = dict(os.environ, JAX_PLATFORMS=os.environ.get("JAX_PLATFORMS", "cpu"))
+    for pk in packets:
+        out = str(Path(a.out) / Path(pk).name)
+        cmd = [sys.executable, __file__, "--one", pk, "--preset", a.preset, "--max-steps", str(a.max_steps),
+               "--resolution", str(a.resolution), "--out", out]
+        p = subprocess.run(cmd, capture_output=True, text=True, env=env)
+        line = [x for x in p.stdout.splitlines() if x.startswith("ROW ")]
+        if p.returncode != 0 or not line:
+            print(f"{Path(pk).name}: failed\n{p.stderr[-2000:]}", file=sys.stderr)
+            continue
+        r = json.loads(line[-1][4:])
+        rows.append(r)
+        print(f"{r['packet']}: {r['steps']} steps, {r['seconds']:.1f} s, fit dE {r['fit_after']:.2f}, "
+              f"holdout dE {r['hold_after']:.2f}", file=sys.stderr, flush=True)
+    hdr = f"{'packet':<20} {'steps':>5} {'s/step':>7} {'total s':>8} {'peak MB':>8} {'result':<18} " \
+          f"{'fit dE before->after':>21} {'holdout dE before->after':>25}"
+    print(hdr)
+    print("-" * len(hdr))
+    for r in rows:
+        sps = r["solve_seconds"] / max(r["steps"], 1)
+        print(f"{r['packet']:<20} {r['steps']:>5} {sps:>7.2f} {r['seconds']:>8.1f} {r['peak_mb']:>8.0f} {r['result']:<18} "
+              f"{r['fit_before']:>9.2f} -> {r['fit_after']:<8.2f} {r['hold_before']:>12.2f} -> {r['hold_after']:<8.2f}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
