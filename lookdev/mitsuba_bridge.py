@@ -86,6 +86,13 @@ def ensure_variant(variant: str | None = None) -> str:
 
 
 def _look_at(mi, position, target, up):
+    d = np.asarray(target, np.float64) - np.asarray(position, np.float64)
+    u = np.asarray(up, np.float64)
+    if np.linalg.norm(np.cross(d, u)) < 1e-6 * np.linalg.norm(d) * max(np.linalg.norm(u), 1e-30):
+        # up parallel to the view (a softbox straight overhead): Mitsuba's look_at would give
+        # NaN; use the same fallback as lookdev.packet
+        dn = d / max(np.linalg.norm(d), 1e-30)
+        up = (0.0, 0.0, -1.0) if abs(dn[1]) > 0.9 else (0.0, 1.0, 0.0)
     return mi.ScalarTransform4f().look_at(
         origin=[float(x) for x in position],
         target=[float(x) for x in target],

@@ -194,7 +194,7 @@ def _solve_log_q(var):
     dlogv = jax.grad(logv)
     vs = jax.lax.stop_gradient(var)
     # Start from a linear fit of q(sigma); the variance is monotone in q only for q >~ 0.4.
-    u0 = jnp.log(0.455 * jnp.sqrt(vs) + 0.09)
+    u0 = jnp.clip(jnp.log(0.455 * jnp.sqrt(vs) + 0.09), math.log(0.45), 8.0)  # the range body() keeps
 
     def body(_, u):
         return jnp.clip(u - (logv(u) - jnp.log(vs)) / dlogv(u), math.log(0.45), 8.0)
@@ -213,8 +213,11 @@ def _coefficients(var):
     scale is ill-conditioned). C-infinity in var; var = 0 is the exact identity.
     """
     var = jnp.maximum(var, 0.0)
-    x = var / _MIN_FILTER_VAR
-    var_f = _MIN_FILTER_VAR * (x ** 8 + 1.0) ** 0.125   # smooth max(var, MIN)
+    # smooth max(var, MIN) = (var^8 + MIN^8)^(1/8), written so that a huge var (a scatter
+    # distance far beyond the grid) does not overflow float32 (inf value, NaN gradient)
+    hi = jnp.maximum(var, _MIN_FILTER_VAR)
+    lo = jnp.minimum(var, _MIN_FILTER_VAR)
+    var_f = hi * (1.0 + (lo / hi) ** 8) ** 0.125
     t = var / var_f
     log_q = _solve_log_q(var_f)
     p = jnp.exp(-jnp.asarray(_LOG_POLES, jnp.complex64) * jnp.exp(-log_q))

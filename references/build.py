@@ -292,7 +292,7 @@ RECIPES = [
             {"name": "sphere-side", "role": "fit", "camera": cam((-40, 40, 110), fov=28),
              "lights": [sph((70, 30, 30), 8.0, WARM, i=40), dome(0.06, COOL)]},
             {"name": "backlit", "role": "holdout", "backlit": True, "camera": cam((0, 40, 115), fov=28),
-             "lights": [distant((-0.2, -0.4, 1.0), i=2.0), rect((0, 80, 0), (40, 40), i=3)]},
+             "lights": [distant((-0.2, -0.4, 1.0), i=2.0), rect((0, 80, 0), (40, 40), i=3), dome(0.05)]},
         ],
     },
     {
@@ -316,11 +316,11 @@ RECIPES = [
         ],
     },
     {
-        "name": "milk-pannacotta",
-        "description": "Panna cotta (Wholemilk, tapered cylinder r=16 mm h=22 mm), top softbox; sphere-light backlit holdout",
+        "name": "choco-pannacotta",
+        "description": "Chocolate panna cotta (Regular Chocolate Milk, tapered cylinder r=16 mm h=22 mm), top softbox; sphere-light backlit holdout",
         "objects": [{"name": "pannacotta", "slot": "pannacotta",
                      "geo": {"shape": "cylinder", "radius": 16.0, "height": 22.0, "round": 3.0, "taper": 3.0}}],
-        "slots": {"pannacotta": {"medium": "Wholemilk", "roughness": 0.1}},
+        "slots": {"pannacotta": {"medium": "Regular Chocolate Milk", "roughness": 0.1}},
         "photos": [
             {"name": "top-softbox", "role": "fit", "camera": cam((0, 40, 110)),
              "lights": [rect((-20, 100, 20), (60, 60), i=10), dome(0.05)]},

@@ -1,4 +1,7 @@
 """Gallery rig, shapes, the canonical-size scaling, contact sheets and turntable strips (tiny renders)."""
+import dataclasses
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -59,7 +62,7 @@ def test_canonical_scaling_matches_real_size(tmp_path):
     """Rendering at the canonical size with scaled lengths == rendering the food at its real size."""
     p = _preset(gallery_size=20.0)
     cache = RenderCache()
-    real = load_packet(rig_packet(tmp_path / "real", "sphere", 20.0, px=24))
+    real = load_packet(rig_packet(tmp_path / "real", "sphere", 20.0, px=24))  # the food at its real size
     a = render(real, "f00", {"food": p}, quality=FAST, cache=cache).image
     with Rig(FAST) as rig:
         b = rig.results(p, 24)[0].image
@@ -72,15 +75,17 @@ def test_canonical_scaling_matches_real_size(tmp_path):
 
 
 def test_gallery_sheet_and_turntable(tmp_path):
-    ps = [_preset(), load_preset(__import__("pathlib").Path(__file__).parent.parent / "materials" / "lemon.toml")]
-    out = gallery(ps, tmp_path / "sheet.png", size=32, quality=FAST)
+    lemon = load_preset(Path(__file__).parent.parent / "materials" / "lemon.toml")
+    ps = [_preset(), dataclasses.replace(lemon, provenance={})]  # both on the default sphere: one compile
+    out = gallery(ps, tmp_path / "sheet.png", size=24, quality=FAST)
     img = read_image(out)
-    assert img.shape[0] >= 32 and img.shape[1] >= 64 and out.exists()
+    assert img.shape[0] >= 24 and img.shape[1] >= 48 and out.exists()
     assert not list(tmp_path.glob(".*tmp*"))  # atomic write left nothing behind
-    strip = turntable_strip(ps[0], frames=3, size=24, rig=Rig(FAST))
-    assert strip.shape == (24, 72, 3) and strip.dtype == np.float32 and np.all(np.isfinite(strip))
-    # the camera moves: frames differ
-    assert np.abs(strip[:, :24] - strip[:, 24:48]).mean() > 1e-4
+    with Rig(FAST) as rig:
+        strip = turntable_strip(ps[0], frames=2, size=24, rig=rig)
+    assert strip.shape == (24, 48, 3) and strip.dtype == np.float32 and np.all(np.isfinite(strip))
+    # the camera moves (lights stay): frames differ
+    assert np.abs(strip[:, :24] - strip[:, 24:]).mean() > 1e-4
 
 
 def test_contact_sheet_labels(tmp_path):

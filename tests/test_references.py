@@ -33,6 +33,7 @@ PBRT = {
     "Potato": ((0.68, 0.70, 0.55), (0.0024, 0.0090, 0.12)),
     "Skimmilk": ((0.70, 1.22, 1.90), (0.0014, 0.0025, 0.0142)),
     "Wholemilk": ((2.55, 3.21, 3.77), (0.0011, 0.0024, 0.014)),
+    "Regular Chocolate Milk": ((1.4585, 2.1289, 2.9527), (0.010063, 0.043125, 0.14375)),
 }
 
 
@@ -226,3 +227,41 @@ def test_bridge_orientation(tmp_path: Path):
     cx, cy = int(24 + f * 0.15), int(16 - f * 0.10)
     # the ball's normal at its image centre is tilted ~10 deg from the light: cos ~ 0.98
     assert img[cy, cx, 0] == pytest.approx(2.0 / np.pi, rel=0.05)
+
+
+def test_bridge_light_units(tmp_path: Path):
+    """White Lambertian card at z=0 facing +z: each light kind gives its analytic radiance."""
+    import tomli_w
+    from lookdev import mitsuba_bridge as mb
+
+    (tmp_path / "geometry").mkdir()
+    card = trimesh.Trimesh([[-50, -50, 0], [50, -50, 0], [50, 50, 0], [-50, 50, 0]], [[0, 1, 2], [0, 2, 3]])
+    card.export(tmp_path / "geometry/card.ply")
+    white = {"card": {"type": "diffuse", "reflectance": {"type": "rgb", "value": [1.0] * 3}}}
+    d, r, inten = 100.0, 10.0, 2.0
+    cases = {  # light -> expected radiance of the card at its centre (E/pi)
+        "point": ({"kind": "point", "position": [0.0, 0.0, d]}, inten / d**2 / np.pi),
+        "sphere": ({"kind": "sphere", "position": [0.0, 0.0, d], "size": [r]}, inten * (r / d) ** 2),
+        "distant": ({"kind": "distant", "direction": [0.0, 0.0, -1.0]}, inten / np.pi),
+        "dome": ({"kind": "dome"}, inten),
+        # small rect facing the card: E ~ L * A / d^2 (A = 20x20)
+        "rect": ({"kind": "rect", "position": [0.0, 0.0, d], "look_at": [0.0, 0.0, 0.0], "up": [0.0, 1.0, 0.0],
+                  "size": [20.0, 20.0]}, inten * 400.0 / d**2 / np.pi),
+        "rect-away": ({"kind": "rect", "position": [0.0, 0.0, d], "look_at": [0.0, 0.0, 2 * d],
+                       "up": [0.0, 1.0, 0.0], "size": [20.0, 20.0]}, 0.0),
+    }
+    photos = []
+    for name, (light, _) in cases.items():
+        light = dict(light, color=[1.0, 1.0, 1.0], intensity=inten)
+        photos.append({"name": name, "file": f"{name}.exr", "colorspace": "lin_rec709", "role": "fit",
+                       "width": 8, "height": 8,
+                       "camera": {"position": [150.0, 0.0, 300.0], "look_at": [0.0, 0.0, 0.0],
+                                  "up": [0.0, 1.0, 0.0], "fov_y_deg": 2.0},
+                       "lights": [light]})
+    pk = {"format": "lookdev-packet/1", "name": "units", "units": "mm",
+          "objects": [{"name": "card", "mesh": "geometry/card.ply", "material": "card"}], "photos": photos}
+    (tmp_path / "packet.toml").write_text(tomli_w.dumps(pk))
+    for name, (_, want) in cases.items():
+        img = mb.render_mitsuba(mb.photo_to_mitsuba_dict(tmp_path, name, bsdfs=white, spp=64), spp=64, seed=3)
+        got = float(img[3:5, 3:5].mean())
+        assert got == pytest.approx(want, rel=0.03, abs=1e-6), name

@@ -11,7 +11,6 @@ import io
 import os
 import shutil
 import subprocess
-import sys
 import tomllib
 import warnings
 from pathlib import Path
@@ -115,8 +114,10 @@ def presets(base, tmp_path) -> Path:
 
 @pytest.fixture(scope="session")
 def xla_cache(tmp_path_factory) -> Path:
-    """A persistent XLA cache for the subprocess runs (they compile the same programs)."""
-    return tmp_path_factory.mktemp("xla-cache")
+    """A persistent XLA cache for the subprocess runs (they compile the same programs): the suite's
+    shared one (tests/conftest.py) when set, else a private one."""
+    shared = os.environ.get("JAX_COMPILATION_CACHE_DIR")
+    return Path(shared) if shared else tmp_path_factory.mktemp("xla-cache")
 
 
 def run_cli(argv: list[str]) -> tuple[int, str, str]:
@@ -138,7 +139,8 @@ def run_lookdev(argv: list[str], xla_cache: Path | None = None, timeout: float =
     """The installed ``.venv/bin/lookdev`` in a subprocess (what a user runs)."""
     env = dict(os.environ, JAX_PLATFORMS="cpu", COLUMNS="200")
     if xla_cache is not None:
-        env.update(JAX_COMPILATION_CACHE_DIR=str(xla_cache), JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0")
+        env.update(JAX_COMPILATION_CACHE_DIR=str(xla_cache),
+                   JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=os.environ.get("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0"))
     return subprocess.run([str(LOOKDEV), *map(str, argv)], capture_output=True, text=True, env=env,
                           timeout=timeout, **kw)
 

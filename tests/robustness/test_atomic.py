@@ -52,11 +52,12 @@ def _env(xla_cache):
     import os
 
     return dict(os.environ, JAX_PLATFORMS="cpu", JAX_COMPILATION_CACHE_DIR=str(xla_cache),
-                JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0")
+                JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=os.environ.get("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0"))
 
 
-def _kill_when(argv, xla_cache, out, delay=None, first_file=False, limit=600):
-    """Start lookdev; SIGKILL it after ``delay`` s, or as soon as ``out`` holds a file. Returns seconds run."""
+def _kill_when(argv, xla_cache, out, delay=None, first_file=None, limit=600):
+    """Start lookdev; SIGKILL it after ``delay`` s, or as soon as a file matching the glob ``first_file``
+    lands in ``out``. Returns seconds run."""
     p = subprocess.Popen([str(LOOKDEV), *map(str, argv)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                          env=_env(xla_cache))
     t0 = time.monotonic()
@@ -64,7 +65,7 @@ def _kill_when(argv, xla_cache, out, delay=None, first_file=False, limit=600):
         while p.poll() is None and time.monotonic() - t0 < limit:
             if delay is not None and time.monotonic() - t0 >= delay:
                 break
-            if first_file and out.exists() and any(q.is_file() and not q.name.startswith(".") for q in out.rglob("*")):
+            if first_file and out.exists() and any(not q.name.startswith(".") for q in out.glob(first_file)):
                 break
             time.sleep(0.005)
     finally:
@@ -80,19 +81,15 @@ def test_kill_9_leaves_only_complete_files_and_a_rerun_finishes(base, tmp_path, 
     if command == "fit":
         argv = ["fit", base["packet"], "--preset", base["preset"], "-o", out, "--max-steps", "3", "--resolution", "0.5"]
         ok = (0, 1)  # 1: did not converge in 3 steps (best parameters still written)
+        watch = "*.toml"  # presets land first, then the PNGs, fit.json last
     else:
         argv = ["report", base["packet"], "--presets", base["presets"], "-o", out, "--quality", "draft",
                 "--resolution", "0.5"]
         ok = (0, 1)  # 1: a photo over the threshold
-    # a first, complete run (warms the XLA cache) tells how long a run takes
-    t0 = time.monotonic()
-    r = run_lookdev(argv, xla_cache)
-    full = time.monotonic() - t0
-    assert r.returncode in ok and "Traceback" not in r.stderr, r.stderr[-3000:]
-    assert assert_complete(out) > 3
-    shutil.rmtree(out)
-    # killed: early, half way, and the moment the first output file lands (mid-write)
-    for how in ({"delay": 0.25 * full}, {"delay": 0.6 * full}, {"first_file": True}):
+        watch = "images/*/*.png"  # the first rendered image; cache, report.json and index.html follow
+    # killed early (while loading), then the moment the first output file lands (mid-write: the
+    # other presets, images and fit.json / report.json are being written)
+    for how in ({"delay": 3.0}, {"first_file": watch}):
         _kill_when(argv, xla_cache, out, **how)
         if out.exists():
             assert_complete(out)

@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import json
-import shutil
 
 from .conftest import _preset_dict, edit_packet, run_cli, write_toml
 

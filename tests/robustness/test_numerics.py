@@ -10,7 +10,6 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-import pytest
 
 from .conftest import _preset_dict, edit_packet, run_cli, write_toml
 
