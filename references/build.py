@@ -364,11 +364,11 @@ RECIPES = [
 class Quality:
     def __init__(self, quick=False, spp_scale=1.0):
         s = 0.05 if quick else spp_scale
-        # base spp per half and per round; rounds add 1, 1, 2, 4 x base (cap 8 x base)
+        # base spp per half and per round; rounds add 1, 1, 2, 4, 8, 16 x base (cap 32 x base)
         self.med_spp = max(8, int(round(128 * s / 8)) * 8)    # volumetric pass
         self.opaque_spp = max(8, int(round(64 * s / 8)) * 8)   # direct-only scenes
         self.refl_spp = max(8, int(round(32 * s / 8)) * 8)    # reflection pass
-        self.rounds = (1,) if quick else (1, 1, 2, 4, 8)
+        self.rounds = (1,) if quick else (1, 1, 2, 4, 8, 16)
         self.noise_stop = 0.45
         self.photo_seconds = 200.0   # no round starts that would end after this (noise then recorded as is)
         self.aux_spp = 16 if quick else 64

@@ -318,19 +318,35 @@ def test_build_scene_transform_primvars_normals_and_samples(tmp_path):
             NS(name="plate", mesh="plate.ply", material="plate", transform=None)]
     S = sc.build_scene(NS(objects=objs, units="mm", root=tmp_path))
     b = S.objects[0]
-    np.testing.assert_allclose(b.vertices, v * [3, 1, 1] + [10, 0, 0], atol=1e-6)
-    np.testing.assert_allclose(b.primvars["ripeness"], ripeness, atol=1e-6)
-    assert b.uv.shape == (len(v), 2) and b.closed and not S.objects[1].closed
+    # creases (90 degree box edges) split vertices: 8 corners -> 24 (one per face side)
+    assert len(b.vertices) == 24
+    world = v * [3, 1, 1] + [10, 0, 0]
+    src = np.array([np.argmin(np.linalg.norm(world - x, axis=1)) for x in b.vertices])
+    np.testing.assert_allclose(b.vertices, world[src], atol=1e-6)
+    np.testing.assert_allclose(b.primvars["ripeness"], ripeness[src], atol=1e-6)
+    assert b.uv.shape == (len(b.vertices), 2) and b.closed and not S.objects[1].closed
     assert b.slot == "potato"
-    # inverse-transpose: object-space area-weighted corner normal, scaled by 1/scale per axis
-    corner = np.argmax(v.sum(1))
-    fc = f[np.any(f == corner, axis=1)]
-    no = np.cross(v[fc[:, 1]] - v[fc[:, 0]], v[fc[:, 2]] - v[fc[:, 0]]).sum(0)
+    # flat faces stay flat: every normal is an axis direction, pointing out of the box
+    assert np.allclose(np.abs(b.normals).max(1), 1.0, atol=1e-6)
+    centre = np.array([10.0, 0.0, 0.0])
+    assert np.all(np.einsum("nc,nc->n", b.normals, b.vertices - centre) > 0)
+    # a smooth mesh keeps area-weighted smooth normals, transformed by the inverse-transpose
+    ball = trimesh.creation.icosphere(1)
+    bv, bf = np.asarray(ball.vertices), np.asarray(ball.faces)
+    _write_ply(tmp_path / "ball.ply", bv, bf)
+    Sb = sc.build_scene(NS(objects=[NS(name="ball", mesh="ball.ply", material="p", transform=T)], units="mm",
+                           root=tmp_path))
+    ob = Sb.objects[0]
+    assert len(ob.vertices) == len(bv)
+    corner = 0
+    fc = bf[np.any(bf == corner, axis=1)]
+    no = np.cross(bv[fc[:, 1]] - bv[fc[:, 0]], bv[fc[:, 2]] - bv[fc[:, 0]]).sum(0)
     nn = no * [1 / 3, 1, 1]
-    np.testing.assert_allclose(b.normals[corner], nn / np.linalg.norm(nn), atol=1e-6)
+    k = int(np.argmin(np.linalg.norm(ob.vertices - (bv[corner] * [3, 1, 1] + [10, 0, 0]), axis=1)))
+    np.testing.assert_allclose(ob.normals[k], nn / np.linalg.norm(nn), atol=1e-6)
     np.testing.assert_allclose(S.bounds, [[-1, -1, -1], [13, 1, 1]], atol=1e-6)
     V, F, oi = sc.merged(S)
-    assert V.shape == (len(v) + 4, 3) and F.shape == (len(f) + 2, 3) and F.max() == len(V) - 1
+    assert V.shape == (len(b.vertices) + 4, 3) and F.shape == (len(f) + 2, 3) and F.max() == len(V) - 1
     assert np.all(oi == np.r_[np.zeros(len(f)), np.ones(2)])
     p, n, w = sc.surface_samples(b, n=500)
     assert w.sum() == pytest.approx(2 * (6 * 2 + 6 * 2 + 2 * 2), rel=1e-5)   # stretched box area
