@@ -155,6 +155,8 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--params", help="comma-separated parameter keys to fit (default: all the photos inform)")
     f.add_argument("--solver", choices=("lm", "gauss-newton", "bfgs"), default="lm")
     f.add_argument("--max-steps", type=_COUNT, default=60)
+    f.add_argument("--quality", choices=("draft", "final"), default="draft",
+                   help="static data quality of the fit (shadow samples, supersampling); default draft")
     f.add_argument("--resolution", type=_POSITIVE, default=1.0, help="scale of the photo resolution for the final level")
     f.set_defaults(fn=cmd_fit)
 

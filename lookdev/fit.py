@@ -618,7 +618,7 @@ def _value_out(v, spec, factor):
 
 def fit(packet, start: Preset | str | Path, bind: dict[str, Preset | str | Path] | None = None,
         params: str | Sequence[str] | None = None, solver: str = "lm", max_steps: int = 60, resolution: float = 1.0,
-        out: str | Path | None = None, *, quality: str = "final", coarse: bool = True, progress: bool = True,
+        out: str | Path | None = None, *, quality: str = "draft", coarse: bool = True, progress: bool = True,
         console=None) -> FitResult:
     """Fit the packet's material slots to its ``fit`` photos, starting from ``start`` (every slot)
     or ``bind[slot]``. Writes SLOT.toml, fit.json, PNGs and loss.png into ``out`` when given.
@@ -946,5 +946,5 @@ def fit_cli(a) -> int:
     from .cli import _bind_args
 
     res = fit(a.packet, a.preset, bind=_bind_args(a.bind), params=a.params, solver=a.solver, max_steps=a.max_steps,
-              resolution=a.resolution, out=a.output)
+              resolution=a.resolution, out=a.output, quality=getattr(a, "quality", "draft"))
     return 0 if res.converged else 1

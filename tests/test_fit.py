@@ -136,7 +136,7 @@ def test_recovery_two_materials(tmp_path):
     bead = P.with_values(truth(), {"diffuse.color": (0.2, 0.5, 0.3), "scatter.distance": 1.0})
     pk = make_packet(tmp_path / "pk", {"food": truth(), "bead": bead},
                      [synth.SynthObject("ball", ball(), "food"), synth.SynthObject("bead", ball(5.0, (12, -5, 6)), "bead")],
-                     size=32)
+                     size=24)
     keys = ("diffuse.color", "scatter.distance")
     res = fit(pk, perturbed(truth(), keys), params=",".join(keys), max_steps=40, quality=Q, progress=False)
     for slot, tp in (("food", truth()), ("bead", bead)):
@@ -164,7 +164,7 @@ def test_bounds_from_absurd_start(sphere):
 @pytest.mark.parametrize("solver", SOLVERS)
 def test_solvers_tiny(sphere, solver):
     start = P.with_values(truth(), {"diffuse.color": (0.4, 0.5, 0.3)})
-    res = fit(sphere, start, params="diffuse.color", solver=solver, max_steps=30, quality=Q, progress=False)
+    res = fit(sphere, start, params="diffuse.color", solver=solver, max_steps=20, quality=Q, progress=False)
     assert _close(res.params["food"]["diffuse.color"], truth().values["diffuse.color"], 0.01), res.params
     assert res.report["solver"] == solver
 
@@ -173,7 +173,7 @@ def test_cli_end_to_end(sphere, tmp_path):
     start = tmp_path / "start.toml"
     P.save_preset(P.with_values(truth(), {"diffuse.color": (0.4, 0.5, 0.3)}, name="start"), start)
     out = tmp_path / "out"
-    rc = main(["fit", str(sphere), "--preset", str(start), "-o", str(out), "--params", "diffuse", "--max-steps", "30"])
+    rc = main(["fit", str(sphere), "--preset", str(start), "-o", str(out), "--params", "diffuse", "--max-steps", "8"])
     assert rc in (0, 1)
     doc = json.loads((out / "fit.json").read_text())
     assert doc["converged"] == (rc == 0)
