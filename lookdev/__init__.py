@@ -18,3 +18,10 @@ from .preset import load_preset, save_preset  # noqa: F401
 from . import render as _render_mod  # noqa: E402
 
 render = _render_mod.render
+from . import fit as _fit_mod  # noqa: E402
+from . import report as _report_mod  # noqa: E402
+from . import variants as _variants_mod  # noqa: E402
+
+fit = _fit_mod.fit
+report = _report_mod.run_report
+variants = _variants_mod.make_variants

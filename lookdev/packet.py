@@ -249,6 +249,15 @@ def _parse_photo(t: Table, root: Path) -> Photo:
     return photo
 
 
+def _non_empty_unique(t: Table, key: str, what: str, items) -> None:
+    if not items:
+        raise t.err(key, f"a packet needs at least one {what}")
+    names = [x.name for x in items]
+    for i, n in enumerate(names):
+        if names.index(n) != i:
+            raise t.err(f"{key}[{i}].name", f"duplicate {what} name {n!r}")
+
+
 def load_packet(folder: str | Path) -> Packet:
     """Load and validate a packet folder (or its ``packet.toml``). Raises LookdevError naming file and key."""
     folder = Path(folder)
@@ -282,19 +291,9 @@ def load_packet(folder: str | Path) -> Packet:
             mesh=safe_path(folder, ot.raw("mesh"), file, ot.k("mesh")),
             material=ot.str("material", pattern=NAME_RE), transform=m, key=ot.key))
         ot.extras({"name", "mesh", "material", "transform"})
-    if not objects:
-        raise t.err("objects", "a packet needs at least one object")
-    names = [o.name for o in objects]
-    for i, n in enumerate(names):
-        if names.index(n) != i:
-            raise t.err(f"objects[{i}].name", f"duplicate object name {n!r}")
+    _non_empty_unique(t, "objects", "object", objects)
     photos = tuple(_parse_photo(pt, folder) for pt in t.tables("photos"))
-    if not photos:
-        raise t.err("photos", "a packet needs at least one photo")
-    pnames = [p.name for p in photos]
-    for i, n in enumerate(pnames):
-        if pnames.index(n) != i:
-            raise t.err(f"photos[{i}].name", f"duplicate photo name {n!r}")
+    _non_empty_unique(t, "photos", "photo", photos)
     slots = {o.material for o in objects}
     groups = []
     for gi, g in enumerate(t.raw("scatter_groups", [])):

@@ -66,7 +66,7 @@ def discover_packets(paths: list[Path]) -> list[Path]:
             continue
         if not p.is_dir():
             raise LookdevError("not a packet folder (no packet.toml) nor a folder of packets", file=p)
-        kids = sorted(c for c in p.iterdir() if c.is_dir() and (c / "packet.toml").is_file())
+        kids = sorted(c for c in p.iterdir() if c.is_dir() and not c.name.startswith(".") and (c / "packet.toml").is_file())
         if not kids:
             raise LookdevError("no packet.toml in this folder or its sub-folders", file=p)
         out.extend(kids)
