@@ -29,7 +29,7 @@ apt:
 dev: $(VENV)/.dev apt
 
 test: dev
-	$(VENV)/bin/pytest tests
+	$(VENV)/bin/pytest -n 2 --durations=15 tests
 
 demo: install
 	$(VENV)/bin/lookdev fit references/potato-sphere --preset materials/generic.toml -o out/demo/fit --max-steps 20 --resolution 0.5 || test $$? -eq 1
