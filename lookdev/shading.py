@@ -299,9 +299,9 @@ def build_static(packet, scene: Scene, photo, presets: dict[str, Preset], settin
                                                 for o in scene.objects], 1.0)
     fleck = _interp_vertex_attr(scene, g, [o.primvars.get(pre[o.slot].primvars.get("softening_mask", ""), None)
                                            for o in scene.objects], 0.0)
-    for k, name in (("scatter", "scatter"), ("softening_mask", "softening_mask")):
+    for k in ("scatter", "softening_mask"):
         for o in scene.objects:
-            want = pre[o.slot].primvars.get(name)
+            want = pre[o.slot].primvars.get(k)
             if want and want not in o.primvars:
                 warn(f"primvar {want!r} not found on mesh (available: {', '.join(o.primvars) or 'none'}); using its default",
                      file=o.mesh_path, key=f"primvars.{k}")
