@@ -315,12 +315,14 @@ def build_static(packet, scene: Scene, photo, presets: dict[str, Preset], settin
 
     # --- direct light at the shaded points
     lights = list(photo.lights)
-    e_diffuse = np.zeros((P, 3), np.float32)
-    for L in lights:
-        e_diffuse += _irradiance(L, pos, nrm, scene, st.lights, geo_normals=geo) if P else 0
+    # one shadowed irradiance per light, shared by the diffuse sum and the specular lobe
+    e_light = [_irradiance(L, pos, nrm, scene, st.lights, geo_normals=geo) if P else np.zeros((0, 3), np.float32)
+               for L in lights]
+    e_diffuse = np.sum(e_light, axis=0).astype(np.float32) if lights else np.zeros((P, 3), np.float32)
 
     # --- specular lobe: point-like lights (their centres)
-    spec_lights = [L for L in lights if L.kind in ("point", "distant", "rect", "sphere")]
+    spec_idx = [i for i, L in enumerate(lights) if L.kind in ("point", "distant", "rect", "sphere")]
+    spec_lights = [lights[i] for i in spec_idx]
     S = len(spec_lights)
     spec_l = np.zeros((P, S, 3), np.float32)
     spec_e = np.zeros((P, S, 3), np.float32)
@@ -330,7 +332,7 @@ def build_static(packet, scene: Scene, photo, presets: dict[str, Preset], settin
         else:
             d = np.asarray(L.position, np.float32)[None] - pos
         spec_l[:, i] = d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-12)
-        spec_e[:, i] = _irradiance(L, pos, nrm, scene, st.lights, geo_normals=geo) if P else 0
+        spec_e[:, i] = e_light[spec_idx[i]]
 
     # --- Gummi: thickness from each light's point of view
     gummi_lights = [L for L in lights if L.kind != "dome" and L.gummi > 0]
