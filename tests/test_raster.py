@@ -68,18 +68,24 @@ def random_scene(seed, n=12):
     return camera.to_clip(world, view, proj), faces
 
 
+def _matches_brute_force(clip, faces, min_unambiguous):
+    """Rasterize at (H0, W0) and assert tri ids and barycentrics equal the brute-force reference
+    wherever the reference is unambiguous. Returns (raster, covered mask, reference depth)."""
+    r = raster.rasterize(clip, faces, (H0, W0))
+    tri, bary, depth, amb = brute_force(clip, faces, H0, W0)
+    ok = ~amb
+    assert ok.mean() > min_unambiguous
+    np.testing.assert_array_equal(np.asarray(r.tri_id)[ok], tri[ok])
+    cov = ok & (tri >= 0)
+    np.testing.assert_allclose(np.asarray(r.bary)[cov], bary[cov][:, 1:], atol=2e-4)
+    return r, cov, depth
+
+
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_matches_brute_force(seed):
     clip, faces = random_scene(seed)
-    H, W = H0, W0
-    r = raster.rasterize(clip, faces, (H, W))
-    tri, bary, depth, amb = brute_force(clip, faces, H, W)
-    ok = ~amb
-    assert ok.mean() > 0.8
-    np.testing.assert_array_equal(np.asarray(r.tri_id)[ok], tri[ok])
-    cov = ok & (tri >= 0)
+    r, cov, depth = _matches_brute_force(clip, faces, min_unambiguous=0.8)
     assert cov.sum() > 100
-    np.testing.assert_allclose(np.asarray(r.bary)[cov], bary[cov][:, 1:], atol=2e-4)
     np.testing.assert_allclose(np.asarray(r.depth)[cov], depth[cov], atol=1e-5)
     assert np.all(np.isinf(np.asarray(r.depth)[np.asarray(r.tri_id) < 0]))
 
@@ -91,13 +97,7 @@ def test_tiny_triangles_match_brute_force_and_deterministic():
     F = np.asarray(m.faces, np.int32)[np.random.default_rng(1).permutation(len(m.faces))]
     view = camera.view_matrix([0.3, 0.5, 2.2], [0, 0, 0], [0, 1, 0])
     clip = camera.to_clip(V, view, camera.perspective(60, W0 / H0, 0.1, 10))
-    r = raster.rasterize(clip, F, (H0, W0))
-    tri, bary, depth, amb = brute_force(clip, F, H0, W0)
-    ok = ~amb
-    assert ok.mean() > 0.9
-    np.testing.assert_array_equal(np.asarray(r.tri_id)[ok], tri[ok])
-    cov = ok & (tri >= 0)
-    np.testing.assert_allclose(np.asarray(r.bary)[cov], bary[cov][:, 1:], atol=2e-4)
+    r, _, _ = _matches_brute_force(clip, F, min_unambiguous=0.9)
     r2 = raster.rasterize(clip, F, (H0, W0))
     for a, b in zip(r, r2):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
