@@ -4,7 +4,9 @@
                              [--resolution 1.0] [--out /tmp/lookdev-fit-bench]
 
 Each packet is fitted in its own subprocess (so peak memory is per packet, ru_maxrss) from
-ONE generic start preset; prints a table: steps, seconds per step, total seconds (compile
+ONE generic start preset for every food slot (a non-food slot, the board in truth.json, is
+bound to materials/reference-slots/board.toml: it is outside every mask and not fitted, the
+binding only makes the pictures show a grey board); prints a table: steps, seconds per step, total seconds (compile
 and static work included), peak RSS, mean CIEDE2000 on fit / holdout photos before -> after.
 """
 from __future__ import annotations
@@ -25,7 +27,10 @@ def _one(packet: str, preset: str, max_steps: int, resolution: float, out: str) 
     sys.path.insert(0, str(ROOT))
     from lookdev.fit import fit
 
-    res = fit(packet, preset, max_steps=max_steps, resolution=resolution, out=out, progress=False)
+    truth = json.loads((Path(packet) / "truth.json").read_text()) if (Path(packet) / "truth.json").is_file() else {}
+    bind = {s: str(ROOT / "materials" / "reference-slots" / "board.toml")
+            for s, t in truth.get("slots", {}).items() if t.get("kind") == "board"}
+    res = fit(packet, preset, bind=bind, max_steps=max_steps, resolution=resolution, out=out, progress=False)
     fitp = [p for p in res.photos if p["role"] == "fit"]
     hold = [p for p in res.photos if p["role"] == "holdout"]
     mean = lambda rows, k: sum(r[k] for r in rows) / len(rows) if rows else float("nan")  # noqa: E731
@@ -34,7 +39,8 @@ def _one(packet: str, preset: str, max_steps: int, resolution: float, out: str) 
            "result": res.result, "peak_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
            "fit_before": mean(fitp, "delta_e2000_mean_before"), "fit_after": mean(fitp, "delta_e2000_mean_after"),
            "hold_before": mean(hold, "delta_e2000_mean_before"), "hold_after": mean(hold, "delta_e2000_mean_after"),
-           "timings": res.report["timings"], "unconstrained": res.unconstrained}
+           "timings": res.report["timings"], "unconstrained": res.unconstrained,
+           "photos": {p["name"]: [p["role"], p["delta_e2000_mean_after"]] for p in res.photos}}
     print("ROW " + json.dumps(row), flush=True)
 
 
@@ -67,13 +73,17 @@ def main() -> int:
         print(f"{r['packet']}: {r['steps']} steps, {r['seconds']:.1f} s, fit dE {r['fit_after']:.2f}, "
               f"holdout dE {r['hold_after']:.2f}", file=sys.stderr, flush=True)
     hdr = f"{'packet':<20} {'steps':>5} {'s/step':>7} {'total s':>8} {'peak MB':>8} {'result':<18} " \
-          f"{'fit dE before->after':>21} {'holdout dE before->after':>25}"
+          f"{'fit dE before->after':>21} {'holdout dE before->after':>25} {'worst fit':>9} {'worst holdout':>13}"
     print(hdr)
     print("-" * len(hdr))
+    def worst(r, role):
+        return max((v for ro, v in r["photos"].values() if ro == role and v is not None), default=float("nan"))
+
     for r in rows:
         sps = r["solve_seconds"] / max(r["steps"], 1)
         print(f"{r['packet']:<20} {r['steps']:>5} {sps:>7.2f} {r['seconds']:>8.1f} {r['peak_mb']:>8.0f} {r['result']:<18} "
-              f"{r['fit_before']:>9.2f} -> {r['fit_after']:<8.2f} {r['hold_before']:>12.2f} -> {r['hold_after']:<8.2f}")
+              f"{r['fit_before']:>9.2f} -> {r['fit_after']:<8.2f} {r['hold_before']:>12.2f} -> {r['hold_after']:<8.2f} "
+              f"{worst(r, 'fit'):>9.2f} {worst(r, 'holdout'):>13.2f}")
     return 0
 
 

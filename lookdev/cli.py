@@ -154,10 +154,12 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("-o", "--output", type=Path, required=True, help="output folder")
     f.add_argument("--params", help="comma-separated parameter keys to fit (default: all the photos inform)")
     f.add_argument("--solver", choices=("lm", "gauss-newton", "bfgs"), default="lm")
-    f.add_argument("--max-steps", type=_COUNT, default=60)
+    f.add_argument("--max-steps", type=_COUNT, default=40, help="solver steps per level (default 40)")
     f.add_argument("--quality", choices=("draft", "final"), default="draft",
                    help="static data quality of the fit (shadow samples, supersampling); default draft")
     f.add_argument("--resolution", type=_POSITIVE, default=1.0, help="scale of the photo resolution for the final level")
+    f.add_argument("--coarse", choices=("auto", "on", "off"), default="auto",
+                   help="a 0.5x level first: auto = only for photos of 320 px or more (default)")
     f.set_defaults(fn=cmd_fit)
 
     v = sub.add_parser("variants", help="raw -> cooked -> rotten shader variants",

@@ -1,6 +1,6 @@
 """Fit material presets to photo packets with optimistix (``lookdev fit``).
 
-    fit(packet, start, bind=None, params=None, solver="lm", max_steps=60, resolution=1.0, out=None) -> FitResult
+    fit(packet, start, bind=None, params=None, solver="lm", max_steps=40, resolution=1.0, out=None) -> FitResult
 
 Method
 ------
@@ -24,7 +24,11 @@ Method
   ``optx.least_squares`` call (``throw=False``) inside a module-level ``eqx.filter_jit``:
   the residual is traced and compiled once per level however many steps run, and a second
   fit of the same problem structure reuses the compiled code (``TRACES`` counts traces,
-  ``FitResult.compiles`` per level). Live progress comes from the solver's ``verbose``
+  ``FitResult.compiles`` per level). The final level's program also returns the Jacobian
+  and the before/after images, so nothing else compiles the shading graph again.
+* **Which unknowns.** Every selected key of every slot that some fit-photo pixel (inside the
+  mask, fully covered) shows; other slots (a board outside the masks) keep their start values
+  and are listed in ``fit.json`` ``not_fitted``. Live progress comes from the solver's ``verbose``
   hook through ``jax.debug.callback``.
 * **Cheap Jacobians.** The data residual has a custom JVP that materialises J in two
   groups (variables feeding a scatter/softening blur, and the rest, whose tangents skip the
@@ -34,8 +38,9 @@ Method
   it), and ``3e-3 (z - z_start)`` rows pin directions the photos cannot see (the fit
   leaves them at the start instead of drifting; they are then flagged).
 * **Coarse to fine.** Level 0 at 0.5 x ``resolution`` with ss <= 2 and a 48-voxel scatter
-  grid (skipped when the photos would be under 32 px), then level 1 at ``resolution`` with
-  the requested quality. ``max_steps`` applies to each level. Statics are built like
+  grid, then level 1 at ``resolution`` with the requested quality. Level 0 runs only when the
+  final photos are at least 320 px on their short side: below that a second level costs more
+  (its own static build and compile, ~15 s at 160 px on 2 cores) than its cheap steps save. ``max_steps`` applies to each level. Statics are built like
   ``lookdev render`` builds them for the level's starting values.
 * **Solvers.** ``lm``: ``optx.LevenbergMarquardt``; ``gauss-newton``: ``optx.GaussNewton``
   (SVD least squares, so degenerate directions take the minimum-norm step); ``bfgs``:
@@ -71,8 +76,13 @@ import numpy as np
 from .errors import LookdevError
 from .preset import INF, PARAMS, SECTIONS, SPECS, Preset, load_preset, save_preset, with_values
 
-DEFAULT_KEYS = ("diffuse.color", "diffuse.softening", "scatter.distance", "scatter.pre_tint", "scatter.post_tint",
-                "scatter.amount", "scatter.blend", "gummi.falloff", "reflection.strength", "reflection.softness")
+# every core parameter a photo can show (the issue's list plus the softening distance, the Gummi
+# amount, the reflection's IOR and the small specular): measured on the chicken-slab references,
+# fitting these too cut the backlit photo's error from 10.1 to 3.7 (they set the grazing sheen).
+DEFAULT_KEYS = ("diffuse.color", "diffuse.softening", "diffuse.softening_distance", "scatter.distance",
+                "scatter.pre_tint", "scatter.post_tint", "scatter.amount", "scatter.blend", "gummi.falloff",
+                "gummi.amount", "reflection.strength", "reflection.softness", "reflection.ior", "specular.strength",
+                "specular.roughness")
 SOLVERS = ("lm", "gauss-newton", "bfgs")
 CAUCHY = 0.04       # robust scale, sRGB units (~10 8-bit levels)
 RTOL, ATOL = 1e-3, 1e-6
@@ -80,7 +90,7 @@ Z_LOG = 20.0        # log-parametrised values stay within exp(+-20) of ``lo``
 Z_SIG = 7.0         # starting values are clamped to sigmoid(+-7) of their range
 Z_EXP = 6.0         # fitted exposure within +-6 stops
 COVERED = 0.999     # a residual pixel must be fully covered by the render
-MIN_COARSE_PX = 32  # the coarse level is skipped below this photo size
+COARSE_MIN_PX = 320  # the coarse level runs only for photos at least this big (final level)
 SENS_MIN = 1e-3     # unconstrained: marginal sensitivity below this ...
 STDERR_MAX = 0.25   # ... or standard error above this (natural units)
 DEGENERATE = 1e-3   # singular value ratio of a degenerate direction
@@ -88,6 +98,25 @@ FORMAT = "lookdev-fit/1"
 
 
 # --------------------------------------------------------------------------- parameter selection
+
+BACKLIT_COS = -0.3   # light and camera more than ~107 degrees apart, seen from the food
+
+
+def backlit(photo, centre) -> bool:
+    """True when one of ``photo``'s lights (not the dome) shines from behind the food at ``centre``
+    (3,) toward the camera. Distant lights use their travel direction (packet spec)."""
+    cam = np.asarray(photo.camera.position, np.float64) - centre
+    for L in photo.lights:
+        if L.kind == "dome":
+            continue
+        if L.kind == "distant":
+            to_l = -np.asarray(L.direction, np.float64)
+        else:
+            to_l = np.asarray(L.position, np.float64) - centre
+        if np.dot(to_l, cam) < BACKLIT_COS * np.linalg.norm(to_l) * np.linalg.norm(cam):
+            return True
+    return False
+
 
 def select_params(spec: str | Sequence[str] | None) -> tuple[str, ...]:
     """Dotted keys to fit from ``--params`` (comma list; a section name means all its fit keys).
@@ -386,12 +415,21 @@ def result_name(result) -> str:
 TRACES = {"solve": 0, "jacobian": 0, "images": 0}   # incremented only while jax traces (= compiles)
 
 
-def _solve_impl(solver, z0, args, max_steps):
+def _solve_impl(solver, z0, args, max_steps, final=None):
+    """One least-squares solve. ``final = (z_start, statics, exp_index)`` (the last level) also
+    returns, from the same compiled program, the data Jacobian and residual at the solution and
+    the before/after images of ``statics``: a separate jit of each would trace and compile the
+    shading graph again (measured 12 s of a 57 s fit at 160 px)."""
     import optimistix as optx
 
     TRACES["solve"] += 1
     sol = optx.least_squares(_residual, solver, z0, args, has_aux=True, max_steps=max_steps, throw=False)
-    return sol.value, sol.result, sol.stats["num_steps"], sol.aux
+    out = (sol.value, sol.result, sol.stats["num_steps"], sol.aux)
+    if final is None:
+        return out
+    z_start, statics, exp_index = final
+    J, r = _jacobian_impl(sol.value, args)
+    return out + (J, r, _images(z_start, args, statics, exp_index), _images(sol.value, args, statics, exp_index))
 
 
 _solve = eqx.filter_jit(_solve_impl)
@@ -415,10 +453,11 @@ class _LevelRun:
     loss: float
     traces: int
     seconds: float
+    final: tuple | None = None   # (J, r, images before, images after) at z, when asked for
 
 
 def _run_level(solver_name: str, z0: np.ndarray, args: _Args, max_steps: int,
-               on_step: Callable[[int, float, float], None] | None) -> _LevelRun:
+               on_step: Callable[[int, float, float], None] | None, final=None) -> _LevelRun:
     """One optimistix solve (jitted once per problem structure; steps run inside it)."""
     t0 = time.perf_counter()
     solver = _make_solver(solver_name)
@@ -426,8 +465,10 @@ def _run_level(solver_name: str, z0: np.ndarray, args: _Args, max_steps: int,
     _STEP_LOG.clear()
     _STEP_CB[0] = on_step
     try:
-        z, res, steps, aux = _solve(solver, jnp.asarray(z0, jnp.float32), args, int(max_steps))
+        out = _solve(solver, jnp.asarray(z0, jnp.float32), args, int(max_steps), final)
+        z, res, steps, aux = out[:4]
         z = np.asarray(z, np.float32)
+        extra = None if final is None else tuple(jax.tree_util.tree_map(np.asarray, out[4:]))
     finally:
         _STEP_CB[0] = None
     losses, best = [], math.inf
@@ -437,9 +478,9 @@ def _run_level(solver_name: str, z0: np.ndarray, args: _Args, max_steps: int,
         losses.append(best)
     name = result_name(res)
     if not np.all(np.isfinite(z)):   # cannot happen with BestSoFar, but never hand NaN on
-        z, name = np.asarray(z0, np.float32), "nonfinite"
+        z, name, extra = np.asarray(z0, np.float32), "nonfinite", None
     return _LevelRun(z, int(steps), name, losses, float(aux["loss"]), TRACES["solve"] - before,
-                     time.perf_counter() - t0)
+                     time.perf_counter() - t0, extra)
 
 
 # --------------------------------------------------------------------------- data per level
@@ -617,15 +658,16 @@ def _value_out(v, spec, factor):
 # --------------------------------------------------------------------------- the fit
 
 def fit(packet, start: Preset | str | Path, bind: dict[str, Preset | str | Path] | None = None,
-        params: str | Sequence[str] | None = None, solver: str = "lm", max_steps: int = 60, resolution: float = 1.0,
-        out: str | Path | None = None, *, quality: str = "draft", coarse: bool = True, progress: bool = True,
+        params: str | Sequence[str] | None = None, solver: str = "lm", max_steps: int = 40, resolution: float = 1.0,
+        out: str | Path | None = None, *, quality: str = "draft", coarse: bool | None = None, progress: bool = True,
         console=None) -> FitResult:
     """Fit the packet's material slots to its ``fit`` photos, starting from ``start`` (every slot)
     or ``bind[slot]``. Writes SLOT.toml, fit.json, PNGs and loss.png into ``out`` when given.
 
     ``params``: keys / sections to fit (see :func:`select_params`); ``solver``: lm | gauss-newton |
     bfgs; ``max_steps`` per coarse-to-fine level; ``resolution``: scale of the photos at the final
-    level; ``quality``: RenderSettings name for the statics; ``coarse``: run the 0.5x level first.
+    level; ``quality``: RenderSettings name for the statics; ``coarse``: run the 0.5x level first (True), never (False), or when the photos are at least
+    COARSE_MIN_PX on their short side (None, the default).
     """
     from . import shading
     from .packet import Packet, load_packet
@@ -668,10 +710,58 @@ def fit(packet, start: Preset | str | Path, bind: dict[str, Preset | str | Path]
         work[s] = with_values(p, vals) if vals else p
     vals_pk = {s: {k: np.asarray(v, np.float32) for k, v in work[s].converted(pk.units).values.items()} for s in slots}
 
+    con = console
+    if progress and con is None:
+        from rich.console import Console
+
+        con = Console(stderr=True)
+    small = min(min(p.height, p.width) for p in fit_photos) * resolution
+    two = (small >= COARSE_MIN_PX) if coarse is None else bool(coarse) and small * 0.5 >= 8
+    scales = [0.5 * resolution, resolution] if two else [resolution]
+    cache = RenderCache()
+    scene = cache.scene(pk)
+    timings = {"static": 0.0}
+    fit_warnings = []
+    food = [o for o in scene.objects if o.closed] or list(scene.objects)
+    V = np.concatenate([o.vertices for o in food])
+    centre = 0.5 * (V.min(0) + V.max(0))
+    if any(k.split(".")[0] in ("scatter", "gummi") for k in keys) and not any(backlit(ph, centre) for ph in fit_photos):
+        # measured on potato-sphere: fitting two front-lit photos left the backlit holdout at
+        # CIEDE2000 8.5 (scatter and Gummi came out unconstrained); with one backlit fit photo, 1.9
+        fit_warnings.append("no fit photo is backlit: scatter and Gummi (translucency) are barely constrained; "
+                            "add a photo lit from behind the food for a preset that holds up in backlight")
+        if con is not None:
+            con.print(f"[yellow]warning:[/yellow] {fit_warnings[-1]}")
+
+    def level_settings(last: bool):
+        st = shading.RenderSettings.named(quality)
+        if not last:  # early steps are cheap: fewer supersamples and a coarser scatter grid
+            st = dataclasses.replace(st, ss=min(st.ss, 2), grid=min(st.grid, 48))
+        return st
+
+    # level 0's statics come first (built for the start values): the slots its fit photos show
+    # decide the unknowns. A slot no fit pixel shows (a board outside the masks) keeps its
+    # start values instead of adding columns the photos cannot fill.
+    tt = time.perf_counter()
+    with _status(con, f"level 0: building static data at {scales[0]:g}x"):
+        levels0 = _build_level(pk, scene, pk.photos if len(scales) == 1 else fit_photos,
+                               {s: work[s].converted(pk.units) for s in slots}, level_settings(len(scales) == 1),
+                               scales[0], None, {})
+    timings["static"] += time.perf_counter() - tt
+    seen = set()
+    for pl in levels0:
+        if pl.photo.role == "fit":
+            st0 = pl.static
+            on = pl.mask_fit.reshape(-1)[np.asarray(st0.pix)]
+            seen |= {st0.slot_names[i] for i in np.unique(np.asarray(st0.slot)[on])}
+    unseen = [s for s in slots if s not in seen]
+
     vars_: list[_Var] = []
     offs = _offsets(len(slots))
     var_idx = []
     for si, s in enumerate(slots):
+        if s in unseen:
+            continue
         for k in keys:
             sp = SPECS[k]
             for c in (range(3) if sp.size == 3 else [-1]):
@@ -688,18 +778,12 @@ def fit(packet, start: Preset | str | Path, bind: dict[str, Preset | str | Path]
     exp_index = {name: len(vars_) + i for i, name in enumerate(exp_photos)}
     z = np.concatenate([z0, np.zeros(len(exp_photos))]).astype(np.float32)
     z_start = z.copy()
+    for pl in levels0:
+        pl.exp_index = exp_index.get(pl.photo.name, -1)
+    if unseen and con is not None:
+        con.print(f"[yellow]not fitted (no fit-photo pixel inside a mask shows them; kept as given):[/yellow] {', '.join(unseen)}")
 
-    con = console
-    if progress and con is None:
-        from rich.console import Console
-
-        con = Console(stderr=True)
-    small = min(min(p.height, p.width) for p in fit_photos) * resolution
-    scales = [0.5 * resolution, resolution] if coarse and small * 0.5 >= MIN_COARSE_PX else [resolution]
-    cache = RenderCache()
-    scene = cache.scene(pk)
     losses, lev_of_step, compiles, runs = [], [], [], []
-    timings = {"static": 0.0}
     final_levels = None
     final_args = None
     for li, scale in enumerate(scales):
@@ -713,15 +797,17 @@ def fit(packet, start: Preset | str | Path, bind: dict[str, Preset | str | Path]
         last = li == len(scales) - 1
         photos = pk.photos if last else fit_photos
         tt = time.perf_counter()
-        settings = shading.RenderSettings.named(quality)
-        if not last:  # early steps are cheap: fewer supersamples and a coarser scatter grid
-            settings = dataclasses.replace(settings, ss=min(settings.ss, 2), grid=min(settings.grid, 48))
-        with _status(con, f"level {li}: building static data at {scale:g}x"):
-            levels = _build_level(pk, scene, photos, cur_presets, settings, scale, None, exp_index)
+        if li == 0:
+            levels = levels0
+        else:
+            with _status(con, f"level {li}: building static data at {scale:g}x"):
+                levels = _build_level(pk, scene, photos, cur_presets, level_settings(last), scale, None, exp_index)
         timings["static"] += time.perf_counter() - tt
         args = _make_args(levels, cur_params, vars_, len(exp_photos), lo, hi, is_log, z_start)
         label = f"{scale:g}x"
-        run = _run_level(solver, z, args, max_steps, _progress_line(con, label) if con is not None else None)
+        final = (jnp.asarray(z_start), tuple(pl.static for pl in levels), tuple(pl.exp_index for pl in levels)) \
+            if last else None
+        run = _run_level(solver, z, args, max_steps, _progress_line(con, label) if con is not None else None, final)
         if con is not None:
             con.print(f"  level {label}: {run.steps} steps, {run.result}, loss {run.losses[-1] if run.losses else float('nan'):.4g}, "
                       f"{run.seconds:.1f} s")
@@ -736,18 +822,19 @@ def fit(packet, start: Preset | str | Path, bind: dict[str, Preset | str | Path]
     # ---- uncertainty at the solution (final level)
     a = final_args
     tt = time.perf_counter()
-    J, r = _jacobian(jnp.asarray(z), a)
-    J, r = np.asarray(J) / SCALE, np.asarray(r) / SCALE   # per-pixel mean units (thresholds)
-    unc = _uncertainty(J, r, z, vars_, lo, hi, is_log)
-
-    # ---- before / after images and CIEDE2000 at the final level
     statics = tuple(pl.static for pl in final_levels)
     eidx = tuple(pl.exp_index for pl in final_levels)
+    if runs[-1].final is not None:   # computed inside the final solve
+        J, r, img_before, img_after = runs[-1].final
+    else:                            # the solve fell back to its start: evaluate there
+        J, r = _jacobian(jnp.asarray(z), a)
+        img_before = _images_jit(jnp.asarray(z_start), a, statics, eidx)
+        img_after = _images_jit(jnp.asarray(z), a, statics, eidx)
+    J, r = np.asarray(J) / SCALE, np.asarray(r) / SCALE   # per-pixel mean units (thresholds)
+    img_before = [np.asarray(x) for x in img_before]
+    img_after = [np.asarray(x) for x in img_after]
+    unc = _uncertainty(J, r, z, vars_, lo, hi, is_log)
     timings["uncertainty"] = time.perf_counter() - tt
-    tt = time.perf_counter()
-    img_before = [np.asarray(x) for x in _images_jit(jnp.asarray(z_start), a, statics, eidx)]
-    img_after = [np.asarray(x) for x in _images_jit(jnp.asarray(z), a, statics, eidx)]
-    timings["images"] = time.perf_counter() - tt
     photo_rows, images = [], {}
     for pl, b, f in zip(final_levels, img_before, img_after):
         if not (np.all(np.isfinite(f)) and np.all(np.isfinite(b))):
@@ -805,6 +892,8 @@ def fit(packet, start: Preset | str | Path, bind: dict[str, Preset | str | Path]
                 "delta_e2000_fit_before": _mean([p["delta_e2000_mean_before"] for p in photo_rows if p["role"] == "fit"]),
                 "delta_e2000_fit_after": _mean(fit_after), "delta_e2000_holdout_after": _mean(hold_after),
                 "unconstrained": fl}
+        if s in unseen:
+            prov["not_fitted"] = "no fit-photo pixel inside a mask shows this slot; values kept from the start"
         out_presets[s] = dataclasses.replace(
             fitted, name=s if _valid_name(s) else fitted.name,
             description=f"Fitted to packet {pk.name!r} from {prov['start']}", provenance=prov, file=None)
@@ -822,7 +911,8 @@ def fit(packet, start: Preset | str | Path, bind: dict[str, Preset | str | Path]
         "residual": {"space": "sRGB-encoded linear Rec.709", "robust": f"sqrt-Cauchy, c = {CAUCHY}",
                      "mask": "photo mask AND render coverage >= 0.999", "metric_mask": "photo mask"},
         "slots": {s: {"params": out_params[s], "stderr": out_stderr[s], "unconstrained": slot_unc[s],
-                      "preset": f"{s}.toml"} for s in slots},
+                      "fitted": s not in unseen, "preset": f"{s}.toml"} for s in slots},
+        "not_fitted": unseen, "warnings": fit_warnings,
         "unconstrained": flagged_labels, "degenerate": unc["degenerate"],
         "photos": photo_rows, "compiles": compiles,
         "singular_values": unc["singular_values"], "timings": timings,
@@ -946,5 +1036,6 @@ def fit_cli(a) -> int:
     from .cli import _bind_args
 
     res = fit(a.packet, a.preset, bind=_bind_args(a.bind), params=a.params, solver=a.solver, max_steps=a.max_steps,
-              resolution=a.resolution, out=a.output, quality=getattr(a, "quality", "draft"))
+              resolution=a.resolution, out=a.output, quality=getattr(a, "quality", "draft"),
+              coarse={"auto": None, "on": True, "off": False}[getattr(a, "coarse", "auto")])
     return 0 if res.converged else 1

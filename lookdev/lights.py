@@ -294,6 +294,27 @@ def _light_key(light):
     return tuple(vals)
 
 
+FOCUS_RATIO = 0.5   # food box diagonal below this share of the scene's: add food-fitted maps
+FOCUS_PAD = 0.15    # the focus box grows by this share of its diagonal (shadows cast nearby)
+
+
+def focus_box(scene: Scene) -> np.ndarray | None:
+    """(2,3) box around the closed (food) objects, padded, when the scene is much bigger (an
+    open board): shadow maps fitted to the whole scene would give the food a few texels
+    (measured: a 400 mm board left 2.2 mm texels on 20 mm food at draft quality). None else."""
+    food = [o for o in scene.objects if o.closed]
+    if not food or len(food) == len(scene.objects):
+        return None
+    Vf = np.concatenate([o.vertices for o in food]).astype(np.float64)
+    lo, hi = Vf.min(0), Vf.max(0)
+    slo, shi = np.asarray(scene.bounds, np.float64)
+    diag = float(np.linalg.norm(hi - lo))
+    if diag >= FOCUS_RATIO * float(np.linalg.norm(shi - slo)):
+        return None
+    pad = FOCUS_PAD * diag
+    return np.stack([np.maximum(lo - pad, slo), np.minimum(hi + pad, shi)])
+
+
 def light_shadows(light, scene: Scene, quality=None) -> LightShadows:
     """Render (or fetch from a small cache) the shadow maps one light needs."""
     q = _quality(quality)
@@ -303,21 +324,33 @@ def light_shadows(light, scene: Scene, quality=None) -> LightShadows:
         return hit[1]
     V, F, _ = merged(scene)
     bounds = scene.bounds
+    focus = focus_box(scene)
     kind = light.kind
+
+    def point(eye):
+        m = _sh.point_shadow(eye, V, F, bounds, q.shadow_res, q.pcf)
+        return m if focus is None else _sh.Focused(m, _sh.point_shadow(eye, V, F, bounds, q.shadow_res, q.pcf,
+                                                                        focus=focus), focus)
+
+    def ortho(direction, res):
+        m = _sh.directional_shadow(direction, V, F, bounds, res)
+        return m if focus is None else _sh.Focused(m, _sh.directional_shadow(direction, V, F, bounds, res,
+                                                                              focus=focus), focus)
+
     if kind == "point":
-        ls = LightShadows(kind, None, [_sh.point_shadow(_vec(light, "position"), V, F, bounds, q.shadow_res, q.pcf)])
+        ls = LightShadows(kind, None, [point(_vec(light, "position"))])
     elif kind == "distant":
-        ls = LightShadows(kind, None, [_sh.directional_shadow(_direction(light), V, F, bounds, q.shadow_res)])
+        ls = LightShadows(kind, None, [ortho(_direction(light), q.shadow_res)])
     elif kind in ("rect", "sphere"):
         if kind == "rect":
             S = rect_samples(light, q.area_samples)
         else:
             centre = 0.5 * (np.asarray(bounds[0], np.float64) + np.asarray(bounds[1], np.float64))
             S = sphere_samples(light, q.area_samples, centre)
-        ls = LightShadows(kind, S, [_sh.point_shadow(s, V, F, bounds, q.shadow_res, q.pcf) for s in S])
+        ls = LightShadows(kind, S, [point(s) for s in S])
     elif kind == "dome":
         D = dome_directions(q.dome_dirs)
-        ls = LightShadows(kind, D, [_sh.directional_shadow(-d, V, F, bounds, q.dome_res) for d in D])
+        ls = LightShadows(kind, D, [ortho(-d, q.dome_res) for d in D])
     else:
         raise LookdevError(f"unknown light kind {kind!r}", key="lights.kind")
     if len(_CACHE) >= _CACHE_MAX:

@@ -22,6 +22,7 @@ Public API
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -305,22 +306,28 @@ def _padded(bounds: np.ndarray, pad: float = 0.02) -> np.ndarray:
     return np.stack([lo - pad * ext, hi + pad * ext])
 
 
-def directional_shadow(direction, vertices, faces, bounds, res: int) -> ShadowMap:
-    """Orthographic map looking along `direction` (light -> scene), fitted to the bounds' box."""
+def directional_shadow(direction, vertices, faces, bounds, res: int, focus=None) -> ShadowMap:
+    """Orthographic map looking along `direction` (light -> scene), fitted to the bounds' box.
+
+    focus: optional (2,3) box; the map's footprint covers only it (sharper texels on the food
+    when the scene has a big board) while its depth range still spans ``bounds``, so every
+    occluder between the light and the box is in the map."""
     dvec = np.asarray(direction, np.float64)
     dvec = dvec / np.linalg.norm(dvec)
     b = _padded(bounds)
-    c = 0.5 * (b[0] + b[1])
+    fb = b if focus is None else _padded(focus)
+    c = 0.5 * (fb[0] + fb[1])
     rad = 0.5 * float(np.linalg.norm(b[1] - b[0]))
-    eye = c - dvec * 2.0 * rad
+    eye = c - dvec * (2.0 if focus is None else 4.0) * rad   # beyond every corner of ``bounds``
     V = _basis(eye, c)
-    q = _corners(b) @ V[:3, :3].T + V[:3, 3]
+    q = _corners(fb) @ V[:3, :3].T + V[:3, 3]
     l, r = q[:, 0].min(), q[:, 0].max()
     bo, t = q[:, 1].min(), q[:, 1].max()
     # square texels: equalise extents
     half = 0.5 * max(r - l, t - bo)
     mx, my = 0.5 * (l + r), 0.5 * (bo + t)
-    near, far = float((-q[:, 2]).min()) * 0.99, float((-q[:, 2]).max()) * 1.01
+    qd = _corners(b) @ V[:3, :3].T + V[:3, 3]
+    near, far = float((-qd[:, 2]).min()) * 0.99, float((-qd[:, 2]).max()) * 1.01
     sm = ShadowMap("ortho", V, mx - half, mx + half, my - half, my + half, near, far,
                    np.empty((res, res), np.float32))
     sm.depth = depth_map(vertices, faces, V, sm.proj(), res)
@@ -354,10 +361,11 @@ class PointShadow:
         return out
 
 
-def point_shadow(eye, vertices, faces, bounds, res: int, pcf: int = 3) -> PointShadow:
-    """Shadow map(s) as seen from the point `eye` covering the bounds' box."""
+def point_shadow(eye, vertices, faces, bounds, res: int, pcf: int = 3, focus=None) -> PointShadow:
+    """Shadow map(s) as seen from the point `eye` covering the bounds' box (focus: optional
+    (2,3) box the frustum is fitted to instead; occluders nearer the eye stay in range)."""
     eye = np.asarray(eye, np.float64)
-    b = _padded(bounds)
+    b = _padded(bounds if focus is None else focus)
     c = 0.5 * (b[0] + b[1])
     ext = float(np.linalg.norm(b[1] - b[0]))
     if np.linalg.norm(c - eye) > 1e-9 * ext:
@@ -371,10 +379,14 @@ def point_shadow(eye, vertices, faces, bounds, res: int, pcf: int = 3) -> PointS
                 half = 0.5 * max(r - l, t - bo)
                 mx, my = 0.5 * (l + r), 0.5 * (bo + t)
                 near, far = float(d.min()) * 0.99, float(d.max()) * 1.01
+                if focus is not None:   # occluders between the eye and the focus box
+                    near = max(near * 0.05, 1e-4 * ext)
                 sm = ShadowMap("persp", V, mx - half, mx + half, my - half, my + half, near, far,
                                np.empty((res, res), np.float32))
                 sm.depth = depth_map(vertices, faces, V, sm.proj(), res)
                 return PointShadow(eye, [sm], False)
+    if focus is not None:   # the focus box needs a cube map: the whole scene's is as good
+        return point_shadow(eye, vertices, faces, bounds, res, pcf)
     # cube map; a margin of pcf texels so filter taps near face edges stay inside the face
     m = 1.0 + 2.0 * (pcf + 1) / res
     dist = np.linalg.norm(_corners(b) - eye, axis=1)
@@ -387,3 +399,22 @@ def point_shadow(eye, vertices, faces, bounds, res: int, pcf: int = 3) -> PointS
         sm.depth = depth_map(vertices, faces, V, sm.proj(), res)
         maps.append(sm)
     return PointShadow(eye, maps, True)
+
+
+@dataclass
+class Focused:
+    """A sharp map fitted to a focus box (the food) with the scene-wide map as a fallback:
+    points inside ``box`` (2,3) use ``near``, the rest ``wide``. Same visibility() as a map."""
+    wide: Any
+    near: Any
+    box: np.ndarray
+
+    def visibility(self, points: np.ndarray, normals: np.ndarray, pcf: int = 3, valid=None) -> np.ndarray:
+        p = np.asarray(points, np.float64)
+        inside = np.all((p >= self.box[0]) & (p <= self.box[1]), axis=1)
+        out = np.empty(len(p), np.float32)
+        if np.any(inside):
+            out[inside] = self.near.visibility(p[inside], np.asarray(normals)[inside], pcf)
+        if not np.all(inside):
+            out[~inside] = self.wide.visibility(p[~inside], np.asarray(normals)[~inside], pcf)
+        return out

@@ -4,6 +4,7 @@
     python -m references.build potato-sphere   # some packets
     python -m references.build --quick         # low spp smoke build into a scratch folder
     python -m references.build --list
+    python -m references.build --reuse         # re-render only new or changed photos
 
 Each packet is built in ``references/.tmp-<name>-<pid>`` and renamed over
 ``references/<name>`` only when complete, so a killed build leaves no half packet.
@@ -210,51 +211,53 @@ COOL = (0.8, 0.9, 1.0)
 RECIPES = [
     {
         "name": "potato-sphere",
-        "description": "Peeled potato ball (Potato, r=15 mm), floating, softbox key + dome fill",
+        "description": "Peeled potato ball (Potato, r=15 mm), floating; softbox key and softbox backlight fit, softbox key and sphere-light rim holdouts",
         "objects": [{"name": "potato", "slot": "potato", "geo": {"shape": "sphere", "radius": 15.0}}],
         "slots": {"potato": {"medium": "Potato", "roughness": 0.25}},
         "photos": [
             {"name": "key-left", "role": "fit", "camera": cam((0, 20, 120)),
              "lights": [rect((-70, 60, 60), (40, 40), color=WARM, i=20), dome(0.06)]},
-            {"name": "key-right", "role": "fit", "camera": cam((30, 10, 115)),
+            {"name": "key-right", "role": "holdout", "camera": cam((30, 10, 115)),
              "lights": [rect((80, 30, 40), (30, 50), i=20), dome(0.06, COOL)]},
-            {"name": "backlit", "role": "holdout", "backlit": True, "camera": cam((0, 10, 120)),
+            {"name": "backlit", "role": "fit", "backlit": True, "camera": cam((0, 10, 120)),
              "lights": [rect((10, 40, -90), (40, 40), i=20), dome(0.04)]},
+            {"name": "rim-left", "role": "holdout", "backlit": True, "camera": cam((-20, 15, 120)),
+             "lights": [sph((-55, 30, -70), 8.0, WARM, i=40), dome(0.04, COOL)]},
         ],
     },
     {
         "name": "chicken-slab",
-        "description": "Raw chicken breast slab 36x10x26 mm (Chicken1), two softboxes; backlit holdout",
+        "description": "Raw chicken breast slab 36x10x26 mm (Chicken1); side softboxes and a rim backlight fit, top softbox holdout",
         "objects": [{"name": "chicken", "slot": "chicken",
                      "geo": {"shape": "slab", "size": (36.0, 10.0, 26.0), "round": 2.5}}],
         "slots": {"chicken": {"medium": "Chicken1", "roughness": 0.2}},
         "photos": [
-            {"name": "top-key", "role": "fit", "camera": cam((0, 60, 100)),
+            {"name": "top-key", "role": "holdout", "camera": cam((0, 60, 100)),
              "lights": [rect((-40, 90, 30), (50, 50), i=15), dome(0.05)]},
             {"name": "side-key", "role": "fit", "camera": cam((-50, 40, 100)),
              "lights": [rect((90, 40, 20), (40, 40), color=WARM, i=15), rect((-60, 50, 70), (30, 30), i=5)]},
-            {"name": "rim-back", "role": "holdout", "backlit": True, "camera": cam((0, 40, 110)),
+            {"name": "rim-back", "role": "fit", "backlit": True, "camera": cam((0, 40, 110)),
              "lights": [rect((0, 30, -90), (60, 30), i=15), dome(0.03)]},
         ],
     },
     {
         "name": "apple-wedge",
-        "description": "Apple wedge 40x24x28 mm (Apple), sphere light key, point key; distant backlight holdout",
+        "description": "Apple wedge 40x24x28 mm (Apple); sphere light key and distant backlight fit, point key holdout",
         "objects": [{"name": "apple", "slot": "apple",
                      "geo": {"shape": "wedge", "size": (40.0, 24.0, 28.0), "round": 1.5}}],
         "slots": {"apple": {"medium": "Apple", "roughness": 0.12}},
         "photos": [
             {"name": "sphere-key", "role": "fit", "camera": cam((20, 50, 110)),
              "lights": [sph((-50, 70, 50), 8.0, i=40), dome(0.06)]},
-            {"name": "point-key", "role": "fit", "camera": cam((-30, 40, 110)),
+            {"name": "point-key", "role": "holdout", "camera": cam((-30, 40, 110)),
              "lights": [point((60, 80, 60), WARM, i=1e4), dome(0.05, COOL)]},
-            {"name": "sun-back", "role": "holdout", "backlit": True, "camera": cam((10, 30, 115)),
+            {"name": "sun-back", "role": "fit", "backlit": True, "camera": cam((10, 30, 115)),
              "lights": [distant((0.1, -0.45, 1.0), i=2.0), dome(0.05)]},
         ],
     },
     {
         "name": "ketchup-dollop",
-        "description": "Ketchup dollop (Ketchup, flattened ellipsoid 32x12x28 mm) on a grey board; sun + softbox",
+        "description": "Ketchup dollop (Ketchup, flattened ellipsoid 32x12x28 mm) on a grey board; softbox and sphere backlight fit, sun holdout",
         "objects": [
             {"name": "ketchup", "slot": "ketchup",
              "geo": {"shape": "sphere", "radius": 1.0, "scale": (16.0, 6.0, 14.0), "center": (0, 6.05, 0)}},
@@ -265,15 +268,15 @@ RECIPES = [
         "photos": [
             {"name": "softbox", "role": "fit", "camera": cam((0, 70, 90), (0, 4, 0)),
              "lights": [rect((-50, 80, 40), (50, 50), i=15), dome(0.05)]},
-            {"name": "sun", "role": "fit", "camera": cam((40, 50, 90), (0, 4, 0)),
+            {"name": "sun", "role": "holdout", "camera": cam((40, 50, 90), (0, 4, 0)),
              "lights": [distant((-0.6, -1.0, -0.3), WARM, i=2.0), dome(0.05, COOL)]},
-            {"name": "backlit", "role": "holdout", "backlit": True, "camera": cam((0, 50, 100), (0, 4, 0)),
+            {"name": "backlit", "role": "fit", "backlit": True, "camera": cam((0, 50, 100), (0, 4, 0)),
              "lights": [sph((0, 25, -60), 8.0, i=40), dome(0.03)]},
         ],
     },
     {
         "name": "chicken-cluster",
-        "description": "Cluster of five chicken pieces (Chicken2 ellipsoids 8-13 mm), softbox + sphere light",
+        "description": "Cluster of five chicken pieces (Chicken2 ellipsoids 8-13 mm); softbox and sun backlight fit, sphere light holdout",
         "objects": [
             {"name": f"piece{k}", "slot": "chicken",
              "geo": {"shape": "sphere", "radius": 1.0, "subdiv": 3, "scale": s, "center": c}}
@@ -289,15 +292,15 @@ RECIPES = [
         "photos": [
             {"name": "softbox", "role": "fit", "camera": cam((0, 60, 110), fov=28),
              "lights": [rect((-60, 70, 50), (50, 50), i=15), dome(0.05)]},
-            {"name": "sphere-side", "role": "fit", "camera": cam((-40, 40, 110), fov=28),
+            {"name": "sphere-side", "role": "holdout", "camera": cam((-40, 40, 110), fov=28),
              "lights": [sph((70, 30, 30), 8.0, WARM, i=40), dome(0.06, COOL)]},
-            {"name": "backlit", "role": "holdout", "backlit": True, "camera": cam((0, 40, 115), fov=28),
+            {"name": "backlit", "role": "fit", "backlit": True, "camera": cam((0, 40, 115), fov=28),
              "lights": [distant((-0.2, -0.4, 1.0), i=2.0), rect((0, 80, 0), (40, 40), i=3), dome(0.05)]},
         ],
     },
     {
         "name": "chicken-ketchup",
-        "description": "Two slots: chicken slab 36x10x26 mm (Chicken1) with a ketchup dollop 16x6x14 mm (Ketchup) on top",
+        "description": "Two slots: chicken slab 36x10x26 mm (Chicken1) with a ketchup dollop 16x6x14 mm (Ketchup) on top; side softbox and rim backlight fit, top softbox holdout",
         "objects": [
             {"name": "chicken", "slot": "chicken",
              "geo": {"shape": "slab", "size": (36.0, 10.0, 26.0), "round": 2.5}},
@@ -307,11 +310,11 @@ RECIPES = [
         "slots": {"chicken": {"medium": "Chicken1", "roughness": 0.2},
                   "ketchup": {"medium": "Ketchup", "roughness": 0.08}},
         "photos": [
-            {"name": "top-key", "role": "fit", "camera": cam((0, 60, 100), (0, 3, 0)),
+            {"name": "top-key", "role": "holdout", "camera": cam((0, 60, 100), (0, 3, 0)),
              "lights": [rect((-40, 90, 30), (50, 50), i=15), dome(0.05)]},
             {"name": "side-key", "role": "fit", "camera": cam((50, 40, 100), (0, 3, 0)),
              "lights": [rect((-90, 40, 20), (40, 40), color=WARM, i=15), dome(0.04, COOL)]},
-            {"name": "rim-back", "role": "holdout", "backlit": True, "camera": cam((0, 40, 110), (0, 3, 0)),
+            {"name": "rim-back", "role": "fit", "backlit": True, "camera": cam((0, 40, 110), (0, 3, 0)),
              "lights": [rect((0, 30, -90), (60, 30), i=15), dome(0.03)]},
         ],
     },
@@ -585,9 +588,40 @@ def truth_slots(recipe):
     return out
 
 
-def build_packet(recipe, out_root, q, size=160, log=print):
+def _reusable(old_pk, old_truth, pdir, p, size):
+    """The already rendered photo of the same name when its camera, lights (up to the auto-exposure
+    scale) and size match the recipe: (light list as exposed, truth entry), else None."""
+    if old_pk is None or p["name"] not in old_truth.get("photos", {}):
+        return None
+    olds = [o for o in old_pk["photos"] if o["name"] == p["name"]]
+    if not olds or not (pdir / "photos" / f"{p['name']}.exr").is_file():
+        return None
+    o = olds[0]
+    strip = lambda ls: [{k: v for k, v in l.items() if k != "intensity"} for l in ls]  # noqa: E731
+    same = (o.get("width") == size and json.dumps(o["camera"], sort_keys=True) == json.dumps(p["camera"], sort_keys=True)
+            and json.dumps(strip(o["lights"]), sort_keys=True) == json.dumps(strip(p["lights"]), sort_keys=True))
+    scale = old_truth["photos"][p["name"]].get("light_scale")
+    if not same or scale is None:
+        return None
+    if any(abs(a["intensity"] - _round_sig(b["intensity"] * scale, 3)) > 1e-9 * max(1.0, b["intensity"])
+           for a, b in zip(o["lights"], p["lights"])):
+        return None
+    return o["lights"], dict(old_truth["photos"][p["name"]], role=p["role"], backlit=bool(p.get("backlit", False)))
+
+
+def build_packet(recipe, out_root, q, size=160, log=print, reuse=False):
+    """Render one packet into out_root/<name> (atomically). ``reuse``: keep the photos of an existing
+    build whose camera and lights are unchanged (only roles and new photos change); they were
+    rendered with the same recipe, so re-rendering them would only spend time."""
     import mitsuba as mi
     name = recipe["name"]
+    old_dir = out_root / name
+    old_pk = old_truth = None
+    if reuse and (old_dir / "truth.json").is_file() and (old_dir / "packet.toml").is_file():
+        import tomllib
+
+        old_pk = tomllib.loads((old_dir / "packet.toml").read_text())
+        old_truth = json.loads((old_dir / "truth.json").read_text())
     t_packet = time.time()
     tmp = out_root / f".tmp-{name}-{os.getpid()}"
     if tmp.exists():
@@ -609,6 +643,14 @@ def build_packet(recipe, out_root, q, size=160, log=print):
     for k, p in enumerate(recipe["photos"]):
         t0 = time.time()
         pn = p["name"]
+        kept = _reusable(old_pk, old_truth, old_dir, p, size) if reuse else None
+        if kept is not None:
+            lights[pn], truth["photos"][pn] = kept
+            for ext in (".exr", ".mask.png"):
+                shutil.copy2(old_dir / "photos" / f"{pn}{ext}", tmp / "photos" / f"{pn}{ext}")
+            noise_desc.append(f"{pn}={truth['photos'][pn]['noise_delta_e2000']:.2f}")
+            log(f"  [{name}] {k + 1}/{len(recipe['photos'])} {pn}: kept (unchanged camera and lights)", flush=True)
+            continue
         cov, albedo, normal = aux_images(tmp, pn, recipe, q.aux_spp)
         # Masks keep only pixels fully covered by food: silhouette pixels mix in the background
         # (and their coverage noise dominates the noise figure); they are not material evidence.
@@ -723,6 +765,8 @@ def main(argv=None):
                     help="time budget per photo before no new sample round starts (default 150)")
     ap.add_argument("--list", action="store_true")
     ap.add_argument("--skip-existing", action="store_true", help="keep packets already built")
+    ap.add_argument("--reuse", action="store_true",
+                    help="keep already rendered photos whose camera and lights are unchanged (role edits, new photos)")
     a = ap.parse_args(argv)
     if a.list:
         for r in RECIPES:
@@ -750,7 +794,7 @@ def main(argv=None):
             continue
         t = time.time()
         print(f"[{i + 1}/{len(todo)}] {r['name']} ...", flush=True)
-        build_packet(r, out, q, a.size)
+        build_packet(r, out, q, a.size, reuse=a.reuse)
         print(f"[{i + 1}/{len(todo)}] {r['name']} done in {time.time() - t:.0f}s", flush=True)
     return 0
 

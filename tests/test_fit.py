@@ -111,6 +111,7 @@ def test_no_recompilation(main_fit):
     assert res.steps > 3
     assert res.compiles == [1] * len(res.compiles)   # one trace per level, however many steps
     assert traced == len(res.compiles)
+    assert res.report["levels"] == [1.0]   # auto: 32 px photos fit in one level
 
 
 def test_fit_json_schema(main_fit):
@@ -169,6 +170,15 @@ def test_solvers_tiny(sphere, solver):
     assert res.report["solver"] == solver
 
 
+def test_coarse_to_fine_levels(sphere):
+    """Forced coarse level: two levels (0.5x then 1x), one compile each, the fine level continues."""
+    start = P.with_values(truth(), {"diffuse.color": (0.4, 0.5, 0.3)})
+    res = fit(sphere, start, params="diffuse.color", max_steps=10, quality=Q, progress=False, coarse=True)
+    assert res.report["levels"] == [0.5, 1.0] and res.compiles == [1, 1]
+    assert len(res.report["steps_per_level"]) == 2 and res.report["steps_per_level"][1] >= 1
+    assert _close(res.params["food"]["diffuse.color"], truth().values["diffuse.color"], 0.02), res.params
+
+
 def test_cli_end_to_end(sphere, tmp_path):
     start = tmp_path / "start.toml"
     P.save_preset(P.with_values(truth(), {"diffuse.color": (0.4, 0.5, 0.3)}, name="start"), start)
@@ -192,6 +202,25 @@ def test_cli_errors(sphere, tmp_path, capsys):
     assert main(["fit", str(sphere), "--preset", str(start), "-o", str(tmp_path / "o"), "--params", "scatter.distnce"]) == 2
     err = capsys.readouterr().err
     assert "--params" in err and "scatter.distance" in err
+
+
+def test_backlit_detection_and_warning(main_fit):
+    """The fit warns when no fit photo is backlit (translucency unconstrained); backlit() on the
+    reference packets agrees with how they were shot (truth.json)."""
+    from pathlib import Path
+
+    from lookdev.fit import backlit
+    from lookdev.packet import load_packet
+
+    res, out, _ = main_fit
+    assert any("backlit" in w for w in res.report["warnings"])   # key + side photos only
+    assert json.loads((out / "fit.json").read_text())["warnings"] == res.report["warnings"]
+    root = Path(__file__).resolve().parent.parent / "references"
+    for name in ("potato-sphere", "apple-wedge", "opaque-validation"):
+        pk = load_packet(root / name)
+        truth = json.loads((root / name / "truth.json").read_text())
+        for ph in pk.photos:
+            assert backlit(ph, np.zeros(3)) == truth["photos"][ph.name]["backlit"], (name, ph.name)
 
 
 def test_select_params():

@@ -143,12 +143,13 @@ def _is_backlit(ph) -> bool:
     view = at - cam
     for light in ph["lights"]:
         if light["kind"] == "distant":
-            if np.dot(np.asarray(light["direction"], float), view) > 0.3 * np.linalg.norm(light["direction"]) * \
+            # direction = the light's travel (spec): backlit when it comes toward the camera
+            if np.dot(np.asarray(light["direction"], float), view) < -0.3 * np.linalg.norm(light["direction"]) * \
                     np.linalg.norm(view):
                 return True
         elif light["kind"] != "dome":
-            pos = np.asarray(light["position"], float)
-            if np.dot(pos - at, cam - at) < 0:
+            to_l, to_c = np.asarray(light["position"], float) - at, cam - at
+            if np.dot(to_l, to_c) < -0.3 * np.linalg.norm(to_l) * np.linalg.norm(to_c):   # > 107 deg apart
                 return True
     return False
 
@@ -170,14 +171,20 @@ def test_collection_requirements():
         elif "opaque" in kinds:
             opaque.append(pdir.name)
         fits = [_lighting(ph) for ph in pk["photos"] if ph["role"] == "fit"]
+        assert len(fits) >= 2 and any(ph["role"] == "holdout" for ph in pk["photos"]), pdir.name
         for ph in pk["photos"]:
+            assert truth["photos"][ph["name"]]["backlit"] == _is_backlit(ph), f"{pdir.name}/{ph['name']}"
             if ph["role"] == "holdout":
                 assert _lighting(ph) not in fits, f"{pdir.name}/{ph['name']}: holdout lit like a fit photo"
-                if _is_backlit(ph) and truth["photos"][ph["name"]]["backlit"]:
+                if _is_backlit(ph) and "translucent" in kinds:
                     backlit_holdouts += 1
+        if "translucent" in kinds:
+            # front-lit photos alone leave translucency unconstrained (measured: holdout CIEDE2000
+            # 8.5 on potato-sphere), so every translucent packet shoots one backlit fit photo
+            assert any(_is_backlit(ph) for ph in pk["photos"] if ph["role"] == "fit"), pdir.name
     assert len(translucent) >= 6, translucent
     assert any("opaque" in n for n in opaque), opaque
-    assert backlit_holdouts >= 1
+    assert backlit_holdouts >= 1   # a translucent packet predicts a backlit photo it never saw
     assert two_slot, "no packet with two translucent materials"
 
 
