@@ -409,6 +409,11 @@ class Focused:
     near: Any
     box: np.ndarray
 
+    def __getattr__(self, name):   # everything else (kind, cube, eye, ...) is the wide map's
+        if name in ("wide", "near", "box"):
+            raise AttributeError(name)
+        return getattr(self.wide, name)
+
     def visibility(self, points: np.ndarray, normals: np.ndarray, pcf: int = 3, valid=None) -> np.ndarray:
         p = np.asarray(points, np.float64)
         inside = np.all((p >= self.box[0]) & (p <= self.box[1]), axis=1)

@@ -137,6 +137,40 @@ def test_sphere_shadow_on_plane_at_analytic_position():
     assert E[np.argmin(np.linalg.norm(p - centre, axis=1))] < 1e-6
 
 
+@pytest.mark.parametrize("focus", [True, False])
+def test_small_food_on_a_big_board_keeps_a_sharp_shadow(focus, monkeypatch):
+    """A 10 mm ball resting on a 400 mm board under the sun: with maps fitted to the food
+    (lights.focus_box) the contact shadow matches the analytic ellipse; with one map for the
+    whole board (2.2 mm texels) it does not, and the ball's lit side self-shadows."""
+    if not focus:
+        monkeypatch.setattr(lights, "FOCUS_RATIO", 0.0)
+    vb, fb = _ball(5.0, (0, 5, 0), sub=4)
+    vp, fp = _plane(200.0)
+    S = sc.scene_from_arrays([("board", vp, fp), ("ball", vb, fb)], closed=[False, True])
+    assert (lights.focus_box(S) is not None) == focus
+    d = np.array([0.6, -1.0, 0.3])
+    d /= np.linalg.norm(d)
+    L = NS(kind="distant", direction=tuple(d), color=(1, 1, 1), intensity=1.0)
+    centre = np.array([0, 5, 0]) + d * (5 / -d[1])                 # shadow ellipse centre
+    xs = centre[0] + np.linspace(-9, 9, 121)
+    zs = centre[2] + np.linspace(-9, 9, 121)
+    p, n = _plane_points(xs, zs)
+    lights.clear_cache()
+    E = lights.irradiance(L, p, n, S, "draft")[:, 0]
+    dark = E < 0.5 * -d[1]
+    area = dark.sum() * (18 / 120) ** 2
+    ellipse = np.pi * 25.0 / abs(d[1])
+    nb = np.asarray(vb - np.array([0, 5, 0])) / 5.0
+    lit = nb @ -d > 0.3
+    vis = lights.visibility(L, vb[lit], nb[lit], S, "draft")
+    err = abs(area / ellipse - 1)
+    if focus:
+        assert err < 0.08 and vis.min() > 0.99, (err, vis.min())
+    else:   # why the focus maps exist: the board-wide map misses the contact shadow or self-shadows
+        assert err > 0.08 or vis.min() < 0.99, (err, vis.min())
+    lights.clear_cache()
+
+
 def test_point_light_inverse_square_and_cube_map_shadow():
     # light inside the scene box's footprint, close to a wide plane -> cube map path
     vb, fb = _ball(3.0, (0, 8, 0))

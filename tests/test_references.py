@@ -272,3 +272,22 @@ def test_bridge_light_units(tmp_path: Path):
         img = mb.render_mitsuba(mb.photo_to_mitsuba_dict(tmp_path, name, bsdfs=white, spp=64), spp=64, seed=3)
         got = float(img[3:5, 3:5].mean())
         assert got == pytest.approx(want, rel=0.03, abs=1e-6), name
+
+
+@pytest.mark.parametrize("pdir", PACKETS, ids=lambda p: p.name)
+def test_committed_photos_match_their_recipe(pdir: Path):
+    """Every committed photo was rendered from the camera and lights its recipe in
+    references/build.py states (what `references.build --reuse` relies on to keep it), and the
+    recipe's role is the packet's."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("refbuild", REF / "build.py")
+    build = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(build)
+    recipe = {r["name"]: r for r in build.RECIPES}[pdir.name]
+    pk, truth = load(pdir)
+    assert [p["name"] for p in recipe["photos"]] == [p["name"] for p in pk["photos"]]
+    for p in recipe["photos"]:
+        kept = build._reusable(pk, truth, pdir, p, 160)
+        assert kept is not None, f"{pdir.name}/{p['name']}: packet differs from its recipe"
+        assert kept[1]["role"] == p["role"] == truth["photos"][p["name"]]["role"]
