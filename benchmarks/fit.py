@@ -6,8 +6,9 @@
 Each packet is fitted in its own subprocess (so peak memory is per packet, ru_maxrss) from
 ONE generic start preset for every food slot (a non-food slot, the board in truth.json, is
 bound to materials/reference-slots/board.toml: it is outside every mask and not fitted, the
-binding only makes the pictures show a grey board); prints a table: steps, seconds per step, total seconds (compile
-and static work included), peak RSS, mean CIEDE2000 on fit / holdout photos before -> after.
+binding only makes the pictures show a grey board); prints a table: steps, seconds per step,
+total seconds (compile and static work included), peak RSS, mean CIEDE2000 on fit / holdout
+photos before -> after, and the worst fit and holdout photo.
 """
 from __future__ import annotations
 

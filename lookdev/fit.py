@@ -25,11 +25,11 @@ Method
   the residual is traced and compiled once per level however many steps run, and a second
   fit of the same problem structure reuses the compiled code (``TRACES`` counts traces,
   ``FitResult.compiles`` per level). The final level's program also returns the Jacobian
-  and the before/after images, so nothing else compiles the shading graph again.
+  and the before/after images, so nothing else compiles the shading graph again. Live
+  progress comes from the solver's ``verbose`` hook through ``jax.debug.callback``.
 * **Which unknowns.** Every selected key of every slot that some fit-photo pixel (inside the
   mask, fully covered) shows; other slots (a board outside the masks) keep their start values
-  and are listed in ``fit.json`` ``not_fitted``. Live progress comes from the solver's ``verbose``
-  hook through ``jax.debug.callback``.
+  and are listed in ``fit.json`` ``not_fitted``.
 * **Cheap Jacobians.** The data residual has a custom JVP that materialises J in two
   groups (variables feeding a scatter/softening blur, and the rest, whose tangents skip the
   blurs) and returns ``J @ t``; the solver's batched forward mode then costs a matmul.
@@ -40,8 +40,9 @@ Method
 * **Coarse to fine.** Level 0 at 0.5 x ``resolution`` with ss <= 2 and a 48-voxel scatter
   grid, then level 1 at ``resolution`` with the requested quality. Level 0 runs only when the
   final photos are at least 320 px on their short side: below that a second level costs more
-  (its own static build and compile, ~15 s at 160 px on 2 cores) than its cheap steps save. ``max_steps`` applies to each level. Statics are built like
-  ``lookdev render`` builds them for the level's starting values.
+  (its own static build and compile, ~15 s at 160 px on 2 cores) than its cheap steps save.
+  ``max_steps`` applies to each level. Statics are built like ``lookdev render`` builds them
+  for the level's starting values.
 * **Solvers.** ``lm``: ``optx.LevenbergMarquardt``; ``gauss-newton``: ``optx.GaussNewton``
   (SVD least squares, so degenerate directions take the minimum-norm step); ``bfgs``:
   ``optx.BFGS`` on the scalar loss; each wrapped in ``optx.BestSoFar*`` so the best point
@@ -666,8 +667,9 @@ def fit(packet, start: Preset | str | Path, bind: dict[str, Preset | str | Path]
 
     ``params``: keys / sections to fit (see :func:`select_params`); ``solver``: lm | gauss-newton |
     bfgs; ``max_steps`` per coarse-to-fine level; ``resolution``: scale of the photos at the final
-    level; ``quality``: RenderSettings name for the statics; ``coarse``: run the 0.5x level first (True), never (False), or when the photos are at least
-    COARSE_MIN_PX on their short side (None, the default).
+    level; ``quality``: RenderSettings name for the statics; ``coarse``: run the 0.5x level
+    first (True), never (False), or when the photos are at least COARSE_MIN_PX on their short
+    side (None, the default).
     """
     from . import shading
     from .packet import Packet, load_packet
