@@ -1028,7 +1028,7 @@ def print_summary(res: FitResult, con) -> None:
         t.add_row(p["name"], p["role"], f(p["delta_e2000_mean_before"]), f(p["delta_e2000_mean_after"]))
     con.print(t)
     if res.unconstrained:
-        con.print(f"[yellow]unconstrained by these photos (not fitted, check them by eye):[/yellow] {', '.join(res.unconstrained)}")
+        con.print(f"[yellow]unconstrained by these photos (held near the start, check them by eye):[/yellow] {', '.join(res.unconstrained)}")
     if res.out is not None:
         con.print(f"wrote {res.out}")
 
