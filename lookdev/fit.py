@@ -511,19 +511,27 @@ class _PhotoLevel:
     exp_index: int
 
 
+BUILD_THREADS = 2   # photos' static data built side by side (numpy and XLA release the GIL)
+
+
 def _build_level(pk, scene, photos, presets, settings, scale, max_distance, exp_index) -> list[_PhotoLevel]:
     from . import shading
     from .packet import load_mask, load_photo
 
-    out = []
-    for ph in photos:
+    def one(ph):
         st = shading.build_static(pk, scene, ph, presets, settings, scale, max_distance=max_distance)
         shape = (st.height, st.width)
         img = _area_resize(load_photo(pk, ph), shape)
         m = _area_resize(load_mask(pk, ph).astype(np.float32), shape)
         cov = shading.coverage(st)
-        out.append(_PhotoLevel(ph, st, img, (m >= COVERED) & (cov >= COVERED), m >= 0.5, exp_index.get(ph.name, -1)))
-    return out
+        return _PhotoLevel(ph, st, img, (m >= COVERED) & (cov >= COVERED), m >= 0.5, exp_index.get(ph.name, -1))
+
+    if len(photos) < 2 or BUILD_THREADS < 2:
+        return [one(ph) for ph in photos]
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(BUILD_THREADS) as ex:
+        return list(ex.map(one, photos))
 
 
 def _make_args(levels: list[_PhotoLevel], base: dict, vars_: list, n_exp: int, lo, hi, is_log, z_ref) -> _Args:

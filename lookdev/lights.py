@@ -25,6 +25,7 @@ Public API
 from __future__ import annotations
 
 import hashlib
+import threading
 from dataclasses import dataclass
 
 import numpy as np
@@ -283,6 +284,7 @@ class LightShadows:
 
 _CACHE: dict = {}
 _CACHE_MAX = 64
+_CACHE_LOCK = threading.Lock()
 
 
 def _light_key(light):
@@ -353,9 +355,10 @@ def light_shadows(light, scene: Scene, quality=None) -> LightShadows:
         ls = LightShadows(kind, D, [ortho(-d, q.dome_res) for d in D])
     else:
         raise LookdevError(f"unknown light kind {kind!r}", key="lights.kind")
-    if len(_CACHE) >= _CACHE_MAX:
-        _CACHE.pop(next(iter(_CACHE)))
-    _CACHE[key] = (scene, ls)
+    with _CACHE_LOCK:   # the fitter builds photos on two threads
+        while len(_CACHE) >= _CACHE_MAX:
+            _CACHE.pop(next(iter(_CACHE)))
+        _CACHE[key] = (scene, ls)
     return ls
 
 
