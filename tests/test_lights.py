@@ -112,23 +112,27 @@ def test_distant_light_on_sphere_lit_exact_dark_zero():
     assert E[lit, 0].sum() / (2.0 * cos[lit].sum()) > 0.99   # no acne on the lit side
 
 
+def _sun_over_ball(direction, ball_y, half, n):
+    """A distant light along ``direction`` over a r = 5 ball centred at (0, ball_y, 0): the
+    light, the analytic centre of its shadow ellipse on y = 0, plane points (n x n, +-half
+    around it) with normals, the ellipse area pi r^2 / cos(theta) and one grid cell's area."""
+    d = np.asarray(direction, float) / np.linalg.norm(direction)
+    L = NS(kind="distant", direction=tuple(d), color=(1, 1, 1), intensity=1.0)
+    centre = np.array([0, ball_y, 0]) + d * (ball_y / -d[1])
+    grid = np.linspace(-half, half, n)
+    p, nrm = _plane_points(centre[0] + grid, centre[2] + grid)
+    return L, d, centre, p, nrm, np.pi * 25.0 / abs(d[1]), (2 * half / (n - 1)) ** 2
+
+
 def test_sphere_shadow_on_plane_at_analytic_position():
     vb, fb = _ball(5.0, (0, 20, 0))
     vp, fp = _plane(40.0)
     S = sc.scene_from_arrays([("plane", vp, fp), ("ball", vb, fb)])
-    d = np.array([1.0, -2.0, 0.5])
-    d /= np.linalg.norm(d)
-    L = NS(kind="distant", direction=tuple(d), color=(1, 1, 1), intensity=1.0)
-    centre = np.array([0, 20, 0]) + d * (20 / -d[1])               # analytic shadow centre
-    xs = centre[0] + np.linspace(-12, 12, 97)
-    zs = centre[2] + np.linspace(-12, 12, 97)
-    p, n = _plane_points(xs, zs)
+    L, d, centre, p, n, ellipse, cell = _sun_over_ball((1.0, -2.0, 0.5), 20.0, 12.0, 97)
     E = lights.irradiance(L, p, n, S, Q)[:, 0]
     E0 = -d[1]
     dark = E < 0.5 * E0
-    cell = (24 / 96) ** 2
     area = dark.sum() * cell
-    ellipse = np.pi * 25.0 / abs(d[1])                            # r^2 pi / cos(theta)
     assert abs(area / ellipse - 1) < 0.08
     np.testing.assert_allclose(p[dark].mean(0), centre, atol=0.3)
     # umbra core fully dark, outside the shadow exactly lit (plane does not shadow itself)
@@ -148,18 +152,11 @@ def test_small_food_on_a_big_board_keeps_a_sharp_shadow(focus, monkeypatch):
     vp, fp = _plane(200.0)
     S = sc.scene_from_arrays([("board", vp, fp), ("ball", vb, fb)], closed=[False, True])
     assert (lights.focus_box(S) is not None) == focus
-    d = np.array([0.6, -1.0, 0.3])
-    d /= np.linalg.norm(d)
-    L = NS(kind="distant", direction=tuple(d), color=(1, 1, 1), intensity=1.0)
-    centre = np.array([0, 5, 0]) + d * (5 / -d[1])                 # shadow ellipse centre
-    xs = centre[0] + np.linspace(-9, 9, 121)
-    zs = centre[2] + np.linspace(-9, 9, 121)
-    p, n = _plane_points(xs, zs)
+    L, d, centre, p, n, ellipse, cell = _sun_over_ball((0.6, -1.0, 0.3), 5.0, 9.0, 121)
     lights.clear_cache()
     E = lights.irradiance(L, p, n, S, "draft")[:, 0]
     dark = E < 0.5 * -d[1]
-    area = dark.sum() * (18 / 120) ** 2
-    ellipse = np.pi * 25.0 / abs(d[1])
+    area = dark.sum() * cell
     nb = np.asarray(vb - np.array([0, 5, 0])) / 5.0
     lit = nb @ -d > 0.3
     vis = lights.visibility(L, vb[lit], nb[lit], S, "draft")
