@@ -231,3 +231,22 @@ def test_select_params():
         select_params("nope")
     with pytest.raises(LookdevError, match="cannot be fitted"):
         select_params("coat.strength")
+
+
+def test_reference_packet_fits_from_the_generic_preset(tmp_path):
+    """The physically based potato-sphere packet (Mitsuba, measured coefficients), at 0.25x
+    (40 px) from materials/generic.toml: every photo, the backlit holdout included, ends far
+    closer than it started. Measured here: fit 1.79 / 2.94, holdouts 1.91 / 2.40 (at full size
+    the README's 1.46-1.55 / 1.57-2.28)."""
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parent.parent
+    res = fit(root / "references" / "potato-sphere", root / "materials" / "generic.toml", resolution=0.25,
+              max_steps=30, out=tmp_path / "out", progress=False)
+    assert {p["name"]: p["role"] for p in res.photos} == {"key-left": "fit", "backlit": "fit",
+                                                          "key-right": "holdout", "rim-left": "holdout"}
+    for p in res.photos:
+        assert p["delta_e2000_mean_after"] < 3.5, p
+        assert p["delta_e2000_mean_after"] < 0.35 * p["delta_e2000_mean_before"], p
+    assert res.report["warnings"] == []       # a backlit fit photo: no translucency warning
+    assert P.load_preset(tmp_path / "out" / "potato.toml").provenance["packet_name"] == "potato-sphere"
