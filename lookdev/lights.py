@@ -331,8 +331,8 @@ def light_shadows(light, scene: Scene, quality=None) -> LightShadows:
 
     def point(eye):
         m = _sh.point_shadow(eye, V, F, bounds, q.shadow_res, q.pcf)
-        return m if focus is None else _sh.Focused(m, _sh.point_shadow(eye, V, F, bounds, q.shadow_res, q.pcf,
-                                                                        focus=focus), focus)
+        near = None if focus is None else _sh.point_shadow(eye, V, F, bounds, q.shadow_res, q.pcf, focus=focus)
+        return m if near is None else _sh.Focused(m, near, focus)
 
     def ortho(direction, res):
         m = _sh.directional_shadow(direction, V, F, bounds, res)

@@ -361,9 +361,10 @@ class PointShadow:
         return out
 
 
-def point_shadow(eye, vertices, faces, bounds, res: int, pcf: int = 3, focus=None) -> PointShadow:
+def point_shadow(eye, vertices, faces, bounds, res: int, pcf: int = 3, focus=None) -> PointShadow | None:
     """Shadow map(s) as seen from the point `eye` covering the bounds' box (focus: optional
-    (2,3) box the frustum is fitted to instead; occluders nearer the eye stay in range)."""
+    (2,3) box the frustum is fitted to instead; occluders nearer the eye stay in range; None
+    when one frustum cannot cover the focus box: the scene's cube map serves it as well)."""
     eye = np.asarray(eye, np.float64)
     b = _padded(bounds if focus is None else focus)
     c = 0.5 * (b[0] + b[1])
@@ -386,7 +387,7 @@ def point_shadow(eye, vertices, faces, bounds, res: int, pcf: int = 3, focus=Non
                 sm.depth = depth_map(vertices, faces, V, sm.proj(), res)
                 return PointShadow(eye, [sm], False)
     if focus is not None:   # the focus box needs a cube map: the whole scene's is as good
-        return point_shadow(eye, vertices, faces, bounds, res, pcf)
+        return None
     # cube map; a margin of pcf texels so filter taps near face edges stay inside the face
     m = 1.0 + 2.0 * (pcf + 1) / res
     dist = np.linalg.norm(_corners(b) - eye, axis=1)
