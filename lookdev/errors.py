@@ -18,8 +18,14 @@ class LookdevError(Exception):
         super().__init__(str(self))
 
     def __str__(self) -> str:
-        parts = [p for p in (self.file, self.key) if p]
+        parts = [_printable(p) for p in (self.file, self.key) if p]
         return ": ".join(parts + [self.message])
+
+
+def _printable(s: str) -> str:
+    """Control characters in a file name or a key from the input (a TOML key may hold a
+    newline) escaped, so the error stays one line."""
+    return "".join(c if c.isprintable() else repr(c)[1:-1] for c in s)
 
 
 class LookdevWarning(UserWarning):
@@ -27,5 +33,5 @@ class LookdevWarning(UserWarning):
 
 
 def warn(message: str, file: str | Path | None = None, key: str | None = None) -> None:
-    parts = [str(p) for p in (file, key) if p]
+    parts = [_printable(str(p)) for p in (file, key) if p]
     warnings.warn(": ".join(parts + [message]), LookdevWarning, stacklevel=2)

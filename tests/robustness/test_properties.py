@@ -167,3 +167,14 @@ def test_packet_loader_random_text(pk_dir, text):
 
     (pk_dir / "packet.toml").write_bytes(text.encode("utf-8", "replace"))
     _load_or_lookdev_error(load_packet, pk_dir)
+
+
+def test_error_with_a_newline_in_its_key_stays_one_line(tmp_path):
+    """Found by test_preset_loader_total: a TOML key holding a newline made a two-line error."""
+    from lookdev.preset import load_preset
+
+    f = tmp_path / "p.toml"
+    f.write_text('format = "lookdev-material/1"\nname = "x"\n[scatter]\n"a\\nb" = 1.0\n', "utf-8")
+    with pytest.raises(LookdevError) as e:
+        load_preset(f)
+    assert "\n" not in str(e.value) and "a\\nb" in str(e.value)
