@@ -18,8 +18,17 @@ def _ply(path, vertices, faces):
     trimesh.Trimesh(np.asarray(vertices, float), np.asarray(faces, int), process=False).export(path)
 
 
-EMPTY_PLY = b"ply\nformat ascii 1.0\nelement vertex 0\nproperty float x\nproperty float y\nproperty float z\n" \
-            b"element face 0\nproperty list uchar int vertex_indices\nend_header\n"
+def _ascii_ply(n_vertices: int, vertex_lines: str, faces: list[str] | None) -> str:
+    """A hand-written ASCII PLY (x y z floats; faces as 'count i j k' lines, None: no face
+    element), so the malformed cases below differ only in what they break."""
+    head = f"ply\nformat ascii 1.0\nelement vertex {n_vertices}\nproperty float x\nproperty float y\nproperty float z\n"
+    if faces is not None:
+        head += f"element face {len(faces)}\nproperty list uchar int vertex_indices\n"
+    return head + "end_header\n" + vertex_lines + "".join(f + "\n" for f in faces or [])
+
+
+EMPTY_PLY = _ascii_ply(0, "", []).encode()
+TRIANGLE = "0 0 0\n1 0 0\n0 1 0\n"
 
 
 @pytest.mark.parametrize("kind, needle", [
@@ -33,18 +42,15 @@ def test_bad_meshes(packet, kind, needle):
     elif kind == "zero-bytes":
         m.write_bytes(b"")
     elif kind == "no-faces":
-        m.write_text("ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\nproperty float z\n"
-                     "end_header\n0 0 0\n1 0 0\n0 1 0\n")
+        m.write_text(_ascii_ply(3, TRIANGLE, None))
     elif kind == "degenerate-only":
         _ply(m, [[0, 0, 0], [1, 1, 1], [2, 2, 2], [0, 0, 0]], [[0, 1, 2], [0, 0, 3]])
     elif kind == "garbage":
         m.write_bytes(b"ply\nformat binary_little_endian 1.0\nelement vertex 99999999\nproperty float x\nend_header\n\x00\x01")
     elif kind == "nan-vertex":
-        m.write_text("ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\nproperty float z\n"
-                     "element face 1\nproperty list uchar int vertex_indices\nend_header\n0 0 0\nnan 0 0\n0 1 0\n3 0 1 2\n")
+        m.write_text(_ascii_ply(3, "0 0 0\nnan 0 0\n0 1 0\n", ["3 0 1 2"]))
     elif kind == "bad-index":
-        m.write_text("ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\nproperty float z\n"
-                     "element face 1\nproperty list uchar int vertex_indices\nend_header\n0 0 0\n1 0 0\n0 1 0\n3 0 1 7\n")
+        m.write_text(_ascii_ply(3, TRIANGLE, ["3 0 1 7"]))
     rc, out, err = run_cli(["packet", "check", packet])
     line = assert_check_fail(rc, out, err, "ball.ply", "objects[0].mesh")
     assert needle in line, line
