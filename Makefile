@@ -20,11 +20,16 @@ $(VENV)/.dev: $(VENV)/.installed
 	$(PIP) install -q -e '.[dev]'
 	touch $@
 
-# Debian packages the tests need: headless Chromium for the report page test.
+# Debian packages the tests need: headless Chromium for the report page tests, and the
+# libLLVM that Mitsuba's LLVM variants (Dr.Jit) JIT with; older libLLVMs abort its renders.
+APT_PACKAGES := chromium libllvm19
 apt:
-	@command -v chromium >/dev/null 2>&1 || { \
+	@missing=$$(for p in $(APT_PACKAGES); do dpkg-query -W -f='$${Status}' $$p 2>/dev/null | grep -q 'ok installed' || echo $$p; done); \
+	if [ -n "$$missing" ]; then \
 	  SUDO=$$( [ "$$(id -u)" = 0 ] || echo sudo ); \
-	  $$SUDO apt-get update -qq && $$SUDO env DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null; }
+	  echo "apt-get install $$missing"; \
+	  $$SUDO apt-get update -qq && $$SUDO env DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $$missing >/dev/null; \
+	fi
 
 dev: $(VENV)/.dev apt
 

@@ -24,7 +24,9 @@ Mitsuba's look_at frame already gives row 0 = top, +x to the right, so no flip i
 """
 from __future__ import annotations
 
+import functools
 import os
+import sys
 import tomllib
 from pathlib import Path
 from typing import Any
@@ -35,54 +37,146 @@ from lookdev.errors import LookdevError
 
 # Variants tried in order when none is set; override with LOOKDEV_MITSUBA_VARIANT.
 _PREFERRED_VARIANTS = ("llvm_ad_rgb", "llvm_rgb", "scalar_rgb")
-_LLVM_CANDIDATES = (
-    "/usr/lib/x86_64-linux-gnu/libLLVM-19.so",
-    "/usr/lib/x86_64-linux-gnu/libLLVM.so.19.1",
-)
+_PROBE_TIMEOUT_S = 300
+
+# A tiny real render: a sphere, one point light, 8x8 pixels, 4 samples. Dr.Jit's LLVM backend
+# can pass a trivial ``dr.eval`` and still abort the whole process (SIGABRT in LLVM's code
+# generator) on the first real kernel when the system's libLLVM is one it cannot use, so only
+# a render in a child process tells whether a variant is safe.
+_PROBE_SCRIPT = """
+import sys
+import numpy as np
+import mitsuba as mi
+mi.set_variant(sys.argv[1])
+T = mi.ScalarTransform4f()
+scene = mi.load_dict({
+    "type": "scene",
+    "integrator": {"type": "path", "max_depth": 2},
+    "sensor": {"type": "perspective", "fov": 40.0,
+               "to_world": T.look_at(origin=[0, 0, 5], target=[0, 0, 0], up=[0, 1, 0]),
+               "film": {"type": "hdrfilm", "width": 8, "height": 8},
+               "sampler": {"type": "independent", "sample_count": 4}},
+    "ball": {"type": "sphere"},
+    "light": {"type": "point", "position": [2.0, 2.0, 3.0],
+              "intensity": {"type": "rgb", "value": [10.0, 10.0, 10.0]}},
+})
+img = np.array(mi.render(scene, spp=4))
+assert img.shape[:2] == (8, 8) and np.isfinite(img).all() and img.max() > 0.0, "bad probe image"
+print("probe-ok")
+"""
 
 
-def _mi():
-    """Import mitsuba lazily and make sure a variant is set; returns the module."""
-    if "DRJIT_LIBLLVM_PATH" not in os.environ:
-        for cand in _LLVM_CANDIDATES:
-            if os.path.exists(cand):
-                os.environ["DRJIT_LIBLLVM_PATH"] = cand
-                break
+def find_libllvm() -> str | None:
+    """The newest libLLVM the dynamic linker knows (``ldconfig -p``), or None.
+
+    Debian names them ``libLLVM-15.so.1`` (older) and ``libLLVM.so.19.1`` (package libllvm19);
+    the highest major version wins, since Dr.Jit needs a recent one.
+    """
+    import re
+    import subprocess
+
+    for ldconfig in ("ldconfig", "/sbin/ldconfig", "/usr/sbin/ldconfig"):
+        try:
+            out = subprocess.run([ldconfig, "-p"], capture_output=True, text=True, timeout=30).stdout
+            break
+        except (OSError, subprocess.SubprocessError):
+            continue
+    else:
+        return None
+    found = []
+    for line in out.splitlines():
+        m = re.match(r"\s*(libLLVM(?:-(\d+)\.so[.\d]*|\.so\.(\d+)[.\d]*))\s.*=>\s*(\S+)", line)
+        if m:
+            found.append((int(m.group(2) or m.group(3)), m.group(4)))
+    return max(found)[1] if found else None
+
+
+def _probe_env() -> dict:
+    env = dict(os.environ)
+    if "DRJIT_LIBLLVM_PATH" not in env:
+        lib = find_libllvm()
+        if lib:
+            env["DRJIT_LIBLLVM_PATH"] = lib
+    return env
+
+
+@functools.lru_cache(maxsize=None)
+def probe_variant(variant: str) -> tuple[bool, str]:
+    """Render a tiny scene with ``variant`` in a child process: ``(ok, why)``.
+
+    ``ok`` is True only when the child exited 0 after a finite, non-black image; ``why`` is the
+    tail of its output otherwise (an abort, a missing variant, a timeout). Cached per process.
+    """
+    import subprocess
+
+    try:
+        r = subprocess.run([sys.executable, "-c", _PROBE_SCRIPT, variant], capture_output=True, text=True,
+                           env=_probe_env(), timeout=_PROBE_TIMEOUT_S)
+    except subprocess.TimeoutExpired:
+        return False, f"probe render did not finish in {_PROBE_TIMEOUT_S} s"
+    if r.returncode == 0 and "probe-ok" in r.stdout:
+        return True, "ok"
+    how = f"killed by signal {-r.returncode}" if r.returncode < 0 else f"exit status {r.returncode}"
+    tail = " | ".join(ln.strip() for ln in (r.stderr or r.stdout).strip().splitlines()[-3:])
+    return False, f"probe render {how}: {tail}"[:400]
+
+
+@functools.lru_cache(maxsize=None)
+def choose_variant(wanted: str | None = None) -> str:
+    """The Mitsuba variant this process uses, chosen by :func:`probe_variant`.
+
+    ``wanted`` (else ``LOOKDEV_MITSUBA_VARIANT``) must pass its probe, or this raises a
+    LookdevError naming it: a variant someone asked for never switches silently. Without one,
+    the first of ``llvm_ad_rgb``, ``llvm_rgb``, ``scalar_rgb`` that the installed Mitsuba has
+    and that renders in the probe.
+    """
     try:
         import mitsuba as mi
     except ImportError as e:  # optional extra
         raise LookdevError("mitsuba is not installed (pip install mitsuba)") from e
-    if mi.variant() is None:
-        wanted = os.environ.get("LOOKDEV_MITSUBA_VARIANT")
-        order = (wanted,) if wanted else _PREFERRED_VARIANTS
-        last = None
-        for v in order:
-            if v not in mi.variants():
-                continue
-            try:
-                mi.set_variant(v)
-                # llvm variants need a working libLLVM: force a tiny JIT evaluation.
-                if v.startswith("llvm"):
-                    import drjit as dr
-                    dr.eval(mi.Float(1.0) + 1.0)
-                break
-            except Exception as e:  # pragma: no cover - depends on the machine
-                last = e
-                continue
-        if mi.variant() is None:
-            raise LookdevError(f"no usable mitsuba variant among {order}: {last}")
+    wanted = wanted or os.environ.get("LOOKDEV_MITSUBA_VARIANT") or None
+    if wanted:
+        if wanted not in mi.variants():
+            raise LookdevError(f"mitsuba has no variant {wanted!r} (has {', '.join(mi.variants())})",
+                               key="LOOKDEV_MITSUBA_VARIANT")
+        ok, why = probe_variant(wanted)
+        if not ok:
+            raise LookdevError(f"mitsuba variant {wanted!r} fails its probe render: {why}",
+                               key="LOOKDEV_MITSUBA_VARIANT")
+        return wanted
+    tried = []
+    for v in _PREFERRED_VARIANTS:
+        if v not in mi.variants():
+            continue
+        ok, why = probe_variant(v)
+        if ok:
+            return v
+        tried.append(f"{v}: {why}")
+    raise LookdevError("no usable mitsuba variant: " + "; ".join(tried))
+
+
+def _mi(variant: str | None = None):
+    """Import mitsuba with the variant :func:`choose_variant` picked; returns the module.
+
+    A variant already set in this process (by :func:`ensure_variant`) is kept when none is asked.
+    """
+    loaded = sys.modules.get("mitsuba")
+    if variant is None and loaded is not None and loaded.variant() is not None:
+        return loaded
+    variant = choose_variant(variant)
+    if "DRJIT_LIBLLVM_PATH" not in os.environ and variant.startswith("llvm"):
+        lib = find_libllvm()
+        if lib:  # the same library the probe rendered with
+            os.environ["DRJIT_LIBLLVM_PATH"] = lib
+    import mitsuba as mi
+    if mi.variant() != variant:
+        mi.set_variant(variant)
     return mi
 
 
 def ensure_variant(variant: str | None = None) -> str:
-    """Set the Mitsuba variant (or the preferred default) and return the active one."""
-    if variant is not None:
-        os.environ.setdefault("DRJIT_LIBLLVM_PATH", _LLVM_CANDIDATES[0])
-        import mitsuba as mi
-        if mi.variant() != variant:
-            mi.set_variant(variant)
-        return variant
-    return _mi().variant()
+    """Set the Mitsuba variant (``variant``, else the probed default) and return the active one."""
+    return _mi(variant).variant()
 
 
 def _look_at(mi, position, target, up):

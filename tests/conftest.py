@@ -13,3 +13,13 @@ import jax  # noqa: E402
 jax.config.update("jax_compilation_cache_dir", os.environ["JAX_COMPILATION_CACHE_DIR"])
 jax.config.update("jax_persistent_cache_min_compile_time_secs",
                   float(os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"]))
+
+
+def pytest_terminal_summary(terminalreporter):
+    """Say which Mitsuba variant the comparison tests rendered with (chosen by a probe render)."""
+    try:
+        from lookdev.mitsuba_bridge import choose_variant
+        variant = choose_variant()
+    except Exception as e:  # mitsuba missing or unusable: the Mitsuba tests said so themselves
+        variant = f"none ({e})"
+    terminalreporter.write_line(f"mitsuba variant: {variant}")

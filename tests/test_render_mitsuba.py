@@ -67,7 +67,9 @@ def test_direct_light_matches_mitsuba(packet_dir, cache, kind):
     lum = ref @ np.array([0.2126, 0.7152, 0.0722])
     lit = covered & (lum > 0.1 * np.percentile(lum[covered], 95))
     mean_lit, mean_all = float(de[lit].mean()), float(de[covered].mean())
-    print(f"{kind}: mean dE2000 lit {mean_lit:.3f} all {mean_all:.3f} ({lit.sum()} lit / {covered.sum()} px)")
+    from lookdev.mitsuba_bridge import ensure_variant
+    print(f"{kind} (mitsuba {ensure_variant()}): mean dE2000 lit {mean_lit:.3f} all {mean_all:.3f} "
+          f"({lit.sum()} lit / {covered.sum()} px)")
     assert lit.sum() > 200
     assert mean_lit < 1.0, (kind, mean_lit)
     assert mean_all < 2.5, (kind, mean_all)
