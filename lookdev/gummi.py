@@ -23,6 +23,7 @@ terminator and 1 on the far side, where transmitted light leaves the object.
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import jax
 import jax.numpy as jnp
@@ -94,14 +95,39 @@ def peel_layers(render_fn, K: int):
     return np.stack(depths), np.stack(fronts)
 
 
-def _texel_thickness(tmap: ThicknessMap, rows, cols, z):
-    """T(z) at integer texels (N,) for depths z (N,): sum_k inside_k * clip(z - t_k, 0,
-    t_{k+1} - t_k)."""
-    t = tmap.depth[:, rows, cols].astype(np.float64)          # (K,N)
-    ins = tmap.inside[:, rows, cols]
-    t_next = np.concatenate([t[1:], np.full((1,) + t.shape[1:], _FAR)], 0)
-    seg = np.clip(z[None, :] - t, 0.0, np.maximum(t_next - t, 0.0))
-    return np.sum(ins * seg, axis=0)
+_CHUNK = 16384  # points per kernel call: one compiled shape per map size, bounded memory
+
+
+@functools.partial(jax.jit, static_argnames="n")
+def _thickness_taps(depth, inside, x, y, z, off, n: int):
+    """Mean of bilinear T(z) over a taps x taps box of lookups around each point.
+
+    depth, inside (K,H,W) f32; x, y, z (N,) f32: continuous texel coordinates (integer =
+    texel centre) and depth; off (A,) f32 tap offsets in texels along each axis; n: window
+    width in texels (texels the box can touch). -> (N,) f32.
+
+    T(z) at a texel is sum_k inside_k * clip(z - t_k, 0, t_{k+1} - t_k): the distance inside
+    material up to depth z along the texel's ray. The box of bilinear taps is separable, so
+    its weights on the n x n texels under it are an outer product of two 1-D tent sums: each
+    texel is read once, not once per tap and corner.
+    """
+    K, H, W = depth.shape
+    dflat, iflat = depth.reshape(K, -1), inside.reshape(K, -1)
+
+    def weights(c, size):
+        base = jnp.floor(c + off[0])
+        k = base[:, None] + jnp.arange(n, dtype=c.dtype)[None]                       # (N,n)
+        w = jnp.maximum(0.0, 1.0 - jnp.abs(c[:, None, None] + off[None, :, None] - k[:, None, :]))
+        return jnp.mean(w, axis=1), jnp.clip(k, 0, size - 1).astype(jnp.int32)       # (N,n) each
+
+    wx, cx = weights(x, W)
+    wy, cy = weights(y, H)
+    flat = cy[:, :, None] * W + cx[:, None, :]                                        # (N,n,n)
+    t = dflat[:, flat]                                                                # (K,N,n,n)
+    t_next = jnp.concatenate([t[1:], jnp.full_like(t[:1], _FAR)], 0)
+    seg = jnp.clip(z[None, :, None, None] - t, 0.0, jnp.maximum(t_next - t, 0.0))
+    thick = jnp.sum(iflat[:, flat] * seg, axis=0)                                     # (N,n,n)
+    return jnp.einsum("ni,nj,nij->n", wy, wx, thick)
 
 
 def thickness_at(tmap: ThicknessMap, uv, depth=None, bias: float | None = None,
@@ -136,22 +162,21 @@ def thickness_at(tmap: ThicknessMap, uv, depth=None, bias: float | None = None,
     else:
         z = z - float(bias)
     if blur > 0 and taps > 1:
-        off = (np.arange(taps) / (taps - 1) - 0.5) * float(blur)
-        offs = [(a / W, b / H) for a in off for b in off]
+        off = (np.arange(taps) / (taps - 1) - 0.5) * float(blur)   # texels, along each axis
     else:
-        offs = [(0.0, 0.0)]
-    acc = np.zeros(uv.shape[0])
-    for du, dv in offs:
-        x = (uv[:, 0] + du) * W - 0.5
-        y = (uv[:, 1] + dv) * H - 0.5
-        x0, y0 = np.floor(x), np.floor(y)
-        fx, fy = x - x0, y - y0
-        for ox, oy, wgt in ((0, 0, (1 - fx) * (1 - fy)), (1, 0, fx * (1 - fy)),
-                            (0, 1, (1 - fx) * fy), (1, 1, fx * fy)):
-            cc = np.clip(x0 + ox, 0, W - 1).astype(np.int64)
-            rr = np.clip(y0 + oy, 0, H - 1).astype(np.int64)
-            acc += wgt * _texel_thickness(tmap, rr, cc, z)
-    return (acc / len(offs)).astype(np.float32)
+        off = np.zeros(1)
+    # texels a tap box of this span can touch: its floor positions plus the bilinear neighbour
+    n = int(np.floor(off[-1] - off[0] + 1.0 - 1e-9)) + 2
+    x = uv[:, 0] * W - 0.5
+    y = uv[:, 1] * H - 0.5
+    args = (jnp.asarray(tmap.depth, jnp.float32), jnp.asarray(tmap.inside, jnp.float32))
+    m = len(z)
+    out = np.zeros(m, np.float32)
+    for s0 in range(0, m, _CHUNK):   # fixed-size chunks (the last one padded): one compile
+        k = min(_CHUNK, m - s0)
+        xs, ys, zs = (np.pad(a[s0:s0 + k], (0, _CHUNK - k)).astype(np.float32) for a in (x, y, z))
+        out[s0:s0 + k] = np.asarray(_thickness_taps(*args, xs, ys, zs, jnp.asarray(off, jnp.float32), n=n))[:k]
+    return out
 
 
 # ------------------------------------------------------------------ light frame (static)

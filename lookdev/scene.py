@@ -86,9 +86,22 @@ def face_areas(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
 
 
 def _weld_index(vertices: np.ndarray) -> np.ndarray:
-    """(V,) index of the first vertex with exactly the same position (UV/normal seams)."""
-    _, inv = np.unique(np.asarray(vertices), axis=0, return_inverse=True)
-    return inv.reshape(-1)
+    """(V,) welded id of each vertex: equal ids for exactly equal positions (UV/normal seams).
+
+    Ids number the distinct positions in lexicographic (x, y, z) order, as ``np.unique(axis=0)``
+    would, but by one lexsort: unique over rows is a slow structured sort on million-vertex scans.
+    """
+    v = np.asarray(vertices)
+    if len(v) == 0:
+        return np.zeros(0, np.int64)
+    order = np.lexsort((v[:, 2], v[:, 1], v[:, 0]))
+    vs = v[order]
+    new = np.empty(len(v), bool)
+    new[0] = True
+    new[1:] = np.any(vs[1:] != vs[:-1], axis=1)
+    ids = np.empty(len(v), np.int64)
+    ids[order] = np.cumsum(new) - 1
+    return ids
 
 
 def smooth_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
@@ -160,14 +173,17 @@ def _is_closed(vertices: np.ndarray, faces: np.ndarray) -> bool:
     f = f[keep]
     if len(f) == 0:
         return False
-    e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])   # directed edges
-    und = np.sort(e, axis=1)
-    _, counts = np.unique(und, axis=0, return_counts=True)
-    if not np.all(counts == 2):
+    a = np.concatenate([f[:, 0], f[:, 1], f[:, 2]])   # directed edges a -> b
+    b = np.concatenate([f[:, 1], f[:, 2], f[:, 0]])
+    n = int(f.max()) + 1
+    # one int64 key per edge: sorting scalars is far faster than unique over (E,2) rows
+    und = np.sort(np.minimum(a, b) * n + np.maximum(a, b))
+    starts = np.flatnonzero(np.r_[True, und[1:] != und[:-1], True])
+    if not np.all(np.diff(starts) == 2):
         return False
     # consistent winding: each directed edge appears exactly once
-    _, dcounts = np.unique(e, axis=0, return_counts=True)
-    return bool(np.all(dcounts == 1))
+    directed = np.sort(a * n + b)
+    return bool(np.all(directed[1:] != directed[:-1]))
 
 
 # ----------------------------------------------------------------------------- loading
