@@ -1,7 +1,8 @@
 """Shadow maps: depth maps rendered from a light's point of view (numpy z-buffer by default,
 lookdev.raster.rasterize with BACKEND = "raster"; both give the same maps).
 
-Static (geometry and lights never change during a fit), so lookups are numpy.
+Static (geometry and lights never change during a fit): maps are built in numpy, and the
+PCF lookup is one jitted kernel over bucketed point counts.
 
 Conventions are camera.py's: view space looks down -Z, +Y up; OpenGL clip space; row 0 of a
 map is NDC y = +1; texel (i, j) centre sits at pixel coordinate (j + 0.5, i + 0.5).
@@ -21,9 +22,12 @@ Public API
 """
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from typing import Any
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 
 # Receiver-plane extrapolation is clamped to this depth slope (texels of depth per texel):
@@ -228,71 +232,89 @@ class ShadowMap:
     def visibility(self, points: np.ndarray, normals: np.ndarray, pcf: int = 3,
                    valid: np.ndarray | None = None) -> np.ndarray:
         """Fraction (N,) f32 of PCF taps that see the light. Points outside the frustum are lit
-        (maps cover the whole scene, so nothing can occlude them)."""
-        p = np.asarray(points, np.float64)
-        n = np.asarray(normals, np.float64)
-        R = self.res
-        V = self.view
-        q = p @ V[:3, :3].T + V[:3, 3]
-        nv = n @ V[:3, :3].T
-        d = -q[:, 2]
-        if self.kind == "persp":
-            front = d > 1e-12 * max(self.far, 1.0)
-            ds = np.where(front, d, 1.0)
-            sx, sy = q[:, 0] / ds, q[:, 1] / ds
-        else:
-            front = np.ones(len(p), bool)
-            sx, sy = q[:, 0], q[:, 1]
-        # continuous texel coordinates, integer = texel centre
-        cx = (sx - self.l) / (self.r - self.l) * R - 0.5
-        cy = (self.t - sy) / (self.t - self.b) * R - 0.5
-        # world size of one texel at the point (for biases)
-        tx = (self.r - self.l) / R
-        texel = tx * d if self.kind == "persp" else np.full(len(p), tx)
-        texel = np.abs(texel)
-        bias = _CONST_BIAS_TEXELS * texel + 1e-6 * max(abs(self.far), 1.0)
-
-        k = max(int(pcf), 1)
-        offs = np.arange(k) - (k - 1) / 2.0
-        ox, oy = np.meshgrid(offs, offs)
-        ox, oy = ox.reshape(-1), oy.reshape(-1)                       # (T,)
-        ux = cx[:, None] + ox[None]                                    # (N,T)
-        uy = cy[:, None] + oy[None]
-        x0 = np.floor(ux)
-        y0 = np.floor(uy)
-        fx = ux - x0
-        fy = uy - y0
-        lit = np.zeros(ux.shape)
-        for dx, dy in ((0, 0), (1, 0), (0, 1), (1, 1)):
-            xi = (x0 + dx).astype(np.int64)
-            yi = (y0 + dy).astype(np.int64)
-            w = (fx if dx else 1 - fx) * (fy if dy else 1 - fy)
-            inside = (xi >= 0) & (xi < R) & (yi >= 0) & (yi < R)
-            stored = self.depth[np.clip(yi, 0, R - 1), np.clip(xi, 0, R - 1)].astype(np.float64)
-            # receiver depth where this texel's ray meets the tangent plane
-            sx_t = self.l + (xi + 0.5) / R * (self.r - self.l)
-            sy_t = self.t - (yi + 0.5) / R * (self.t - self.b)
-            if self.kind == "persp":
-                # ray X = s * (sx_t, sy_t, -1); plane nv.(X - q) = 0
-                num = np.einsum("nc,nc->n", nv, q)[:, None]
-                den = nv[:, 0, None] * sx_t + nv[:, 1, None] * sy_t - nv[:, 2, None]
-            else:
-                # ray X = (sx_t, sy_t, -s)
-                num = (nv[:, 0, None] * (sx_t - q[:, 0, None]) + nv[:, 1, None] * (sy_t - q[:, 1, None])
-                       - nv[:, 2, None] * q[:, 2, None])
-                den = nv[:, 2, None] * np.ones_like(sx_t)
-            ok = np.abs(den) > 1e-12
-            s = np.where(ok, num / np.where(ok, den, 1.0), d[:, None])
-            dist_tex = np.hypot(xi - cx[:, None], yi - cy[:, None]) + 0.5
-            lim = _MAX_SLOPE * dist_tex * texel[:, None]
-            recv = d[:, None] + np.clip(s - d[:, None], -lim, lim)
-            vis = (stored >= recv - bias[:, None]) | ~inside
-            lit += w * vis
-        out = lit.mean(axis=1)
-        out = np.where(front, out, 1.0)
+        (maps cover the whole scene, so nothing can occlude them). normals (N,3): the receiver
+        plane's normals (geometric normals of the triangles under the points)."""
+        p = np.asarray(points, np.float32).reshape(-1, 3)
+        n = np.asarray(normals, np.float32).reshape(-1, 3)
+        out = np.ones(len(p), np.float32)
+        args = (jnp.asarray(self.depth, jnp.float32), jnp.asarray(self.view, jnp.float32),
+                jnp.asarray([self.l, self.r, self.b, self.t, self.far], jnp.float32))
+        for a in range(0, len(p), _VIS_CHUNK):   # power-of-two buckets: a few compiles per map size
+            k = min(_VIS_CHUNK, len(p) - a)
+            size = max(_VIS_MIN, 1 << (k - 1).bit_length())
+            pc, nc = (np.pad(x[a:a + k], ((0, size - k), (0, 0))) for x in (p, n))
+            out[a:a + k] = np.asarray(_pcf_visibility(*args, pc, nc, persp=self.kind == "persp",
+                                                      pcf=max(int(pcf), 1)))[:k]
         if valid is not None:
-            out = np.where(valid, out, 1.0)
-        return out.astype(np.float32)
+            out = np.where(valid, out, 1.0).astype(np.float32)
+        return out
+
+
+_VIS_CHUNK = 32768
+_VIS_MIN = 1024
+
+
+@functools.partial(jax.jit, static_argnames=("persp", "pcf"))
+def _pcf_visibility(depth, view, lrbtf, p, n, persp: bool, pcf: int):
+    """PCF shadow test of points p (N,3) with receiver normals n (N,3) against one map.
+
+    depth (R,R) f32 linear view depth; view (4,4) world->view; lrbtf (5,): frustum l, r, b, t
+    (tangents for a perspective map, world units for an orthographic one) and far. Returns
+    (N,) f32: the share of pcf x pcf bilinear taps, one texel apart, that see the light.
+    """
+    R = depth.shape[0]
+    l, r, b, t, far = (lrbtf[i] for i in range(5))
+    q = p @ view[:3, :3].T + view[:3, 3]
+    nv = n @ view[:3, :3].T
+    d = -q[:, 2]
+    if persp:
+        front = d > 1e-12 * jnp.maximum(far, 1.0)
+        ds = jnp.where(front, d, 1.0)
+        sx, sy = q[:, 0] / ds, q[:, 1] / ds
+    else:
+        front = jnp.ones(d.shape, bool)
+        sx, sy = q[:, 0], q[:, 1]
+    # continuous texel coordinates, integer = texel centre
+    cx = (sx - l) / (r - l) * R - 0.5
+    cy = (t - sy) / (t - b) * R - 0.5
+    # world size of one texel at the point (for biases)
+    tx = (r - l) / R
+    texel = jnp.abs(tx * d) if persp else jnp.full(d.shape, jnp.abs(tx))
+    bias = _CONST_BIAS_TEXELS * texel + 1e-6 * jnp.maximum(jnp.abs(far), 1.0)
+    offs = np.arange(pcf) - (pcf - 1) / 2.0
+    ox, oy = (jnp.asarray(o.reshape(-1), jnp.float32) for o in np.meshgrid(offs, offs))   # (T,)
+    ux, uy = cx[:, None] + ox[None], cy[:, None] + oy[None]                               # (N,T)
+    x0, y0 = jnp.floor(ux), jnp.floor(uy)
+    fx, fy = ux - x0, uy - y0
+    lit = jnp.zeros(ux.shape)
+    tot = jnp.zeros(ux.shape)   # bilinear weights sum to 1 only up to float32 rounding
+    for dx, dy in ((0, 0), (1, 0), (0, 1), (1, 1)):
+        xi, yi = x0 + dx, y0 + dy
+        w = (fx if dx else 1 - fx) * (fy if dy else 1 - fy)
+        inside = (xi >= 0) & (xi < R) & (yi >= 0) & (yi < R)
+        stored = depth[jnp.clip(yi, 0, R - 1).astype(jnp.int32), jnp.clip(xi, 0, R - 1).astype(jnp.int32)]
+        # receiver depth where this texel's ray meets the tangent plane
+        sx_t = l + (xi + 0.5) / R * (r - l)
+        sy_t = t - (yi + 0.5) / R * (t - b)
+        if persp:
+            # ray X = s * (sx_t, sy_t, -1); plane nv.(X - q) = 0
+            num = jnp.sum(nv * q, axis=1)[:, None]
+            den = nv[:, 0, None] * sx_t + nv[:, 1, None] * sy_t - nv[:, 2, None]
+        else:
+            # ray X = (sx_t, sy_t, -s)
+            num = (nv[:, 0, None] * (sx_t - q[:, 0, None]) + nv[:, 1, None] * (sy_t - q[:, 1, None])
+                   - nv[:, 2, None] * q[:, 2, None])
+            den = jnp.broadcast_to(nv[:, 2, None], sx_t.shape)
+        ok = jnp.abs(den) > 1e-12
+        s_ = jnp.where(ok, num / jnp.where(ok, den, 1.0), d[:, None])
+        dist_tex = jnp.hypot(xi - cx[:, None], yi - cy[:, None]) + 0.5
+        lim = _MAX_SLOPE * dist_tex * texel[:, None]
+        recv = d[:, None] + jnp.clip(s_ - d[:, None], -lim, lim)
+        vis = (stored >= recv - bias[:, None]) | ~inside
+        lit = lit + w * vis
+        tot = tot + w
+    # divided by the weights' own sum, so a point no tap finds occluded reads exactly 1
+    return jnp.where(front, jnp.sum(lit, axis=1) / jnp.sum(tot, axis=1), 1.0)
 
 
 def _corners(bounds: np.ndarray) -> np.ndarray:
