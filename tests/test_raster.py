@@ -204,9 +204,26 @@ def test_interpolate_linear_function_exact_and_perspective_correct():
     L = np.asarray(raster.interpolate(lin[:, None], r, faces))[..., 0]
     np.testing.assert_allclose(L[m], (P @ np.array([0.3, -2.0, 1.1]) + 0.7)[m], atol=1e-5)
     assert np.all(L[~m] == 0)
-    # screen-space (non-perspective) interpolation would be off by far more
-    lam = np.asarray(r.bary)
-    assert np.abs(lam).max() <= 1.0 + 1e-6
+    # independent truth: each covered pixel's view ray meets the triangle's plane at X
+    n = np.cross(world[1] - world[0], world[2] - world[0]).astype(np.float64)
+    t = ((world[0] - np.asarray(pos)) @ n) / (dirs.astype(np.float64) @ n)
+    X = np.asarray(pos) + t[..., None] * dirs
+    truth = X @ np.array([0.3, -2.0, 1.1]) + 0.7
+    err_persp = np.abs(L - truth)[m].max()
+    # screen-space (non-perspective) interpolation: 2D barycentrics of the pixel centre among the
+    # projected vertices (x/w, y/w), the same linear function interpolated with those
+    c = np.asarray(clip, np.float64)
+    ndc = c[:, :2] / c[:, 3:4]
+    j, i = np.meshgrid(np.arange(W), np.arange(H))
+    q = np.stack([(j + 0.5) / W * 2 - 1, 1 - (i + 0.5) / H * 2], -1)
+    T = np.stack([ndc[0] - ndc[2], ndc[1] - ndc[2]], 1)  # (2, 2): columns = edges from vertex 2
+    b01 = (q - ndc[2]) @ np.linalg.inv(T).T
+    bs = np.concatenate([b01, 1 - b01.sum(-1, keepdims=True)], -1)
+    err_screen = np.abs(bs @ lin.astype(np.float64) - truth)[m].max()
+    # perspective-correct: within 1e-5 of the ray/plane truth (measured 5e-7); screen-space is off
+    # by more than 0.1 (measured 0.56; the function spans 6.55 over the triangle), 10^4x the tolerance
+    assert err_persp < 1e-5, err_persp
+    assert err_screen > 0.1, err_screen
 
 
 def test_sphere_silhouette_area():
@@ -321,7 +338,7 @@ def test_antialias_gradient_matches_finite_difference():
         assert abs(gv - fd) < 0.35 * abs(fd)
 
 
-def test_antialias_sphere_area_and_gradient_nonzero():
+def test_antialias_sphere_area_and_gradient_twice_the_area():
     m = trimesh.creation.icosphere(subdivisions=3)
     V = np.asarray(m.vertices, np.float32)
     F = np.asarray(m.faces, np.int32)
@@ -346,9 +363,12 @@ def test_antialias_sphere_area_and_gradient_nonzero():
     true_area = ConvexHull(np.asarray(proj_pts)).volume
     assert abs(aa - true_area) <= abs(hard - true_area) + 0.5
     assert abs(aa - true_area) < 0.01 * true_area
-    # scaling the sphere up grows the AA image sum: d sum / d scale ~ 2 * area
-    g = jax.grad(lambda s: total(jnp.asarray(V) * s))(1.0)
-    assert float(g) > 0
+    # scaling the sphere across the view axis (x, y by s; the camera looks down -z from the origin's
+    # axis) scales its projection by exactly s, so the area by s^2: d area / d s at s = 1 is 2 * area.
+    # (A uniform scale would also bring the silhouette nearer: 2.25 * area for this camera.)
+    g = jax.grad(lambda s: total(jnp.asarray(V) * jnp.stack([s, s, 1.0])))(1.0)
+    # the edge-sampled AA gradient comes out 2.3 % low here (1139 vs 1166 px): 5 % tolerance
+    assert abs(float(g) - 2 * true_area) < 0.05 * 2 * true_area, (float(g), 2 * true_area)
 
 
 def test_errors_and_downsample():
