@@ -41,13 +41,22 @@ def test_p_norm_matches_independent_formula():
     np.testing.assert_allclose(f_jit(D, S, b), ref, rtol=2e-6)
 
 
-def test_bound_shrinks_with_blend():
+def test_gap_and_bound_shrink_as_blend_decreases():
+    """blend.py's bound: 0 <= f - max(d, s) <= (2^blend - 1) * max(d, s), reached at d == s. As blend
+    falls from 1 to 0 the largest gap over a sample that includes d == s points equals that bound and
+    shrinks strictly, to exactly 0 (a hard max) at blend = 0."""
+    d = np.concatenate([D, S])  # the second half has d == s: where the bound is reached
+    s = np.concatenate([S, S])
     prev = None
-    for b in np.linspace(0, 1, 11):
-        gap = float(jnp.max(f_jit(D, S, b) - jnp.maximum(D, S)))
+    for b in np.linspace(1, 0, 11):
+        gap = float(jnp.max(f_jit(d, s, b) - jnp.maximum(d, s)))
+        bound = float(jnp.max(blend_bound(d, s, b)))
+        np.testing.assert_allclose(gap, bound, rtol=1e-5, atol=1e-7, err_msg=f"blend {b}")
+        np.testing.assert_allclose(bound, (2.0 ** b - 1.0) * float(np.max(s)), rtol=1e-6, atol=1e-7)
         if prev is not None:
-            assert gap >= prev - 1e-6
+            assert gap < prev - 0.01, (b, gap, prev)  # each 0.1 step of blend takes > 0.01 off
         prev = gap
+    assert prev == 0.0
 
 
 def test_per_channel_broadcast():
