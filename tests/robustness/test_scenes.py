@@ -32,8 +32,13 @@ TRIANGLE = "0 0 0\n1 0 0\n0 1 0\n"
 
 
 @pytest.mark.parametrize("kind, needle", [
-    ("empty", "empty"), ("zero-bytes", ""), ("no-faces", "empty"), ("degenerate-only", "degenerate"),
-    ("garbage", ""), ("nan-vertex", "non-finite"), ("bad-index", ""),
+    ("empty", "mesh is empty (no triangles)"),
+    ("zero-bytes", "cannot read mesh: Not a ply file"),  # the reader's own reason (trimesh)
+    ("no-faces", "mesh is empty (no triangles)"),
+    ("degenerate-only", "degenerate"),
+    ("garbage", "cannot read mesh: PLY is unexpected length"),  # 99999999 vertices declared, 2 bytes follow
+    ("nan-vertex", "non-finite vertex positions"),
+    ("bad-index", "face indices out of range"),
 ])
 def test_bad_meshes(packet, kind, needle):
     m = packet / "geometry" / "ball.ply"
@@ -53,7 +58,8 @@ def test_bad_meshes(packet, kind, needle):
         m.write_text(_ascii_ply(3, TRIANGLE, ["3 0 1 7"]))
     rc, out, err = run_cli(["packet", "check", packet])
     line = assert_check_fail(rc, out, err, "ball.ply", "objects[0].mesh")
-    assert needle in line, line
+    assert needle, kind  # every case names the problem it hit
+    assert needle in line, (needle, line)
 
 
 def test_render_with_empty_mesh_is_one_error(packet, presets, tmp_path):
