@@ -144,13 +144,9 @@ def test_exr_with_garbage_pixels(packet):
         data[i] = (data[i] * 7 + 13) & 0xFF
     _photo(packet).write_bytes(bytes(data))
     rc, out, err = check(packet)
-    if rc == 0:  # zip blocks that still decode: then the pixels must at least be finite
-        from lookdev.packet import load_packet, load_photo
-
-        pk = load_packet(packet)
-        assert np.all(np.isfinite(load_photo(pk, pk.photos[0])))
-    else:
-        assert_check_fail(rc, out, err, "key.exr", "photos[0].file")
+    # the header survives, the zip-compressed scanline blocks do not (zlib's checksum rejects them):
+    # a corrupt photo is an error (docs/robustness.md), never a silently garbled image
+    assert_check_fail(rc, out, err, "key.exr", "photos[0].file", "cannot decode image")
 
 
 def test_photo_with_nan_pixels(packet):
