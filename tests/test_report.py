@@ -252,6 +252,63 @@ def test_index_html_in_headless_chromium(batch, tmp_path):
     shutil.copy(shot, keep)
 
 
+# The hostile-name cases of tests/robustness/test_html.py (a script, an attribute-breaking payload, a
+# preset description) plus hostile file and folder names. Each marks the page if it ever runs: it
+# appends "|PW" + "NED:<tag>" to the title, a string that no escaped copy of the payload holds.
+def _mark(tag):
+    return f"document.title+='|PW'+'NED:{tag}'"
+
+
+HOSTILE = {
+    "packet description": f"<script>{_mark('description')}</script>",
+    "object name": f'"><img src=x onerror="{_mark("object")}">',
+    "preset description": f"'><svg onload=\"{_mark('preset')}\"><script>{_mark('preset2')}</script>",
+    "photo file name": f"photos/x\"><img src=x onerror={_mark('file')}>.exr",
+    "packet folder": f"pk\"><img src=x onerror={_mark('folder')}>",
+    "presets folder": f"pre'><img src=x onerror={_mark('presets')}>",
+}
+MARKS = {"description", "object", "preset", "preset2", "file", "folder", "presets"}
+
+
+def test_hostile_names_run_no_script_in_headless_chromium(tmp_path):
+    """The report page of a packet and preset carrying every hostile name above, loaded in headless
+    Chromium: the page's own script runs (the table gets sorted), none of the payloads does. A
+    control page holding the same payloads unescaped shows the probe works: there every one fires."""
+    root = tmp_path / "hostile"
+    presets = root / HOSTILE["presets folder"]
+    presets.mkdir(parents=True)
+    save_preset(with_values(default_preset("food"), {}, description=HOSTILE["preset description"]),
+                presets / "food.toml")
+    grey = np.full((SIZE, SIZE, 3), 0.2, np.float32)
+    pk = write_packet(root / "packets" / HOSTILE["packet folder"], "hostile", "food", [("front", "fit", grey)],
+                      description=HOSTILE["packet description"], object_name=HOSTILE["object name"],
+                      files={"front": HOSTILE["photo file name"]})
+    out = tmp_path / "rep"
+    code = cli_main(["report", str(pk), "--presets", str(presets), "-o", str(out), "--quality", Q])
+    assert code == 1  # the grey photo fails its threshold; the page is written either way
+    control = tmp_path / "control.html"  # the same payloads, unescaped, in the contexts they land in
+    control.write_text("<!doctype html><html><head><title>control</title></head><body>"
+                       + "".join(f"<p>{p}</p><p class=\"meta\" title=\"{p}\">x</p>" for p in HOSTILE.values())
+                       + "</body></html>")
+    for url, fired in ((control.as_uri(), True), ((out / "index.html").resolve().as_uri(), False)):
+        dom = _chromium(["--virtual-time-budget=3000", "--dump-dom", url], tmp_path, "hostile" + str(fired))
+        assert dom.returncode == 0, dom.stderr[-2000:]
+        title = re.search(r"<title>(.*?)</title>", dom.stdout, re.S).group(1)
+        if fired:  # the probe: in a page that does not escape, every payload runs and marks the title
+            assert set(re.findall(r"\|PWNED:(\w+)", title)) == MARKS, title
+        else:
+            assert "PWNED" not in dom.stdout, (title, re.findall(r".{80}PWNED.{80}", dom.stdout))
+            assert 'data-sorted="worst:desc"' in dom.stdout  # scripts do run on this page: only its own
+            assert "<img src=\"x\"" not in dom.stdout and "<svg" not in dom.stdout
+    # and statically: every name reached the page, as text
+    page = (out / "index.html").read_text()
+    import html
+
+    for where, payload in HOSTILE.items():
+        text = payload.rsplit("/", 1)[-1] if where == "photo file name" else payload
+        assert html.escape(text, quote=True) in page, where
+
+
 @pytest.fixture(scope="module")
 def worker_env(tmp_path_factory):
     """Spawned workers (Dask, process pool) share a persistent XLA cache: the second compiles less."""
