@@ -19,7 +19,8 @@ def test_script_in_descriptions_is_escaped(packet, tmp_path):
     out = tmp_path / "rep"
     rc, so, err = run_cli(["report", packet, "--presets", presets, "-o", out, "--quality", "draft",
                            "--resolution", "0.5"])
-    assert rc in (0, 1) and "Traceback" not in err, err[-3000:]
+    # the photos are lookdev's own draft renders of these very preset values: every photo passes
+    assert rc == 0 and "Traceback" not in err, (rc, err[-3000:])
     html = (out / "index.html").read_text("utf-8")
     assert XSS not in html and "<img src=x" not in html
     assert "&lt;script&gt;alert(1)&lt;/script&gt;" in html
