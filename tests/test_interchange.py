@@ -278,3 +278,89 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path, capsys):
     assert import_main([str(doc), "-o", str(tmp_path / "y")]) == 2
     _one_line_error(capsys, "c.mtlx", "scatter.amount")
     assert not (tmp_path / "y").exists() or not list((tmp_path / "y").iterdir())
+
+
+def _lit_stage(path: Path):
+    """A cm stage: a quad-faced cube bound to 'potato', a camera, the four UsdLux kinds."""
+    from pxr import Gf, UsdLux
+
+    stage = Usd.Stage.CreateNew(str(path))
+    UsdGeom.SetStageMetersPerUnit(stage, 0.01)
+    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
+    cube = UsdGeom.Mesh.Define(stage, "/World/Potato")
+    pts = [(x, y, z) for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)]
+    quads = [(0, 1, 3, 2), (4, 6, 7, 5), (0, 4, 5, 1), (2, 3, 7, 6), (0, 2, 6, 4), (1, 5, 7, 3)]
+    cube.CreatePointsAttr(pts)
+    cube.CreateFaceVertexCountsAttr([4] * 6)
+    cube.CreateFaceVertexIndicesAttr([i for q in quads for i in q])
+    cube.AddTranslateOp().Set(Gf.Vec3d(0, 2, 0))
+    mat = UsdShade.Material.Define(stage, "/World/Looks/potato")
+    UsdShade.MaterialBindingAPI.Apply(cube.GetPrim()).Bind(mat)
+    cam = UsdGeom.Camera.Define(stage, "/World/KeyCam")
+    cam.AddTranslateOp().Set(Gf.Vec3d(0, 0, 50))
+    cam.CreateFocalLengthAttr(50.0)
+    cam.CreateVerticalApertureAttr(24.0)
+    rect = UsdLux.RectLight.Define(stage, "/World/Softbox")
+    rect.AddTranslateOp().Set(Gf.Vec3d(0, 30, 0))
+    rect.AddRotateXOp().Set(-90.0)  # local -Z turned to world -Y: facing down
+    rect.CreateWidthAttr(20.0)
+    rect.CreateHeightAttr(10.0)
+    rect.CreateIntensityAttr(4.0)
+    rect.CreateExposureAttr(1.0)
+    sph = UsdLux.SphereLight.Define(stage, "/World/Bulb")
+    sph.AddTranslateOp().Set(Gf.Vec3d(20, 0, 0))
+    sph.CreateRadiusAttr(2.0)
+    sph.CreateColorAttr(Gf.Vec3f(1.0, 0.5, 0.25))
+    dist = UsdLux.DistantLight.Define(stage, "/World/Sun")
+    dist.AddRotateYOp().Set(90.0)  # local -Z turned to world -X
+    dist.CreateIntensityAttr(3.0)
+    UsdLux.DomeLight.Define(stage, "/World/Sky").CreateIntensityAttr(0.1)
+    stage.GetRootLayer().Save()
+
+
+def test_packet_skeleton_from_usd_loads_as_a_packet(tmp_path, capsys):
+    """Item 4: the skeleton plus a supplied photo loads with lookdev's own packet loader, and
+    geometry, camera and lights are what the stage says (hand-computed, not via pxr)."""
+    import numpy as np
+    import trimesh
+
+    from lookdev.imageio import write_exr
+    from lookdev.interchange.cli import packet_from_usd_main
+    from lookdev.packet import load_packet
+
+    _lit_stage(tmp_path / "shot.usda")
+    src = (tmp_path / "shot.usda").read_bytes()
+    assert packet_from_usd_main([str(tmp_path / "shot.usda"), "-o", str(tmp_path / "pk")]) == 0
+    assert (tmp_path / "shot.usda").read_bytes() == src
+    write_exr(tmp_path / "pk" / "photos" / "keycam.exr", np.zeros((8, 12, 3), np.float32))  # "you supply the photos"
+    pk = load_packet(tmp_path / "pk")
+    assert pk.units == "cm" and pk.slots == ("potato",)
+    (obj,) = pk.objects
+    m = trimesh.load(obj.mesh, process=False)
+    assert len(m.faces) == 12 and m.is_watertight and m.volume == pytest.approx(8.0)  # outward winding
+    assert obj.transform[:3, 3] == pytest.approx([0, 2, 0])
+    (ph,) = pk.photos
+    assert ph.camera.position == pytest.approx((0, 0, 50)) and ph.camera.up == pytest.approx((0, 1, 0))
+    assert ph.camera.look_at[2] < 50
+    assert ph.camera.fov_y_deg == pytest.approx(2 * np.degrees(np.arctan(24.0 / 2 / 50.0)))
+    by = {L.kind: L for L in ph.lights}
+    assert sorted(by) == ["distant", "dome", "rect", "sphere"]
+    r = by["rect"]
+    assert r.size == pytest.approx((20, 10)) and r.intensity == pytest.approx(8.0)  # 4 * 2**1
+    assert np.subtract(r.look_at, r.position) / np.linalg.norm(np.subtract(r.look_at, r.position)) == pytest.approx([0, -1, 0])
+    assert by["sphere"].size == pytest.approx((2.0,)) and by["sphere"].color == pytest.approx((1, 0.5, 0.25))
+    assert by["distant"].direction == pytest.approx((-1, 0, 0), abs=1e-9) and by["distant"].intensity == 3.0
+    assert by["dome"].intensity == pytest.approx(0.1)
+    assert not list((tmp_path / "pk").rglob("*.tmp*"))
+    # a stage without a camera is one line naming the file, exit 2
+    from pxr import Usd as _Usd
+    bare = _Usd.Stage.CreateNew(str(tmp_path / "bare.usda"))
+    tri = UsdGeom.Mesh.Define(bare, "/M")
+    tri.CreatePointsAttr([(0, 0, 0), (1, 0, 0), (0, 1, 0)])
+    tri.CreateFaceVertexCountsAttr([3])
+    tri.CreateFaceVertexIndicesAttr([0, 1, 2])
+    bare.GetRootLayer().Save()
+    capsys.readouterr()
+    assert packet_from_usd_main([str(tmp_path / "bare.usda"), "-o", str(tmp_path / "pk2")]) == 2
+    _one_line_error(capsys, "bare.usda", "no camera")
+    assert not (tmp_path / "pk2" / "packet.toml").exists()

@@ -41,6 +41,23 @@ def add_import_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     return p
 
 
+def add_packet_from_usd_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    p.add_argument("stage", type=Path, help="USD stage (.usd, .usda, .usdc) with meshes, cameras and UsdLux lights")
+    p.add_argument("-o", "--output", type=Path, required=True, help="packet folder to write (packet.toml, geometry/)")
+    p.add_argument("--name", help="packet name (default: from the stage file name)")
+    p.add_argument("--time", type=float, help="time code to sample (default: the default time)")
+    return p
+
+
+def packet_from_usd_cli(a) -> int:
+    """A packet skeleton from a USD stage; the photos (photos/CAMERA.exr) are the TD's to supply."""
+    from .usd_packet import packet_from_usd
+
+    w = packet_from_usd(a.stage, a.output, name=a.name, time=a.time)
+    print(f"wrote {w} (supply the photos it names)")
+    return 0
+
+
 def export_cli(a) -> int:
     """Export ``a.presets`` (paths) to ``a.to`` at ``a.output``; prints one ``wrote`` line per file."""
     from .mtlx import write_mtlx
@@ -125,6 +142,11 @@ def export_main(argv: list[str] | None = None) -> int:
 def import_main(argv: list[str] | None = None) -> int:
     """``lookdev import FILE.mtlx... -o DIR``."""
     return _run(add_import_arguments, import_cli, "lookdev import", argv)
+
+
+def packet_from_usd_main(argv: list[str] | None = None) -> int:
+    """``lookdev packet from-usd STAGE -o DIR [--name NAME] [--time T]``."""
+    return _run(add_packet_from_usd_arguments, packet_from_usd_cli, "lookdev packet from-usd", argv)
 
 
 def export_link(preset_toml: str | Path, to: str = "mtlx") -> Path | None:

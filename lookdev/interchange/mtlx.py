@@ -30,7 +30,7 @@ import tomli_w
 from lookdev.atomic import atomic_write_text
 from lookdev.errors import LookdevError, warn
 from lookdev.packet import UNITS
-from lookdev.preset import FORMAT, PARAMS, SECTIONS, SPECS, TEXT_KEYS, Preset, load_preset, preset_from_dict
+from lookdev.preset import FORMAT, PARAMS, SPECS, TEXT_KEYS, Preset, load_preset, preset_from_dict
 
 from . import require
 
