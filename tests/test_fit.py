@@ -95,11 +95,12 @@ def test_recovery_sphere(main_fit):
     t = truth()
     assert res.converged, res.result
     flagged = {u.split("/", 1)[1] for u in res.unconstrained}
-    # the pre/post tint product is all a single-material grid shows: those must be flagged
+    # the pre/post tint product (times scatter.amount) is all a single-material grid shows: flagged
     assert {"scatter.pre_tint", "scatter.post_tint"} & flagged
-    constrained = [k for k in FIT_KEYS if k not in flagged]
-    assert {"diffuse.color", "scatter.distance", "scatter.blend", "reflection.strength"} <= set(constrained)
-    for k in constrained:
+    # these the two photos do constrain: none may be flagged (a flag would drop it from the 2 % check)
+    must = ("diffuse.color", "scatter.distance", "scatter.blend", "reflection.strength")
+    assert not flagged & set(must), (sorted(flagged & set(must)), res.unconstrained)
+    for k in must:
         assert _close(res.params["food"][k], t.values[k], 0.02), (k, res.params["food"][k], t.values[k])
     for p in res.photos:
         assert p["delta_e2000_mean_after"] < 0.2, p
@@ -140,11 +141,12 @@ def test_recovery_two_materials(tmp_path):
                      size=24)
     keys = ("diffuse.color", "scatter.distance")
     res = fit(pk, perturbed(truth(), keys), params=",".join(keys), max_steps=40, quality=Q, progress=False)
+    # every fitted value of both slots, the scatter distance of each included, must stay constrained
+    must = [f"{slot}/{k}" for slot in ("food", "bead") for k in keys]
+    assert not set(must) & set(res.unconstrained), res.unconstrained
     for slot, tp in (("food", truth()), ("bead", bead)):
         for k in keys:
-            if f"{slot}/{k}" not in res.unconstrained:
-                assert _close(res.params[slot][k], tp.values[k], 0.02), (slot, k, res.params[slot][k])
-    assert all(f"{s}/diffuse.color" not in res.unconstrained for s in ("food", "bead"))
+            assert _close(res.params[slot][k], tp.values[k], 0.02), (slot, k, res.params[slot][k], tp.values[k])
     assert max(p["delta_e2000_mean_after"] for p in res.photos if p["role"] == "fit") < 0.2
 
 
@@ -184,9 +186,10 @@ def test_cli_end_to_end(sphere, tmp_path):
     P.save_preset(P.with_values(truth(), {"diffuse.color": (0.4, 0.5, 0.3)}, name="start"), start)
     out = tmp_path / "out"
     rc = main(["fit", str(sphere), "--preset", str(start), "-o", str(out), "--params", "diffuse", "--max-steps", "8"])
-    assert rc in (0, 1)
     doc = json.loads((out / "fit.json").read_text())
-    assert doc["converged"] == (rc == 0)
+    # the photos are renders of truth() and only diffuse.color is off: the fit converges, exit 0
+    assert rc == 0, (rc, doc["result"], doc["steps"], doc["loss"])
+    assert doc["converged"] is True and doc["status"] == "converged"
     assert set(doc["slots"]["food"]["params"]) == {"diffuse.color", "diffuse.softening", "diffuse.softening_distance"}
     assert P.load_preset(out / "food.toml").name == "food"
 
