@@ -238,6 +238,20 @@ def test_export_beside_a_fitted_preset(tmp_path):
     out = mtlx.export_beside(toml)
     assert out == tmp_path / "potato.mtlx" and export_link(toml) == out
     assert _toml(mtlx.import_mtlx(out)[0]) == _toml(load_preset(toml))
+    u = mtlx.export_beside(toml, to="usd")
+    assert u == tmp_path / "potato.usda" and usd.check_usd(u) == []
+
+
+def test_report_export_links_one_document_per_preset(tmp_path):
+    """What a report page links: materials/NAME.mtlx under the report folder; a second preset
+    with the same name but other values gets its own file instead of overwriting the first."""
+    a = load_preset(ROOT / "materials" / "carrot.toml")
+    b = with_values(a, {"diffuse.color": (0.1, 0.2, 0.3)})
+    ra, rb = mtlx.report_export(a, tmp_path), mtlx.report_export(b, tmp_path)
+    assert ra == "materials/carrot.mtlx" and rb != ra and rb.startswith("materials/carrot-")
+    assert mtlx.report_export(a, tmp_path) == ra  # idempotent
+    assert _toml(mtlx.import_mtlx(tmp_path / ra)[0]) == _toml(a)
+    assert _toml(mtlx.import_mtlx(tmp_path / rb)[0]) == _toml(b)
 
 
 def _one_line_error(capsys, *must):
@@ -364,3 +378,24 @@ def test_packet_skeleton_from_usd_loads_as_a_packet(tmp_path, capsys):
     assert packet_from_usd_main([str(tmp_path / "bare.usda"), "-o", str(tmp_path / "pk2")]) == 2
     _one_line_error(capsys, "bare.usda", "no camera")
     assert not (tmp_path / "pk2" / "packet.toml").exists()
+
+
+def test_without_the_extra_it_is_one_line_naming_the_extra(tmp_path):
+    """With materialx / usd-core absent (blocked in a child interpreter), importing the package
+    still works, export exits 2 with one line naming the extra, report_export gives no link."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys; sys.modules['MaterialX'] = None; sys.modules['pxr'] = None\n"
+        "from lookdev.interchange import mtlx, usd\n"
+        "from lookdev.interchange.cli import export_main\n"
+        "from lookdev.preset import load_preset\n"
+        f"assert mtlx.report_export(load_preset({str(ROOT / 'materials' / 'carrot.toml')!r}), {str(tmp_path)!r}) is None\n"
+        f"sys.exit(export_main([{str(ROOT / 'materials' / 'carrot.toml')!r}, '--to', sys.argv[1], "
+        f"'-o', {str(tmp_path / 'o')!r}]))\n")
+    for to in ("mtlx", "usd"):
+        r = subprocess.run([sys.executable, "-c", code, to], capture_output=True, text=True, cwd=ROOT)
+        assert r.returncode == 2, r.stderr
+        assert r.stderr.count("\n") == 1 and "pip install .[interchange]" in r.stderr, r.stderr
+    assert not (tmp_path / "o").exists()

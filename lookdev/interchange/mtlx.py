@@ -317,10 +317,38 @@ def write_mtlx(preset: Preset, path: str | Path, units: str | None = None) -> Pa
     return atomic_write_text(path, to_xml(export_document(preset, units)))
 
 
-def export_beside(toml_path: str | Path, units: str | None = None) -> Path:
-    """``NAME.mtlx`` next to a written ``NAME.toml`` (for ``lookdev fit --export mtlx``)."""
+def export_beside(toml_path: str | Path, to: str = "mtlx", units: str | None = None) -> Path:
+    """``NAME.mtlx`` (or ``NAME.usda``) next to a written ``NAME.toml``: what
+    ``lookdev fit --export mtlx|usd`` calls for each fitted preset."""
     toml_path = Path(toml_path)
-    return write_mtlx(load_preset(toml_path), toml_path.with_suffix(".mtlx"), units)
+    preset = load_preset(toml_path)
+    if to == "usd":
+        from .usd import write_usd
+
+        return write_usd([preset], toml_path.with_suffix(".usda"), units)
+    if to != "mtlx":
+        raise LookdevError(f"unknown export format {to!r} (mtlx | usd)", key="--export")
+    return write_mtlx(preset, toml_path.with_suffix(".mtlx"), units)
+
+
+def report_export(preset: Preset, output: str | Path, subdir: str = "materials") -> str | None:
+    """Write ``output/subdir/NAME.mtlx`` for a report page and return its relative href, or
+    None when MaterialX is not installed (the page then simply has no link)."""
+    try:
+        _mx()
+    except LookdevError:
+        return None
+    import hashlib
+
+    text = to_xml(export_document(preset))
+    rel = f"{subdir}/{preset.name}.mtlx"
+    dst = Path(output) / rel
+    if dst.is_file() and dst.read_text("utf-8") != text:
+        # another preset of the same name (a different file) is already on the page
+        rel = f"{subdir}/{preset.name}-{hashlib.sha256(text.encode()).hexdigest()[:8]}.mtlx"
+        dst = Path(output) / rel
+    atomic_write_text(dst, text)
+    return rel
 
 
 # ---------------------------------------------------------------------------- import
