@@ -17,6 +17,31 @@ from .conftest import LOOKDEV, assert_error, edit_packet, run_cli, run_lookdev
 # atomic.atomic_path's temporary names: ".STEM.RANDOM.tmp.EXT" (left behind only by a kill -9)
 TEMP = re.compile(r"^\.[^/]*\.tmp(\.[A-Za-z0-9]+)?$")
 
+# Loaded by the killed `lookdev` through PYTHONPATH (Python imports `sitecustomize` at start-up). An
+# audit hook sees every os.rename / os.replace before it happens; on the first rename of an atomic
+# temporary (".NAME...tmp...") onto a path matching the glob STOP_AT, it records (temp, final) and
+# stops the process (SIGSTOP). The library code runs unchanged: the test only chooses the moment.
+_STOP_HOOK = '''
+import fnmatch, os, signal, sys
+
+_pat, _root, _note = (os.environ.get(k) for k in ("LOOKDEV_TEST_STOP_AT", "LOOKDEV_TEST_OUT", "LOOKDEV_TEST_NOTE"))
+
+
+def _hook(event, args):
+    if event != "os.rename" or not _pat:
+        return
+    src, dst = (os.path.realpath(os.fsdecode(os.fspath(a))) for a in args[:2])
+    rel = os.path.relpath(dst, _root)
+    if os.path.basename(src).startswith(".") and ".tmp" in os.path.basename(src) and fnmatch.fnmatch(rel, _pat):
+        with open(_note, "w") as f:
+            f.write(src + "\\n" + dst + "\\n")
+        os.kill(os.getpid(), signal.SIGSTOP)
+
+
+if _pat:
+    sys.addaudithook(_hook)
+'''
+
 
 def assert_complete(folder):
     """Every file under ``folder`` is whole: TOML loads, JSON parses, PNG/EXR decode. Temps are the documented kind."""
@@ -55,24 +80,54 @@ def _env(xla_cache):
                 JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=os.environ.get("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0"))
 
 
-def _kill_when(argv, xla_cache, out, delay=None, first_file=None, limit=600):
-    """Start lookdev; SIGKILL it after ``delay`` s, or as soon as a file matching the glob ``first_file``
-    lands in ``out``. Returns seconds run."""
-    p = subprocess.Popen([str(LOOKDEV), *map(str, argv)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                         env=_env(xla_cache))
+def _stopped(pid) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] in ("T", "t")
+    except FileNotFoundError:
+        return False
+
+
+def _kill_at_rename(argv, xla_cache, out, stop_at, tmp_path, limit=600):
+    """Run the real ``lookdev`` until it is about to rename the atomic temporary of the first output
+    matching the glob ``stop_at`` (relative to ``out``) onto its final path, then SIGKILL it there.
+
+    Fails the test if lookdev exits on its own first (the kill would not have landed mid-write).
+    Returns (temp, final, temps): the temporary being written when the kill landed, the final path
+    it was meant for, and every atomic temporary under ``out`` at kill time."""
+    import os
+    from pathlib import Path
+
+    hook = tmp_path / "stop-hook"
+    hook.mkdir(exist_ok=True)
+    (hook / "sitecustomize.py").write_text(_STOP_HOOK)
+    note = tmp_path / "stop-note.txt"
+    note.unlink(missing_ok=True)
+    env = dict(_env(xla_cache), LOOKDEV_TEST_STOP_AT=stop_at, LOOKDEV_TEST_OUT=str(out.resolve()),
+               LOOKDEV_TEST_NOTE=str(note),
+               PYTHONPATH=os.pathsep.join(filter(None, [str(hook), os.environ.get("PYTHONPATH")])))
+    log = open(tmp_path / "killed-stderr.txt", "wb")  # a file, not a pipe: a full pipe would block lookdev
+    p = subprocess.Popen([str(LOOKDEV), *map(str, argv)], stdout=subprocess.DEVNULL, stderr=log, env=env)
     t0 = time.monotonic()
     try:
-        while p.poll() is None and time.monotonic() - t0 < limit:
-            if delay is not None and time.monotonic() - t0 >= delay:
-                break
-            if first_file and out.exists() and any(not q.name.startswith(".") for q in out.glob(first_file)):
-                break
+        while not _stopped(p.pid):
+            if p.poll() is not None:
+                err = (tmp_path / "killed-stderr.txt").read_text(errors="replace")[-3000:]
+                pytest.fail(f"lookdev {argv[0]} exited by itself (status {p.returncode}) before writing {stop_at}: "
+                            f"the kill -9 never landed mid-write\n{err}")
+            assert time.monotonic() - t0 < limit, f"lookdev {argv[0]} never reached {stop_at} in {limit} s"
             time.sleep(0.005)
+        assert note.is_file(), "stopped, but not by the test's hook"
+        temp, final = (Path(x) for x in note.read_text().splitlines())
+        temps = sorted(q.relative_to(out) for q in out.rglob("*") if q.is_file() and TEMP.match(q.name))
+        assert temp.is_file(), f"{temp}: the temporary being renamed is not there at kill time"
     finally:
         if p.poll() is None:
             p.send_signal(signal.SIGKILL)
         p.wait()
-    return time.monotonic() - t0
+        log.close()
+    assert p.returncode == -signal.SIGKILL, f"lookdev {argv[0]} ended with {p.returncode}, not by the SIGKILL"
+    return temp, final, temps
 
 
 @pytest.mark.parametrize("command", ["fit", "report"])
@@ -80,29 +135,45 @@ def test_kill_9_leaves_only_complete_files_and_a_rerun_finishes(base, tmp_path, 
     out = tmp_path / "out"
     if command == "fit":
         argv = ["fit", base["packet"], "--preset", base["preset"], "-o", out, "--max-steps", "3", "--resolution", "0.5"]
-        ok = (0, 1)  # 1: did not converge in 3 steps (best parameters still written)
-        watch = "*.toml"  # presets land first, then the PNGs, fit.json last
+        # at 0.5x the half-size photos are not exactly a render of the start preset (start loss ~0.03):
+        # 3 steps end at max_steps (loss ~0.004), "did not converge", exit 1, best parameters written
+        ok = 1
+        first, last = "food.toml", "fit.json"  # presets land first, then the PNGs, fit.json last
     else:
         argv = ["report", base["packet"], "--presets", base["presets"], "-o", out, "--quality", "draft",
                 "--resolution", "0.5"]
-        ok = (0, 1)  # 1: a photo over the threshold
-        watch = "images/*/*.png"  # the first rendered image; cache, report.json and index.html follow
-    # killed early (while loading), then the moment the first output file lands (mid-write: the
-    # other presets, images and fit.json / report.json are being written)
-    for how in ({"delay": 3.0}, {"first_file": watch}):
-        _kill_when(argv, xla_cache, out, **how)
-        if out.exists():
-            assert_complete(out)
-    r = run_lookdev(argv, xla_cache)  # the rerun continues over whatever was left
-    assert r.returncode in ok and "Traceback" not in r.stderr, r.stderr[-3000:]
+        ok = 0  # the photos are lookdev's own draft renders of these presets: every photo passes
+        first, last = "images/*/*.png", "index.html"  # the first rendered image ... the page last
+    # 1. killed as the first output is about to land: it is not at its final path, nothing else is
+    temp, final, temps = _kill_at_rename(argv, xla_cache, out, first, tmp_path)
+    assert not final.exists(), f"{final} exists although its atomic rename never happened"
+    assert temps == [temp.relative_to(out.resolve())], temps
+    assert_complete(out)
+    # 2. a rerun over what was left, killed as its last output is about to land: everything before it
+    #    is complete, the last one is absent
+    temp, final, temps = _kill_at_rename(argv, xla_cache, out, last, tmp_path)
+    assert final == (out / last).resolve() and not final.exists(), final
+    assert temp.relative_to(out.resolve()) in temps
+    assert assert_complete(out) > 3
+    # 3. a rerun finishes over whatever was left
+    r = run_lookdev(argv, xla_cache)
+    assert r.returncode == ok and "Traceback" not in r.stderr, (r.returncode, r.stderr[-3000:])
     n = assert_complete(out)
     if command == "fit":
-        json.loads((out / "fit.json").read_text())
+        doc = json.loads((out / "fit.json").read_text())
+        assert (doc["status"], doc["result"], doc["steps"]) == ("did not converge", "max_steps_reached", 3), doc
+        assert doc["loss"]["final"] < doc["loss"]["start"]
+        assert "did not converge" in r.stdout + r.stderr
         tomllib.loads((out / "food.toml").read_text())
     else:
         assert json.loads((out / "report.json").read_text())["summary"]["photos"] == 2
         assert (out / "index.html").is_file()
     assert n > 3
+    # 4. killed as it is about to replace a finished output: the old file stays, whole and unchanged
+    before = (out / last).read_bytes()
+    temp, final, temps = _kill_at_rename(argv, xla_cache, out, last, tmp_path)
+    assert final == (out / last).resolve() and final.read_bytes() == before
+    assert_complete(out)
 
 
 def test_fit_never_overwrites_its_start_preset(base, tmp_path):
