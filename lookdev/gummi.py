@@ -309,6 +309,9 @@ def thickness_map_for_light(light, scene, res: int = 192, layers: int = 8) -> Th
                 if light.kind == "rect" and light.look_at is not None else centre)
         if np.linalg.norm(look - pos) < 1e-9:
             look = centre
+        if np.linalg.norm(look - pos) < 1e-6 * ext:
+            # a light at the objects' centre has no direction to aim from: look down from above
+            pos = centre + np.array([0.0, 2.0 * ext, 0.0])
     else:
         raise LookdevError(f"a {light.kind} light has no thickness map", key="gummi")
     up = light.up if getattr(light, "up", None) is not None else (0.0, 1.0, 0.0)
@@ -326,8 +329,12 @@ def gummi_light(light, points, normals):
     l = _to_light(light, points)
     e0 = np.asarray(unshadowed_irradiance(light, points, l), np.float32)
     n = np.asarray(normals, np.float32).reshape(-1, 3)
-    facing = 0.5 * (1.0 - np.sum(n * l, axis=1, keepdims=True))
-    return (e0 * facing).astype(np.float32)
+    return (e0 * far_side(n, l)).astype(np.float32)
+
+
+def far_side(normals, to_light):
+    """The (1 - n.l)/2 factor (..., 1) of the module docstring; numpy or JAX arrays."""
+    return 0.5 * (1.0 - (normals * to_light).sum(axis=-1, keepdims=True))
 
 
 # ------------------------------------------------------------------ differentiable part
@@ -347,7 +354,15 @@ def attenuation(falloff, thickness):
     return jnp.minimum(jnp.exp(-f * t), 1.0)
 
 
-gummi_attenuation = attenuation
+def gummi_radiance(albedo, amount, light, falloff, thickness):
+    """The Gummi term of ``shade``: ``amount * albedo / pi * sum_l light_l * attenuation_l``.
+
+    albedo (P,3); amount (P,); light (P,G,3): ``gummi_light`` of each of G lights times the
+    light's gummi weight (static); falloff (P,3); thickness (P,G) -> (P,3) float32.
+    """
+    att = attenuation(jnp.asarray(falloff, jnp.float32)[:, None, :], jnp.asarray(thickness, jnp.float32)[..., None])
+    e = jnp.sum(jnp.asarray(light, jnp.float32) * att, axis=1)
+    return jnp.asarray(amount, jnp.float32)[:, None] * jnp.asarray(albedo, jnp.float32) * (1.0 / jnp.pi) * e
 
 
 def gummi_irradiance(normals, to_light, color, falloff, thickness, amount):
@@ -361,6 +376,5 @@ def gummi_irradiance(normals, to_light, color, falloff, thickness, amount):
     """
     n = jnp.asarray(normals, jnp.float32)
     l = jnp.broadcast_to(jnp.asarray(to_light, jnp.float32), n.shape)
-    facing = 0.5 * (1.0 - jnp.sum(n * l, axis=-1, keepdims=True))
     return (jnp.asarray(amount, jnp.float32) * jnp.asarray(color, jnp.float32)[None, :]
-            * attenuation(falloff, thickness) * facing)
+            * attenuation(falloff, thickness) * far_side(n, l))

@@ -418,3 +418,17 @@ def scatter(geom: ScatterGeometry, irradiance, distance, pre_tint, post_tint):
     """``scatter_term`` with a prepared ScatterGeometry. Returns (P,3)."""
     return scatter_term(geom.layout, geom.idx_surface, geom.w_surface, irradiance, geom.area,
                         geom.idx_pix, geom.w_pix, distance, pre_tint, post_tint)
+
+
+def softened_diffuse(albedo, e_direct, e_soft, softening, fleck):
+    """Diffuse with softening (chapter 2 section 3): ``albedo / pi * mix(E, E_soft, softening * (1 - fleck))``.
+
+    albedo, e_direct, e_soft (P,3); softening, fleck (P,) (flecks stay sharp) -> (P,3) float32.
+    """
+    mix = (softening * (1.0 - fleck))[:, None]
+    return albedo * (1.0 / math.pi) * (e_direct * (1.0 - mix) + e_soft * mix)
+
+
+def scatter_radiance(amount, blurred):
+    """Scatter as radiance: ``amount * blurred / pi``; amount (P,), blurred (P,3) from ``scatter``."""
+    return amount[:, None] * blurred * (1.0 / math.pi)

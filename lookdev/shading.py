@@ -26,7 +26,6 @@ samples are box-averaged, so silhouettes are antialiased like a path tracer's pi
 from __future__ import annotations
 
 import dataclasses
-import math
 from typing import Any
 
 import equinox as eqx
@@ -43,7 +42,6 @@ from .lights import Quality, irradiance as _irradiance, unshadowed_irradiance
 from .preset import PARAMS, Preset, to_params
 from .scene import Scene, face_normals, merged, surface_samples
 
-INV_PI = 1.0 / math.pi
 
 
 @dataclasses.dataclass(frozen=True)
@@ -225,41 +223,6 @@ def _object_space(scene_obj, packet_obj, points: np.ndarray) -> np.ndarray:
     return (points @ m[:3, :3].T + m[:3, 3]).astype(np.float32)
 
 
-def _thickness_map(L, scene: Scene, closed, st: RenderSettings):
-    """The light's deep thickness map over the closed objects (orthographic, aimed at them)."""
-    from . import gummi as _gummi
-
-    V = np.concatenate([o.vertices for o in closed])
-    offs = np.cumsum([0] + [len(o.vertices) for o in closed[:-1]])
-    F = np.concatenate([o.faces + k for o, k in zip(closed, offs)])
-    lo, hi = V.min(0), V.max(0)
-    centre = 0.5 * (lo + hi)
-    radius = 0.5 * float(np.linalg.norm(hi - lo)) + 1e-6
-    if L.kind == "distant":
-        position = centre - 3.0 * radius * np.asarray(L.direction, np.float64)
-    else:
-        position = np.asarray(L.position, np.float64)
-        if np.linalg.norm(position - centre) < 1e-6 * radius:
-            position = centre + np.array([0.0, 3.0 * radius, 0.0])
-    up = L.up if L.up is not None else (0.0, 1.0, 0.0)
-    frame = _gummi.light_frame(position, centre, up, V, resolution=(st.gummi_res, st.gummi_res))
-    return _gummi.thickness_map_for(frame, V, F, K=st.gummi_layers), frame
-
-
-def _gummi_light(L, pos, nrm, to_light_axis):
-    """Light reaching a point through the food if nothing absorbed it: the unshadowed
-    irradiance on a surface facing the light, times the light's gummi weight, times the
-    (1 - n.l)/2 factor of gummi.py (lights the far side, not the lit face twice)."""
-    if L.kind == "distant":
-        l = np.broadcast_to(-np.asarray(L.direction, np.float64), pos.shape)
-    else:
-        l = np.asarray(L.position, np.float64)[None] - pos
-        l = l / np.maximum(np.linalg.norm(l, axis=1, keepdims=True), 1e-12)
-    e0 = unshadowed_irradiance(L, pos, l)
-    facing = 0.5 * (1.0 - np.einsum("nc,nc->n", nrm, l))
-    return (e0 * facing[:, None] * L.gummi).astype(np.float32)
-
-
 def build_static(packet, scene: Scene, photo, presets: dict[str, Preset], settings: RenderSettings | str = "final",
                  scale: float = 1.0, max_distance: dict[str, float] | None = None) -> StaticPhoto:
     """Everything about ``photo`` that material parameters do not change (see StaticPhoto).
@@ -343,10 +306,10 @@ def build_static(packet, scene: Scene, photo, presets: dict[str, Preset], settin
     for i, L in enumerate(gummi_lights):
         if not P or not closed:
             continue
-        tmap, frame = _thickness_map(L, scene, closed, st)
+        tmap = _gummi.thickness_map_for_light(L, scene, res=st.gummi_res, layers=st.gummi_layers)
         # with normals, thickness_at biases by one texel toward the right side per point
         gummi_t[:, i] = _gummi.thickness_at(tmap, pos, blur=st.gummi_blur, normals=nrm)
-        gummi_e[:, i] = _gummi_light(L, pos, nrm, frame.to_light)
+        gummi_e[:, i] = _gummi.gummi_light(L, pos, nrm) * L.gummi
     for s in slots:
         if pre[s].values["gummi.amount"] > 0 or pre[s].values["scatter.amount"] > 0:
             for o in scene.objects:
@@ -426,30 +389,52 @@ def stack_params(params_by_slot: dict[str, dict], slot_names: tuple[str, ...]) -
     return {p.key: jnp.stack([jnp.asarray(params_by_slot[s][p.key], jnp.float32) for s in slot_names]) for p in PARAMS}
 
 
-def _hue_value_jitter(color, jit, hue_amount, value_amount):
-    """Rotate RGB about the grey axis by hue_amount*jit0 turns, scale by 1 + value_amount*jit1."""
-    ang = 2.0 * jnp.pi * hue_amount * jit[:, 0]
-    k = jnp.full(3, 1.0 / jnp.sqrt(3.0))
-    c, s = jnp.cos(ang)[:, None], jnp.sin(ang)[:, None]
-    rot = color * c + jnp.cross(k, color) * s + k * jnp.sum(k * color, -1, keepdims=True) * (1 - c)
-    return jnp.clip(rot * (1.0 + value_amount * jit[:, 1])[:, None], 0.0, 1.0)
+TERMS = ("albedo", "diffuse", "scatter", "base", "gummi", "coated", "cards", "specular")
 
 
-def shade_points(params: dict[str, jax.Array], st: StaticPhoto) -> jax.Array:
-    """Radiance (P,3) float32 at the shaded points. ``params``: key -> (S, ...) (see stack_params)."""
+def shade_terms(params: dict[str, jax.Array], st: StaticPhoto) -> dict[str, jax.Array]:
+    """Every term of the model at the shaded points, each (P,3) float32, keyed by ``TERMS``.
+
+    Each term is one call of the function that owns it (textures.albedo, scatter.softened_diffuse,
+    scatter.scatter_radiance, blend.smooth_max, gummi.gummi_radiance, cards.coat,
+    cards.card_reflection, cards.specular); ``shade_points`` is ``coated + cards + specular``.
+    tests/test_terms.py checks each against a direct call, so no copy can drift.
+    """
     from . import cards as _cards
+    from . import gummi as _gummi
+    from . import textures as _tex
 
     sl = st.slot
     gp = lambda k: params[k][sl]  # noqa: E731  per-point parameter
     P = st.pos.shape[0]
-    albedo = gp("diffuse.color")
-    albedo = albedo * (1.0 - gp("texture.cellular_color")[:, None] * st.tex_cell[:, None])
-    albedo = albedo * (1.0 - gp("texture.noise_color")[:, None] * st.tex_noise[:, None])
-    brown = (gp("browning.amount") * st.tex_brown)[:, None]
-    albedo = albedo * (1.0 - brown) + gp("browning.color") * brown
-    albedo = _hue_value_jitter(albedo, st.jitter, gp("jitter.hue"), gp("jitter.value"))
+    albedo = _tex.albedo(gp("diffuse.color"), st.tex_cell, gp("texture.cellular_color"), st.tex_noise,
+                         gp("texture.noise_color"), st.tex_brown, gp("browning.amount"), gp("browning.color"),
+                         st.jitter, gp("jitter.hue"), gp("jitter.value"))
+    blurred, soft = _blurs(params, st)
+    diffuse = _scatter.softened_diffuse(albedo, st.e_diffuse, soft, gp("diffuse.softening"), st.fleck)
+    scatter = _scatter.scatter_radiance(gp("scatter.amount") * st.pv_scatter, blurred)
+    base = _blend.smooth_max(diffuse, scatter, gp("scatter.blend")[:, None])
+    gummi = jnp.zeros((P, 3), jnp.float32)
+    if st.gummi_t.shape[1] > 0:   # a diffuse light of transmitted colour
+        gummi = _gummi.gummi_radiance(albedo, gp("gummi.amount"), st.gummi_e, gp("gummi.falloff"), st.gummi_t)
+    # the oily coat over base + Gummi: its base keeps (1 - F) however strong the coat
+    coated = _cards.coat(st.cards, st.pos, st.nrm, st.view, base + gummi, gp("coat.strength"), gp("coat.softness"),
+                         gp("coat.ior"))
+    cards = _cards.card_reflection(st.cards, st.pos, st.nrm, st.view, gp("reflection.strength"),
+                                   gp("reflection.softness"), gp("reflection.ior"))
+    spec = jnp.zeros((P, 3), jnp.float32)
+    if st.spec_l.shape[1] > 0:
+        spec = _cards.specular(st.nrm, st.view, st.spec_l, st.spec_e, gp("specular.strength"), gp("specular.roughness"),
+                               gp("reflection.ior"))
+    return {"albedo": albedo, "diffuse": diffuse, "scatter": scatter, "base": base, "gummi": gummi,
+            "coated": coated, "cards": cards, "specular": spec}
 
-    # scatter and softening, per grid
+
+def _blurs(params: dict[str, jax.Array], st: StaticPhoto) -> tuple[jax.Array, jax.Array]:
+    """(P,3) blurred scatter irradiance (post_tint applied, before amount/pi) and (P,3) softened
+    irradiance (points outside every grid keep their direct irradiance), one grid at a time."""
+    sl = st.slot
+    P = st.pos.shape[0]
     scat = jnp.zeros((P, 3), jnp.float32)
     soft = st.e_diffuse
     for grp in st.groups:
@@ -464,30 +449,13 @@ def shade_points(params: dict[str, jax.Array], st: StaticPhoto) -> jax.Array:
             mine = (sl[grp.pix] == si)[:, None]
             scat = scat.at[grp.pix].set(jnp.where(mine, s_term, scat[grp.pix]))
             soft = soft.at[grp.pix].set(jnp.where(mine, so_term, soft[grp.pix]))
-    mix = (gp("diffuse.softening") * (1.0 - st.fleck))[:, None]
-    e_mixed = st.e_diffuse * (1.0 - mix) + soft * mix
-    diffuse = albedo * INV_PI * e_mixed
-    amount = (gp("scatter.amount") * st.pv_scatter)[:, None]
-    scatter = amount * scat * INV_PI
-    base = _blend.smooth_max(diffuse, scatter, gp("scatter.blend")[:, None])
+    return scat, soft
 
-    # Gummi: a diffuse light of transmitted colour
-    if st.gummi_t.shape[1] > 0:
-        # gummi.attenuation's clamp(exp(-falloff t), 0, 1), broadcast over (P, lights, RGB)
-        att = jnp.minimum(jnp.exp(-gp("gummi.falloff")[:, None, :] * jnp.maximum(st.gummi_t, 0.0)[..., None]), 1.0)
-        e_g = jnp.sum(st.gummi_e * att, axis=1)
-        base = base + gp("gummi.amount")[:, None] * albedo * INV_PI * e_g
 
-    # cards, coat, specular
-    refl = _cards.card_reflection(st.cards, st.pos, st.nrm, st.view, gp("reflection.strength"), gp("reflection.softness"),
-                                  gp("reflection.ior"))
-    coat = _cards.card_reflection(st.cards, st.pos, st.nrm, st.view, gp("coat.strength"), gp("coat.softness"), gp("coat.ior"))
-    f_coat = gp("coat.strength")[:, None] * _cards.fresnel(jnp.sum(st.nrm * st.view, -1), gp("coat.ior"))[:, None]
-    spec = jnp.zeros((P, 3), jnp.float32)
-    if st.spec_l.shape[1] > 0:
-        spec = _cards.specular(st.nrm, st.view, st.spec_l, st.spec_e, gp("specular.strength"), gp("specular.roughness"),
-                               gp("reflection.ior"))
-    return base * jnp.clip(1.0 - f_coat, 0.0, 1.0) + refl + coat + spec
+def shade_points(params: dict[str, jax.Array], st: StaticPhoto) -> jax.Array:
+    """Radiance (P,3) float32 at the shaded points. ``params``: key -> (S, ...) (see stack_params)."""
+    t = shade_terms(params, st)
+    return t["coated"] + t["cards"] + t["specular"]
 
 
 def resolve(points_rgb: jax.Array, st: StaticPhoto) -> jax.Array:

@@ -193,3 +193,15 @@ def apply_jitter(color, h, v, hue_amount, value_amount):
     a = c * lab[..., 1] - s * lab[..., 2]
     b = s * lab[..., 1] + c * lab[..., 2]
     return jnp.maximum(oklab_to_rgb(jnp.stack([L, a, b], -1)), 0.0)
+
+
+def albedo(color, cell, cell_color, noise, noise_color, brown, brown_amount, brown_color, jitter_hv, hue, value):
+    """The textured albedo (P,3) of ``shade``: ``color`` (P,3) darkened by the cellular and noise
+    fields (P,) in [0,1] times their colour amounts (P,), mixed toward ``brown_color`` (P,3) by
+    ``brown_amount * brown`` (P,), then jittered per object (``apply_jitter`` with ``jitter_hv``
+    (P,2) = jitter_numbers of each point's object; ``hue``, ``value`` (P,))."""
+    a = color * (1.0 - cell_color[:, None] * cell[:, None])
+    a = a * (1.0 - noise_color[:, None] * noise[:, None])
+    b = (brown_amount * brown)[:, None]
+    a = a * (1.0 - b) + brown_color * b
+    return apply_jitter(a, jitter_hv[:, 0], jitter_hv[:, 1], hue, value)
