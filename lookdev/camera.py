@@ -30,6 +30,7 @@ __all__ = [
     "to_clip",
     "project",
     "camera_matrices",
+    "look_at_view",
 ]
 
 
@@ -45,15 +46,16 @@ def _unpack_camera(cam):
     return cam.position, cam.look_at, getattr(cam, "up", (0.0, 1.0, 0.0)), cam.fov_y_deg
 
 
-def _basis(position, look_at, up, xp):
+def _basis(position, look_at, up, xp, dtype=None):
     """Orthonormal camera basis (right, true_up, forward) in world space, float32.
 
     Raises LookdevError for position == look_at or up parallel to the view direction
     (only checked for concrete numpy input; under jit the result would be NaN-free but meaningless).
     """
-    p = xp.asarray(position, dtype=xp.float32)
-    t = xp.asarray(look_at, dtype=xp.float32)
-    u = xp.asarray(up, dtype=xp.float32)
+    dt = xp.float32 if dtype is None else dtype
+    p = xp.asarray(position, dtype=dt)
+    t = xp.asarray(look_at, dtype=dt)
+    u = xp.asarray(up, dtype=dt)
     f = t - p
     fn = xp.sqrt(xp.sum(f * f))
     r = xp.cross(f, u)
@@ -91,6 +93,28 @@ def view_matrix(position, look_at, up=(0.0, 1.0, 0.0)):
     top = xp.concatenate([rot, trans[:, None]], axis=1)
     bottom = xp.asarray([[0.0, 0.0, 0.0, 1.0]], dtype=xp.float32)
     return xp.concatenate([top, bottom], axis=0).astype(xp.float32)
+
+
+def look_at_view(eye, target, up=None):
+    """World -> view (4,4) float64 numpy for light views (shadow, thickness maps): the same basis as
+    ``view_matrix``, but an ``up`` that is None or within ~2.6 degrees of the view direction is
+    replaced by world +Y (or +X when the view is within ~26 degrees of vertical), so any light
+    direction gets a deterministic frame instead of an error."""
+    eye = np.asarray(eye, np.float64)
+    f = np.asarray(target, np.float64) - eye
+    fn = np.linalg.norm(f)
+    if not fn > 0:
+        raise LookdevError("a light view needs its position != its target", key="light")
+    f = f / fn
+    u = None if up is None else np.asarray(up, np.float64)
+    if u is None or not np.linalg.norm(u) > 0 or abs(np.dot(u / np.linalg.norm(u), f)) > 0.999:
+        u = np.array([0.0, 1.0, 0.0]) if abs(f[1]) < 0.9 else np.array([1.0, 0.0, 0.0])
+    r, v, f, p = _basis(eye, eye + f, u, np, dtype=np.float64)
+    rot = np.stack([r, v, -f])
+    out = np.eye(4)
+    out[:3, :3] = rot
+    out[:3, 3] = -rot @ p
+    return out
 
 
 def perspective(fov_y_deg, aspect, near, far):

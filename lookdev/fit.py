@@ -75,6 +75,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .errors import LookdevError
+from .imageio import resize_area, srgb_encode
 from .preset import INF, PARAMS, SECTIONS, SPECS, Preset, load_preset, save_preset, with_values
 
 # every core parameter a photo can show (the issue's list plus the softening distance, the Gummi
@@ -218,13 +219,6 @@ def _dp_dz_np(z, lo, hi, is_log) -> np.ndarray:
 
 # --------------------------------------------------------------------------- residual (pure JAX)
 
-def srgb_encode(x):
-    """IEC 61966-2-1 encoding of linear values (any shape), NaN-safe, slope-bounded near 0."""
-    x = jnp.maximum(x, 0.0)
-    hi = 1.055 * jnp.power(jnp.maximum(x, 0.0031308), 1.0 / 2.4) - 0.055
-    return jnp.where(x <= 0.0031308, 12.92 * x, hi)
-
-
 def robust(d, c: float = CAUCHY):
     """sqrt-Cauchy transform: ``robust(d)^2 = c^2 log(1 + (d/c)^2)``, ~d for small d, sign kept."""
     u = jnp.square(d / c)
@@ -298,7 +292,7 @@ def _data(za, zb, a: _Args):
     for ph in a.photos:
         img = shading.shade(params, ph.static).reshape(-1, 3)
         pred = img[ph.idx] * _exposure(zb, a, ph.exp_index)
-        d = srgb_encode(pred) - ph.target
+        d = srgb_encode(pred, clip=False) - ph.target
         rs.append((robust(d) * ph.weight).reshape(-1))
     return jnp.concatenate(rs)
 
@@ -486,21 +480,6 @@ def _run_level(solver_name: str, z0: np.ndarray, args: _Args, max_steps: int,
 
 # --------------------------------------------------------------------------- data per level
 
-def _area_resize(img: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
-    """Box-filter (area) resample of (H, W[, C]) to ``shape`` — matches the renderer's box AA."""
-    h, w = img.shape[:2]
-    H, W = shape
-    if (h, w) == (H, W):
-        return img.astype(np.float32)
-    if h % H == 0 and w % W == 0:
-        fy, fx = h // H, w // W
-        return img.reshape(H, fy, W, fx, *img.shape[2:]).mean(axis=(1, 3)).astype(np.float32)
-    from skimage.transform import resize
-
-    return resize(img.astype(np.float32), (H, W) + img.shape[2:], order=1, anti_aliasing=True,
-                  preserve_range=True).astype(np.float32)
-
-
 @dataclasses.dataclass
 class _PhotoLevel:
     photo: Any
@@ -521,8 +500,8 @@ def _build_level(pk, scene, photos, presets, settings, scale, max_distance, exp_
     def one(ph):
         st = shading.build_static(pk, scene, ph, presets, settings, scale, max_distance=max_distance)
         shape = (st.height, st.width)
-        img = _area_resize(load_photo(pk, ph), shape)
-        m = _area_resize(load_mask(pk, ph).astype(np.float32), shape)
+        img = resize_area(load_photo(pk, ph), shape)
+        m = resize_area(load_mask(pk, ph).astype(np.float32), shape)
         cov = shading.coverage(st)
         return _PhotoLevel(ph, st, img, (m >= COVERED) & (cov >= COVERED), m >= 0.5, exp_index.get(ph.name, -1))
 
@@ -542,7 +521,7 @@ def _make_args(levels: list[_PhotoLevel], base: dict, vars_: list, n_exp: int, l
         if len(idx) == 0:
             raise LookdevError("no pixel of this fit photo is both inside its mask and covered by the food",
                                file=pl.photo.file, key=f"{pl.photo.key}.mask")
-        tgt = np.asarray(srgb_encode(jnp.asarray(pl.target_lin.reshape(-1, 3)[idx])), np.float32)
+        tgt = srgb_encode(pl.target_lin.reshape(-1, 3)[idx], clip=False)
         w = SCALE / math.sqrt(3.0 * len(idx) * len(fits))
         data.append(_PhotoData(pl.static, jnp.asarray(idx), jnp.asarray(tgt), jnp.float32(w), pl.exp_index))
     slots = list(dict.fromkeys(v.slot for v in vars_))

@@ -79,16 +79,11 @@ def peel_layers(render_fn, K: int):
     passed back as floors are render_fn's own depths (e.g. NDC z from raster.rasterize).
     Stops early once no texel has a further layer. Returns (depths (K',H,W), front (K',H,W)).
     """
-    depths, fronts = [], []
-    floor = None
-    for _ in range(int(K)):
-        d, f = render_fn(floor)
-        d = np.asarray(d, np.float32)
-        if not np.any(np.isfinite(d)):
-            break
-        depths.append(d)
-        fronts.append(np.asarray(f, bool) & np.isfinite(d))
-        floor = d
+    from .raster import peel
+
+    layers = [(np.asarray(d, np.float32), f) for d, f in peel(render_fn, K)]
+    depths = [d for d, _ in layers]
+    fronts = [np.asarray(f, bool) & np.isfinite(d) for d, f in layers]
     if not depths:
         raise LookdevError("thickness map saw no geometry", key="gummi")
     return np.stack(depths), np.stack(fronts)
@@ -203,20 +198,11 @@ class LightFrame:
 def light_frame(position, look_at, up, points, resolution=(256, 256), pad: float = 0.05):
     """Orthographic LightFrame looking from ``position`` toward ``look_at`` whose volume
     just covers ``points`` (N,3) (the scene or the translucent objects), padded by ``pad``."""
-    pos = np.asarray(position, np.float64)
-    f = np.asarray(look_at, np.float64) - pos
-    if np.linalg.norm(f) == 0:
+    from .camera import look_at_view
+
+    if np.linalg.norm(np.asarray(look_at, np.float64) - np.asarray(position, np.float64)) == 0:
         raise LookdevError("thickness map needs position != look_at", key="gummi")
-    f /= np.linalg.norm(f)
-    upv = np.asarray(up, np.float64)
-    if abs(np.dot(upv / max(np.linalg.norm(upv), 1e-30), f)) > 0.999:
-        upv = np.array([1.0, 0, 0]) if abs(f[0]) < 0.9 else np.array([0, 0, 1.0])
-    r = np.cross(f, upv)
-    r /= np.linalg.norm(r)
-    u = np.cross(r, f)
-    view = np.eye(4)
-    view[0, :3], view[1, :3], view[2, :3] = r, u, -f
-    view[:3, 3] = -view[:3, :3] @ pos
+    view = look_at_view(position, look_at, up)
     c = np.asarray(points, np.float64) @ view[:3, :3].T + view[:3, 3]
     ext = max(np.ptp(c[:, 0]), np.ptp(c[:, 1]), np.ptp(-c[:, 2]), 1e-6)
     padl = pad * ext

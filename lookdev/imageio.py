@@ -92,10 +92,44 @@ def srgb_decode(v: np.ndarray) -> np.ndarray:
     return np.where(v <= 0.04045, v / 12.92, ((np.maximum(v, 0.04045) + 0.055) / 1.055) ** 2.4).astype(np.float32)
 
 
-def srgb_encode(v: np.ndarray) -> np.ndarray:
-    """IEC 61966-2-1 sRGB inverse EOTF (linear -> encoded), clipped to [0, 1]."""
-    v = np.clip(np.asarray(v, dtype=np.float32), 0.0, 1.0)
-    return np.where(v <= 0.0031308, v * 12.92, 1.055 * np.power(np.maximum(v, 0.0031308), 1 / 2.4) - 0.055).astype(np.float32)
+def _namespace(v):
+    """jax.numpy for a JAX array or tracer, else numpy (this module never imports JAX itself)."""
+    if type(v).__module__.split(".")[0] in ("jax", "jaxlib"):
+        import jax.numpy as jnp
+
+        return jnp
+    return np
+
+
+def srgb_encode(v, clip: bool = True):
+    """IEC 61966-2-1 sRGB inverse EOTF (linear -> encoded), float32, NaN-safe.
+
+    clip=True (images, metrics): clipped to [0, 1]. clip=False (the fit's residual): negatives
+    count as 0, values above 1 follow the same curve (a highlight's error still counts).
+    Takes numpy or JAX arrays and returns the same kind; the slope is bounded near 0 (linear toe).
+    """
+    xp = _namespace(v)
+    v = xp.asarray(v, dtype=xp.float32)
+    v = xp.clip(v, 0.0, 1.0) if clip else xp.maximum(v, 0.0)
+    return xp.where(v <= 0.0031308, v * 12.92, 1.055 * xp.power(xp.maximum(v, 0.0031308), 1 / 2.4) - 0.055).astype(xp.float32)
+
+
+def resize_area(img: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    """(H, W[, C]) float image to ``shape`` (h, w), float32: an exact box average for integer
+    factors (matches the renderer's box filter of supersamples), else bilinear, antialiased when
+    shrinking. Masks: resize as float, then threshold."""
+    img = np.asarray(img)
+    (H, W), (h, w) = img.shape[:2], tuple(shape)
+    if (H, W) == (h, w):
+        return img.astype(np.float32)
+    if H % h == 0 and W % w == 0:
+        fy, fx = H // h, W // w
+        return img.reshape(h, fy, w, fx, *img.shape[2:]).mean(axis=(1, 3), dtype=np.float64).astype(np.float32)
+    from skimage.transform import resize
+
+    down = h < H or w < W
+    return resize(img.astype(np.float32), (h, w) + img.shape[2:], order=1, anti_aliasing=down,
+                  preserve_range=True).astype(np.float32)
 
 
 def to_lin_rec709(rgb: np.ndarray, colorspace: str) -> np.ndarray:

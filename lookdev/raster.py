@@ -510,24 +510,35 @@ def depth_map(vertices, faces, view, proj, resolution, cull=None, depth_floor=No
     return rasterize_depth(clip, faces, resolution, depth_floor=depth_floor, cull=cull)
 
 
+def peel(render_fn, max_layers: int):
+    """The depth-peeling loop: ``render_fn(depth_floor)`` returns a tuple whose first item is an
+    (H, W) depth (+inf where empty); it is called with None, then with the previous layer's
+    depth, until ``max_layers`` layers or a layer with no finite texel. Returns the list of the
+    non-empty layers' tuples (possibly empty). ``depth_peel`` and gummi.peel_layers drive it."""
+    layers = []
+    floor = None
+    for _ in range(int(max_layers)):
+        out = render_fn(floor)
+        d = out[0]
+        if not bool(np.any(np.isfinite(np.asarray(d)))):
+            break
+        layers.append(out)
+        floor = d
+    return layers
+
+
 def depth_peel(clip, faces, resolution, max_layers=8, cull=None, depth_eps=1e-6):
     """All depth layers along the view rays, nearest first.
 
     Returns (L, H, W) float32 NDC depth, L <= max_layers, +inf where a ray has fewer layers;
     stops early once no pixel has a further layer (e.g. thickness maps through closed meshes).
     """
-    layers = []
-    floor = None
-    for _ in range(int(max_layers)):
-        d = rasterize_depth(clip, faces, resolution, depth_floor=floor, cull=cull, depth_eps=depth_eps)
-        if not bool(jnp.any(jnp.isfinite(d))):
-            break
-        layers.append(d)
-        floor = d
+    layers = peel(lambda floor: (rasterize_depth(clip, faces, resolution, depth_floor=floor, cull=cull,
+                                                 depth_eps=depth_eps),), max_layers)
     if not layers:
         H, W = _resolution(resolution)
         return jnp.full((1, H, W), jnp.inf, jnp.float32)
-    return jnp.stack(layers)
+    return jnp.stack([d for (d,) in layers])
 
 
 # ----------------------------------------------------------------------------- interpolate

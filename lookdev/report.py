@@ -229,18 +229,9 @@ def _resize_to(photo: np.ndarray, mask: np.ndarray, shape: tuple[int, int]):
     """Bring the photo and mask to the render's (H, W) when --resolution scaled it."""
     if photo.shape[:2] == tuple(shape):
         return photo, mask
-    (H, W), (h, w) = photo.shape[:2], tuple(shape)
-    if H % h == 0 and W % w == 0:  # an integer factor (the usual 0.5, 0.25): exact box average
-        fy, fx = H // h, W // w
-        ph = photo.reshape(h, fy, w, fx, 3).mean(axis=(1, 3), dtype=np.float64).astype(np.float32)
-        mk = mask.reshape(h, fy, w, fx).mean(axis=(1, 3)) >= 0.5
-        return ph, mk
-    from skimage.transform import resize
+    from .imageio import resize_area
 
-    down = h < H or w < W
-    ph = resize(photo, (h, w, 3), order=1, anti_aliasing=down, preserve_range=True).astype(np.float32)
-    mk = resize(mask.astype(np.float32), (h, w), order=1, anti_aliasing=down, preserve_range=True) >= 0.5
-    return ph, mk
+    return resize_area(photo, shape), resize_area(mask.astype(np.float32), shape) >= 0.5
 
 
 def _preset_info(presets: dict) -> dict:

@@ -26,28 +26,13 @@ from typing import Any
 
 import numpy as np
 
+from .camera import look_at_view
+
 # Receiver-plane extrapolation is clamped to this depth slope (texels of depth per texel):
 # at grazing angles the tangent plane runs off to infinity; cos(theta) is ~0 there anyway.
 _MAX_SLOPE = 64.0
 # Constant bias in texels (covers curvature of convex/concave receivers and float32 depth).
 _CONST_BIAS_TEXELS = 0.75
-
-
-def _basis(eye, target, up_hint=None):
-    """World->view (4,4) f64 looking from eye towards target."""
-    eye = np.asarray(eye, np.float64)
-    f = np.asarray(target, np.float64) - eye
-    f /= np.linalg.norm(f)
-    if up_hint is None:
-        up_hint = np.array([0.0, 1.0, 0.0]) if abs(f[1]) < 0.9 else np.array([1.0, 0.0, 0.0])
-    r = np.cross(f, up_hint)
-    r /= np.linalg.norm(r)
-    u = np.cross(r, f)
-    rot = np.stack([r, u, -f])
-    V = np.eye(4)
-    V[:3, :3] = rot
-    V[:3, 3] = -rot @ eye
-    return V
 
 
 def _persp(l, r, b, t, n, f):
@@ -319,7 +304,7 @@ def directional_shadow(direction, vertices, faces, bounds, res: int, focus=None)
     c = 0.5 * (fb[0] + fb[1])
     rad = 0.5 * float(np.linalg.norm(b[1] - b[0]))
     eye = c - dvec * (2.0 if focus is None else 4.0) * rad   # beyond every corner of ``bounds``
-    V = _basis(eye, c)
+    V = look_at_view(eye, c)
     q = _corners(fb) @ V[:3, :3].T + V[:3, 3]
     l, r = q[:, 0].min(), q[:, 0].max()
     bo, t = q[:, 1].min(), q[:, 1].max()
@@ -370,7 +355,7 @@ def point_shadow(eye, vertices, faces, bounds, res: int, pcf: int = 3, focus=Non
     c = 0.5 * (b[0] + b[1])
     ext = float(np.linalg.norm(b[1] - b[0]))
     if np.linalg.norm(c - eye) > 1e-9 * ext:
-        V = _basis(eye, c)
+        V = look_at_view(eye, c)
         q = _corners(b) @ V[:3, :3].T + V[:3, 3]
         d = -q[:, 2]
         if d.min() > 0.02 * ext:
@@ -395,7 +380,7 @@ def point_shadow(eye, vertices, faces, bounds, res: int, pcf: int = 3, focus=Non
     far = float(dist.max()) * 1.01 * np.sqrt(3.0)
     maps = []
     for f, u in _CUBE:
-        V = _basis(eye, eye + f, u)
+        V = look_at_view(eye, eye + f, u)
         sm = ShadowMap("persp", V, -m, m, -m, m, near, far, np.empty((res, res), np.float32))
         sm.depth = depth_map(vertices, faces, V, sm.proj(), res)
         maps.append(sm)
