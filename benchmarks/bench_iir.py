@@ -14,7 +14,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from lookdev.scatter import iir_gaussian
+from lookdev.shading.scatter import iir_gaussian
 
 
 def bench(fn, *args, repeat=10):

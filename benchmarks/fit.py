@@ -26,7 +26,7 @@ def _one(packet: str, preset: str, max_steps: int, resolution: float, out: str) 
     import resource
 
     sys.path.insert(0, str(ROOT))
-    from lookdev.fit import fit
+    from lookdev.fitting.fitter import fit
 
     truth = json.loads((Path(packet) / "truth.json").read_text()) if (Path(packet) / "truth.json").is_file() else {}
     bind = {s: str(ROOT / "materials" / "reference-slots" / "board.toml")

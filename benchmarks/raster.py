@@ -29,7 +29,7 @@ def _scene(sub: int):
     import numpy as np
     import trimesh
 
-    from lookdev import camera
+    from lookdev.geometry import camera
 
     m = trimesh.creation.icosphere(subdivisions=sub)
     V = np.asarray(m.vertices, np.float32)
@@ -43,7 +43,7 @@ def run_raster(sub: int, res: int, repeats: int) -> dict:
     import jax
     import numpy as np
 
-    from lookdev import camera, raster
+    from lookdev.geometry import camera, raster
 
     V, F, view, proj = _scene(sub)
     clip = camera.to_clip(V, view, proj)
@@ -72,7 +72,7 @@ def run_lambert(sub: int, res: int, repeats: int) -> dict:
     import jax.numpy as jnp
     import numpy as np
 
-    from lookdev import camera, raster
+    from lookdev.geometry import camera, raster
 
     V, F, view, proj = _scene(sub)
     clip0 = camera.to_clip(V, view, proj)

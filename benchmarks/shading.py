@@ -24,10 +24,10 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 from lookdev import shading  # noqa: E402
-from lookdev.packet import load_packet  # noqa: E402
-from lookdev.preset import default_preset  # noqa: E402
-from lookdev.render import RenderCache  # noqa: E402
-from lookdev.synth import sphere_packet  # noqa: E402
+from lookdev.io.packet import load_packet  # noqa: E402
+from lookdev.io.preset import default_preset  # noqa: E402
+from lookdev.tools.rendering import RenderCache  # noqa: E402
+from lookdev.extras.synth import sphere_packet  # noqa: E402
 
 
 def peak_mb() -> float:

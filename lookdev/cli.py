@@ -11,7 +11,7 @@ import sys
 import warnings
 from pathlib import Path
 
-from .errors import LookdevError, LookdevWarning
+from .io.errors import LookdevError, LookdevWarning
 
 
 def _bind_args(values: list[str] | None) -> dict[str, Path]:
@@ -55,7 +55,7 @@ _COUNT0 = _number(int, 0)
 
 
 def cmd_render(a) -> int:
-    from .render import render_to_files
+    from .tools.rendering import render_to_files
 
     res = render_to_files(a.packet, a.photo, presets_dir=a.presets, bind=_bind_args(a.bind), exr=a.output,
                           png=a.png, quality=a.quality, scale=a.resolution)
@@ -64,7 +64,7 @@ def cmd_render(a) -> int:
 
 
 def cmd_packet_check(a) -> int:
-    from .checks import packet_check
+    from .tools.checks import packet_check
 
     ok = True
     for p in a.packets:
@@ -73,32 +73,32 @@ def cmd_packet_check(a) -> int:
 
 
 def cmd_presets_check(a) -> int:
-    from .checks import presets_check
+    from .tools.checks import presets_check
 
     files = a.files or sorted(Path("materials").glob("*.toml"))
     return 0 if presets_check(files) else 2
 
 
 def cmd_fit(a) -> int:
-    from .fit import fit_cli
+    from .fitting.fitter import fit_cli
 
     return fit_cli(a)
 
 
 def cmd_report(a) -> int:
-    from .report import report_cli
+    from .tools.report import report_cli
 
     return report_cli(a)
 
 
 def cmd_variants(a) -> int:
-    from .variants import variants_cli
+    from .tools.variants import variants_cli
 
     return variants_cli(a)
 
 
 def cmd_gallery(a) -> int:
-    from .gallery import gallery_cli
+    from .tools.gallery import gallery_cli
 
     return gallery_cli(a)
 

@@ -27,7 +27,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent
 sys.path.insert(0, str(ROOT.parent))
 
-from lookdev import mitsuba_bridge as mb  # noqa: E402
+from lookdev.extras import mitsuba_bridge as mb  # noqa: E402
 
 # ---------------------------------------------------------------------------------------
 # Measured media, mm^-1, isotropic phase (so sigma_s = sigma_s').  Values copied from the

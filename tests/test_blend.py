@@ -8,7 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.test_util import check_grads
 
-from lookdev.blend import blend_bound, smooth_max
+from lookdev.shading.blend import blend_bound, smooth_max
 
 rng = np.random.default_rng(0)
 D = rng.uniform(0, 2, 400).astype(np.float32)

@@ -7,8 +7,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from lookdev import camera
-from lookdev.errors import LookdevError
+from lookdev.geometry import camera
+from lookdev.io.errors import LookdevError
 
 
 def test_view_matrix_axes_and_orthonormality():

@@ -9,7 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.test_util import check_grads
 
-from lookdev import cards as C
+from lookdev.shading import cards as C
 
 # Pinhole camera at (0,0,CZ) looking down -z at the plane z = 0 (normal +z), 64 x 64 pixels.
 CZ, TAN, RES = 10.0, 0.4, 64

@@ -13,12 +13,12 @@ import numpy as np
 import pytest
 import trimesh
 
-from lookdev import preset as P
-from lookdev import synth
+from lookdev.io import preset as P
+from lookdev.extras import synth
 from lookdev.cli import main
-from lookdev.errors import LookdevError
-from lookdev.fit import SOLVERS, TRACES, fit, select_params
-from lookdev.render import render
+from lookdev.io.errors import LookdevError
+from lookdev.fitting.fitter import SOLVERS, TRACES, fit, select_params
+from lookdev.tools.rendering import render
 
 Q = "draft"
 CAM0 = {"position": [0.0, 0.0, 60.0], "look_at": [0.0, 0.0, 0.0], "up": [0.0, 1.0, 0.0], "fov_y_deg": 30.0}
@@ -209,8 +209,8 @@ def test_backlit_detection_and_warning(main_fit):
     reference packets agrees with how they were shot (truth.json)."""
     from pathlib import Path
 
-    from lookdev.fit import backlit
-    from lookdev.packet import load_packet
+    from lookdev.fitting.fitter import backlit
+    from lookdev.io.packet import load_packet
 
     res, out, _ = main_fit
     assert any("backlit" in w for w in res.report["warnings"])   # key + side photos only

@@ -5,13 +5,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from lookdev.errors import LookdevError
-from lookdev.gallery import (CANON_MM, SHAPES, Rig, contact_sheet, gallery, gallery_hints, rig_packet, scaled_preset,
+from lookdev.io.errors import LookdevError
+from lookdev.tools.gallery import (CANON_MM, SHAPES, Rig, contact_sheet, gallery, gallery_hints, rig_packet, scaled_preset,
                              quality_settings, shape_mesh, turntable_strip)
-from lookdev.imageio import read_image
-from lookdev.packet import load_packet
-from lookdev.preset import load_preset, preset_from_dict
-from lookdev.render import RenderCache, render
+from lookdev.io.images import read_image
+from lookdev.io.packet import load_packet
+from lookdev.io.preset import load_preset, preset_from_dict
+from lookdev.tools.rendering import RenderCache, render
 
 FAST = quality_settings("preview")  # small shadow maps, few dome directions, 2x2 supersampling
 

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 from jax.test_util import check_grads
 
-from lookdev import gummi as G
-from lookdev.errors import LookdevError
+from lookdev.shading import gummi as G
+from lookdev.io.errors import LookdevError
 
 # Orthographic test map: rays travel along -z from z = Z0, covering [-EXT, EXT]^2.
 Z0, EXT, RES = 5.0, 2.0, 96
@@ -177,7 +177,7 @@ def test_light_frame_maps_points_into_the_map():
 def test_raster_thickness_map_of_an_icosphere():
     import trimesh
 
-    from lookdev.scene import scene_from_arrays
+    from lookdev.geometry.scene import scene_from_arrays
 
     m = trimesh.creation.icosphere(subdivisions=3, radius=1.0)
     V = np.asarray(m.vertices, np.float32)

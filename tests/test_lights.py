@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 import trimesh
 
-from lookdev import lights, scene as sc, shadows
-from lookdev.errors import LookdevError
+from lookdev.geometry import lights, scene as sc, shadows
+from lookdev.io.errors import LookdevError
 
 Q = lights.Quality(shadow_res=256, area_samples=16, dome_dirs=128, dome_res=96, pcf=3)
 

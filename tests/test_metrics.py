@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 from skimage.metrics import structural_similarity
 
-from lookdev import metrics
-from lookdev.errors import LookdevError
-from lookdev.imageio import srgb_encode
+from lookdev.tools import metrics
+from lookdev.io.errors import LookdevError
+from lookdev.io.images import srgb_encode
 
 # ITU-R BT.709 / sRGB primaries, D65: linear RGB -> XYZ (IEC 61966-2-1, 4 decimals), written out
 # here so the Lab conversion is checked against numbers that do not come from our code path.

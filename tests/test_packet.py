@@ -5,10 +5,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from lookdev.errors import LookdevError, LookdevWarning
-from lookdev.imageio import write_exr, write_png
-from lookdev.packet import load_mask, load_packet, load_photo
-from lookdev.synth import sphere_packet
+from lookdev.io.errors import LookdevError, LookdevWarning
+from lookdev.io.images import write_exr, write_png
+from lookdev.io.packet import load_mask, load_packet, load_photo
+from lookdev.extras.synth import sphere_packet
 
 SPEC_EXAMPLE = '''
 format = "lookdev-packet/1"

@@ -1,8 +1,8 @@
 """Preset loader: the spec's example loads, ranges are enforced, units convert, round trip is exact."""
 import pytest
 
-from lookdev.errors import LookdevError
-from lookdev.preset import PARAMS, dumps, load_preset, preset_from_dict, save_preset, default_preset
+from lookdev.io.errors import LookdevError
+from lookdev.io.preset import PARAMS, dumps, load_preset, preset_from_dict, save_preset, default_preset
 
 SPEC = '''
 format = "lookdev-material/1"

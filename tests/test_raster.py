@@ -10,8 +10,8 @@ import pytest
 import trimesh
 from jax.test_util import check_grads
 
-from lookdev import camera, raster
-from lookdev.errors import LookdevError
+from lookdev.geometry import camera, raster
+from lookdev.io.errors import LookdevError
 
 
 def brute_force(clip, faces, H, W):

@@ -204,7 +204,7 @@ def test_folder_size():
 def test_bridge_orientation(tmp_path: Path):
     """An object at +x, +y lands right and top in a Mitsuba render (row 0 = top, no mirror)."""
     import tomli_w
-    from lookdev import mitsuba_bridge as mb
+    from lookdev.extras import mitsuba_bridge as mb
 
     (tmp_path / "geometry").mkdir()
     trimesh.creation.icosphere(2, radius=6.0).apply_translation([15, 10, 0]).export(tmp_path / "geometry/s.ply")
@@ -239,7 +239,7 @@ def test_bridge_orientation(tmp_path: Path):
 def test_bridge_light_units(tmp_path: Path):
     """White Lambertian card at z=0 facing +z: each light kind gives its analytic radiance."""
     import tomli_w
-    from lookdev import mitsuba_bridge as mb
+    from lookdev.extras import mitsuba_bridge as mb
 
     (tmp_path / "geometry").mkdir()
     card = trimesh.Trimesh([[-50, -50, 0], [50, -50, 0], [50, 50, 0], [-50, 50, 0]], [[0, 1, 2], [0, 2, 3]])

@@ -9,11 +9,11 @@ import numpy as np
 import pytest
 import trimesh
 
-from lookdev.metrics import delta_e2000
-from lookdev.packet import load_packet
-from lookdev.preset import preset_from_dict
-from lookdev.render import RenderCache, render
-from lookdev.synth import SynthObject, SynthPhoto, write_packet
+from lookdev.tools.metrics import delta_e2000
+from lookdev.io.packet import load_packet
+from lookdev.io.preset import preset_from_dict
+from lookdev.tools.rendering import RenderCache, render
+from lookdev.extras.synth import SynthObject, SynthPhoto, write_packet
 
 H = W = 48
 LIGHTS = {
@@ -42,7 +42,7 @@ def packet_dir(tmp_path_factory):
 
 
 def _mitsuba(packet_dir, photo):
-    from lookdev.mitsuba_bridge import photo_to_mitsuba_dict, render_mitsuba
+    from lookdev.extras.mitsuba_bridge import photo_to_mitsuba_dict, render_mitsuba
 
     bsdfs = {s: {"type": "twosided", "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": a}}}
              for s, a in ALBEDO.items()}

@@ -15,11 +15,11 @@ import numpy as np
 import pytest
 import trimesh
 
-from lookdev.report import _resize_to, cache_key, render_settings, run_report
+from lookdev.tools.report import _resize_to, cache_key, render_settings, run_report
 from lookdev.cli import main as cli_main
-from lookdev.imageio import write_exr, write_png
-from lookdev.packet import load_packet
-from lookdev.preset import default_preset, load_preset, save_preset, with_values
+from lookdev.io.images import write_exr, write_png
+from lookdev.io.packet import load_packet
+from lookdev.io.preset import default_preset, load_preset, save_preset, with_values
 
 CHROMIUM = "/usr/bin/chromium"
 XSS_DESC = "<script>alert(1)</script>"
@@ -66,7 +66,7 @@ def write_packet(root: Path, name: str, slot: str, photos, description="", objec
 @pytest.fixture(scope="module")
 def batch(tmp_path_factory):
     """presets/{food,veg}.toml (+ a fit.json and loss.png beside them), packets good (2 photos) and bad (1)."""
-    from lookdev.render import load_presets_for, render
+    from lookdev.tools.rendering import load_presets_for, render
 
     root = tmp_path_factory.mktemp("report")
     presets = root / "presets"
@@ -169,7 +169,7 @@ def test_exit_codes(batch, tmp_path):
 
 
 def test_rerun_renders_only_what_changed(batch, tmp_path):
-    from lookdev.render import render
+    from lookdev.tools.rendering import render
 
     calls = []
 
@@ -196,7 +196,7 @@ def test_rerun_renders_only_what_changed(batch, tmp_path):
 
 
 def test_cache_key_follows_content_not_paths(batch, tmp_path):
-    from lookdev.render import load_presets_for
+    from lookdev.tools.rendering import load_presets_for
 
     settings = render_settings("final", 1.0)
     src = batch["packets"] / "good"

@@ -10,8 +10,8 @@ import pytest
 from jax.test_util import check_grads
 from scipy.signal import lfilter
 
-from lookdev import scatter as S
-from lookdev.errors import LookdevError
+from lookdev.shading import scatter as S
+from lookdev.io.errors import LookdevError
 
 
 def fibonacci_sphere(n, radius=1.0, centre=(0.0, 0.0, 0.0)):

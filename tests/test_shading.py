@@ -10,10 +10,10 @@ import trimesh
 from jax.test_util import check_grads
 
 from lookdev import shading
-from lookdev.packet import load_packet
-from lookdev.preset import PARAMS, default_preset, preset_from_dict, with_values
-from lookdev.render import RenderCache
-from lookdev.synth import SynthObject, SynthPhoto, write_packet
+from lookdev.io.packet import load_packet
+from lookdev.io.preset import PARAMS, default_preset, preset_from_dict, with_values
+from lookdev.tools.rendering import RenderCache
+from lookdev.extras.synth import SynthObject, SynthPhoto, write_packet
 
 TINY = shading.RenderSettings(ss=1, grid=20, surface_samples=1500, gummi_res=64, gummi_layers=4,
                               lights=shading.Quality.draft())

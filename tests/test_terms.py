@@ -9,11 +9,16 @@ import numpy as np
 import pytest
 import trimesh
 
-from lookdev import blend, cards, gummi, scatter, shading, textures
-from lookdev.packet import load_packet
-from lookdev.preset import default_preset, with_values
-from lookdev.render import RenderCache
-from lookdev.synth import SynthObject, SynthPhoto, write_packet
+from lookdev.shading import blend
+from lookdev.shading import cards
+from lookdev.shading import gummi
+from lookdev.shading import scatter
+from lookdev import shading
+from lookdev.shading import textures
+from lookdev.io.packet import load_packet
+from lookdev.io.preset import default_preset, with_values
+from lookdev.tools.rendering import RenderCache
+from lookdev.extras.synth import SynthObject, SynthPhoto, write_packet
 
 TINY = shading.RenderSettings(ss=1, grid=20, surface_samples=1500, gummi_res=64, gummi_layers=4,
                               lights=shading.Quality.draft())

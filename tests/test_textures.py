@@ -10,7 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.test_util import check_grads
 
-from lookdev import textures as T
+from lookdev.shading import textures as T
 
 PTS = np.random.default_rng(0).uniform(-5, 5, (3000, 3)).astype(np.float32)
 

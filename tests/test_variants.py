@@ -8,11 +8,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from lookdev.errors import LookdevError
-from lookdev.gallery import Rig, quality_settings
-from lookdev.metrics import linear_to_lab
-from lookdev.preset import load_preset, with_values
-from lookdev.variants import RULES, load_rules, make_variant, make_variants, write_variants
+from lookdev.io.errors import LookdevError
+from lookdev.tools.gallery import Rig, quality_settings
+from lookdev.tools.metrics import linear_to_lab
+from lookdev.io.preset import load_preset, with_values
+from lookdev.tools.variants import RULES, load_rules, make_variant, make_variants, write_variants
 
 MAT = Path(__file__).resolve().parent.parent / "materials"
 PX = 48
@@ -166,7 +166,7 @@ def test_rotten_red_to_brick_green_to_yellow(rig):
 
 
 def test_rotten_palette_becomes_more_uniform():
-    from lookdev.variants import lin709_to_oklab
+    from lookdev.tools.variants import lin709_to_oklab
 
     fam = [load_preset(MAT / f"{n}.toml") for n in ("strawberry", "leek", "lemon", "carrot")]
 
@@ -202,7 +202,7 @@ def test_rules_file(tmp_path):
 
 
 def test_cli_writes_presets_strip_and_turntable(tmp_path):
-    from lookdev.checks import presets_check
+    from lookdev.tools.checks import presets_check
     from lookdev.cli import main
 
     out = tmp_path / "v"

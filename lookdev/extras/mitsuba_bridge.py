@@ -31,7 +31,7 @@ from typing import Any
 
 import numpy as np
 
-from lookdev.errors import LookdevError
+from lookdev.io.errors import LookdevError
 
 # Variants tried in order when none is set; override with LOOKDEV_MITSUBA_VARIANT.
 _PREFERRED_VARIANTS = ("llvm_ad_rgb", "llvm_rgb", "scalar_rgb")

@@ -13,8 +13,8 @@ from typing import Any
 
 import numpy as np
 
-from .atomic import atomic_write_text
-from .imageio import write_exr, write_png
+from ..io.atomic import atomic_write_text
+from ..io.images import write_exr, write_png
 
 
 def _toml_value(v: Any) -> str:

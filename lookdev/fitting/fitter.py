@@ -74,9 +74,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .errors import LookdevError
-from .imageio import resize_area, srgb_encode
-from .preset import INF, PARAMS, SECTIONS, SPECS, Preset, load_preset, save_preset, with_values
+from ..io.errors import LookdevError
+from ..io.images import resize_area, srgb_encode
+from ..io.preset import INF, PARAMS, SECTIONS, SPECS, Preset, load_preset, save_preset, with_values
 
 # every core parameter a photo can show (the issue's list plus the softening distance, the Gummi
 # amount, the reflection's IOR and the small specular): measured on the chicken-slab references,
@@ -285,7 +285,7 @@ def _exposure(zb, a: _Args, exp_index: int):
 
 def _data(za, zb, a: _Args):
     """(m,) data residual over the fit photos (robust, sRGB, weighted)."""
-    from . import shading
+    from ..shading import model as shading
 
     params = _params(za, zb, a)
     rs = []
@@ -351,7 +351,7 @@ def _residual(z, a: _Args):
 
 def _images(z, a: _Args, statics: tuple, exp_index: tuple[int, ...]):
     """(h, w, 3) renders of ``statics`` at z (exposure fitted where exp_index >= 0)."""
-    from . import shading
+    from ..shading import model as shading
 
     TRACES["images"] += 1
     ia, ib = np.array(a.group_a, np.int32), np.array(a.group_b, np.int32)
@@ -494,8 +494,8 @@ BUILD_THREADS = 2   # photos' static data built side by side (numpy and XLA rele
 
 
 def _build_level(pk, scene, photos, presets, settings, scale, max_distance, exp_index) -> list[_PhotoLevel]:
-    from . import shading
-    from .packet import load_mask, load_photo
+    from ..shading import model as shading
+    from ..io.packet import load_mask, load_photo
 
     def one(ph):
         st = shading.build_static(pk, scene, ph, presets, settings, scale, max_distance=max_distance)
@@ -625,7 +625,7 @@ class FitResult:
 
 
 def _mean_de(ref: np.ndarray, img: np.ndarray, mask: np.ndarray) -> float | None:
-    from .metrics import delta_e2000
+    from ..tools.metrics import delta_e2000
 
     if not mask.any():
         return None
@@ -658,9 +658,9 @@ def fit(packet, start: Preset | str | Path, bind: dict[str, Preset | str | Path]
     first (True), never (False), or when the photos are at least COARSE_MIN_PX on their short
     side (None, the default).
     """
-    from . import shading
-    from .packet import Packet, load_packet
-    from .render import RenderCache
+    from ..shading import model as shading
+    from ..io.packet import Packet, load_packet
+    from ..tools.rendering import RenderCache
 
     t_start = time.perf_counter()
     if solver not in SOLVERS:
@@ -917,7 +917,7 @@ def fit(packet, start: Preset | str | Path, bind: dict[str, Preset | str | Path]
 
 
 def _valid_name(s: str) -> bool:
-    from .validate import NAME_RE
+    from ..io.validate import NAME_RE
 
     return NAME_RE.fullmatch(s) is not None
 
@@ -929,9 +929,9 @@ def _mean(xs):
 
 def write_outputs(res: FitResult, out: str | Path, inputs: tuple[Path, ...] = (), level_names=()) -> Path:
     """Write SLOT.toml (never over an input), PNGs, loss.png and fit.json (last, atomically)."""
-    from .atomic import atomic_write_text
-    from .imageio import write_png
-    from .plots import loss_curve
+    from ..io.atomic import atomic_write_text
+    from ..io.images import write_png
+    from ..tools.plots import loss_curve
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -1022,7 +1022,7 @@ def print_summary(res: FitResult, con) -> None:
 
 def fit_cli(a) -> int:
     """``lookdev fit``: exit 0 when converged, 1 when it did not (best parameters still written)."""
-    from .cli import _bind_args
+    from ..cli import _bind_args
 
     res = fit(a.packet, a.preset, bind=_bind_args(a.bind), params=a.params, solver=a.solver, max_steps=a.max_steps,
               resolution=a.resolution, out=a.output, quality=getattr(a, "quality", "draft"),

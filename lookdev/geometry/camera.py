@@ -20,7 +20,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from lookdev.errors import LookdevError
+from lookdev.io.errors import LookdevError
 
 __all__ = [
     "view_matrix",

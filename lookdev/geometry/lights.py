@@ -30,9 +30,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from lookdev import shadows as _sh
-from lookdev.errors import LookdevError
-from lookdev.scene import Scene, merged
+from . import shadows as _sh
+from lookdev.io.errors import LookdevError
+from lookdev.geometry.scene import Scene, merged
 
 
 @dataclass(frozen=True)

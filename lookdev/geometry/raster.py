@@ -44,7 +44,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from lookdev.errors import LookdevError
+from lookdev.io.errors import LookdevError
 
 __all__ = [
     "Raster",
@@ -504,7 +504,7 @@ def depth_map(vertices, faces, view, proj, resolution, cull=None, depth_floor=No
     +inf where empty. Look points up with camera.project(points, view, proj, H, W): a point is lit
     where its projected depth <= the map's depth (+ a bias of your choice) at its pixel.
     """
-    from lookdev.camera import to_clip
+    from lookdev.geometry.camera import to_clip
 
     clip = to_clip(np.asarray(_concrete(vertices, "vertices"), np.float32), np.asarray(view), np.asarray(proj))
     return rasterize_depth(clip, faces, resolution, depth_floor=depth_floor, cull=cull)

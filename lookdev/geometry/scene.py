@@ -19,7 +19,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from lookdev.errors import LookdevError
+from lookdev.io.errors import LookdevError
 
 # PLY vertex properties that are geometry/standard attributes, not user primvars.
 _STANDARD_PLY_PROPS = {"x", "y", "z", "nx", "ny", "nz", "u", "v", "s", "t",

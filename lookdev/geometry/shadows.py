@@ -72,7 +72,7 @@ def depth_map(vertices: np.ndarray, faces: np.ndarray, view: np.ndarray, proj: n
 def _depth_raster(q, faces, proj, res):
     import jax.numpy as jnp
 
-    from lookdev import raster
+    from lookdev.geometry import raster
 
     clip = np.concatenate([q, np.ones((len(q), 1))], 1) @ proj.T
     rast = raster.rasterize(jnp.asarray(clip, jnp.float32), jnp.asarray(faces, jnp.int32), (res, res))

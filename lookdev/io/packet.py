@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import LookdevError, warn
-from .imageio import COLORSPACES, image_size, read_image, to_lin_rec709, to_rgb
+from .images import COLORSPACES, image_size, read_image, to_lin_rec709, to_rgb
 from .validate import NAME_RE, Table, check_number, read_toml, safe_path
 
 FORMAT = "lookdev-packet/1"

@@ -36,7 +36,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .errors import LookdevError
+from ..io.errors import LookdevError
 
 SHAPES = ("rect", "disk", "dome", "sphere")
 
@@ -348,11 +348,11 @@ def cards_from_lights(lights):
 
 
 def cards_from_packet(cards, read_image=None):
-    """Packet ``[[photos.cards]]`` (lookdev.packet.Card) -> tuple of Card.
+    """Packet ``[[photos.cards]]`` (lookdev.io.packet.Card) -> tuple of Card.
 
     rect/disk face from position toward look_at; dome: axis = ``up``, size[0] = angular
     radius in DEGREES; pattern "broken" = noise-thresholded mask (4 cycles per card, half
-    covered). read_image(path) -> (H,W,3) float32 loads ``image`` (default lookdev.imageio).
+    covered). read_image(path) -> (H,W,3) float32 loads ``image`` (default lookdev.io.images).
     """
     out = []
     for c in cards:
@@ -363,7 +363,7 @@ def cards_from_packet(cards, read_image=None):
         img = None
         if _get(c, "image") is not None:
             if read_image is None:
-                from .imageio import read_image as _ri
+                from ..io.images import read_image as _ri
 
                 read_image = _ri
             img = np.asarray(read_image(_get(c, "image")), np.float32)

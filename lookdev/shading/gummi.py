@@ -28,7 +28,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .errors import LookdevError
+from ..io.errors import LookdevError
 
 _FAR = np.float32(1e30)  # stands in for +inf (no layer) so differences stay finite
 
@@ -79,7 +79,7 @@ def peel_layers(render_fn, K: int):
     passed back as floors are render_fn's own depths (e.g. NDC z from raster.rasterize).
     Stops early once no texel has a further layer. Returns (depths (K',H,W), front (K',H,W)).
     """
-    from .raster import peel
+    from ..geometry.raster import peel
 
     layers = [(np.asarray(d, np.float32), f) for d, f in peel(render_fn, K)]
     depths = [d for d, _ in layers]
@@ -198,7 +198,7 @@ class LightFrame:
 def light_frame(position, look_at, up, points, resolution=(256, 256), pad: float = 0.05):
     """Orthographic LightFrame looking from ``position`` toward ``look_at`` whose volume
     just covers ``points`` (N,3) (the scene or the translucent objects), padded by ``pad``."""
-    from .camera import look_at_view
+    from ..geometry.camera import look_at_view
 
     if np.linalg.norm(np.asarray(look_at, np.float64) - np.asarray(position, np.float64)) == 0:
         raise LookdevError("thickness map needs position != look_at", key="gummi")
@@ -226,7 +226,7 @@ def raster_render_fn(frame: LightFrame, vertices, faces):
     Returns NDC depths (to be fed back as floors); convert with frame.ndc_to_distance.
     Front-facing = the triangle's world normal (CCW winding, outward) points to the light.
     """
-    from . import raster
+    from ..geometry import raster
 
     V = np.asarray(vertices, np.float32)
     F = np.asarray(faces, np.int32)
@@ -310,7 +310,7 @@ def gummi_light(light, points, normals):
     deliver to a surface facing it (lights.unshadowed_irradiance, colour * intensity
     included; no shadowing, the thickness map does that job) times the (1 - n.l)/2 factor
     (see the module docstring). Multiply by attenuation(falloff, thickness) and amount."""
-    from .lights import unshadowed_irradiance
+    from ..geometry.lights import unshadowed_irradiance
 
     l = _to_light(light, points)
     e0 = np.asarray(unshadowed_irradiance(light, points, l), np.float32)

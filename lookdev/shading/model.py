@@ -34,13 +34,13 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import blend as _blend
-from . import camera as _camera
-from . import raster as _raster
+from ..geometry import camera as _camera
+from ..geometry import raster as _raster
 from . import scatter as _scatter
-from .errors import LookdevError, warn
-from .lights import Quality, irradiance as _irradiance, unshadowed_irradiance
-from .preset import PARAMS, Preset, to_params
-from .scene import Scene, face_normals, merged, surface_samples
+from ..io.errors import LookdevError, warn
+from ..geometry.lights import Quality, irradiance as _irradiance, unshadowed_irradiance
+from ..io.preset import PARAMS, Preset, to_params
+from ..geometry.scene import Scene, face_normals, merged, surface_samples
 
 
 

@@ -50,7 +50,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .errors import LookdevError
+from ..io.errors import LookdevError
 
 # Variance added by one trilinear splat + one trilinear read-back, in voxel^2 (per axis).
 _TRILINEAR_VAR = 1.0 / 3.0

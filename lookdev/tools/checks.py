@@ -7,7 +7,7 @@ from rich.console import Console
 from rich.markup import escape
 from rich.table import Table as RichTable
 
-from .errors import LookdevError
+from ..io.errors import LookdevError
 
 
 def _console(stderr: bool = False) -> Console:
@@ -22,8 +22,8 @@ def _fail(message: str) -> None:
 
 def packet_check(path: Path) -> bool:
     """Validate a packet (TOML, paths, images, masks, meshes) and print its contents. False on error."""
-    from .packet import load_mask, load_packet, load_photo
-    from .scene import build_scene
+    from ..io.packet import load_mask, load_packet, load_photo
+    from ..geometry.scene import build_scene
 
     con = _console()
     try:
@@ -54,7 +54,7 @@ def packet_check(path: Path) -> bool:
 
 def presets_check(files: list[Path]) -> bool:
     """Validate presets; print a table of them. False if any is invalid."""
-    from .preset import load_preset
+    from ..io.preset import load_preset
 
     con = _console()
     t = RichTable("file", "name", "units", "colour", "scatter", "gummi", "reflection", "description", title="presets")

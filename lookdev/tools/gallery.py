@@ -22,9 +22,9 @@ from typing import Sequence
 
 import numpy as np
 
-from .atomic import atomic_path
-from .errors import LookdevError
-from .preset import Preset, load_preset
+from ..io.atomic import atomic_path
+from ..io.errors import LookdevError
+from ..io.preset import Preset, load_preset
 
 SHAPES = ("sphere", "ellipsoid", "rod", "slab", "puck", "wedge")
 BACKDROP = 0.07          # linear grey behind the food: a restrained set so the food pops (lighting §5)
@@ -115,7 +115,7 @@ def camera_for(radius: float, azimuth_deg: float = 0.0, elevation_deg: float = 1
 
 
 def _toml(v) -> str:
-    from .synth import _toml_value
+    from ..extras.synth import _toml_value
 
     return _toml_value(v)
 
@@ -124,7 +124,7 @@ def rig_packet(folder: str | Path, shape: str = "sphere", size_mm: float = DEFAU
                frames: int = 1, rig: str = "gallery", slot: str = "food") -> Path:
     """Write a packet with one object (slot ``slot``) on the rig; ``frames`` photos orbit the camera
     around +Y (photo names ``f00``, ``f01``, ...). Lengths in mm."""
-    from .synth import SynthObject, SynthPhoto, write_packet
+    from ..extras.synth import SynthObject, SynthPhoto, write_packet
 
     mesh = shape_mesh(shape, size_mm)
     R = float(np.linalg.norm(mesh.vertices, axis=1).max())  # frame and light the bounding sphere
@@ -138,7 +138,7 @@ def rig_packet(folder: str | Path, shape: str = "sphere", size_mm: float = DEFAU
         blocks = text.split("\n[[photos]]\n")
         card_txt = "".join("\n[[photos.cards]]\n" + "".join(f"{k} = {_toml(v)}\n" for k, v in c.items()) for c in cards)
         blocks = [blocks[0]] + [b.rstrip("\n") + "\n" + card_txt for b in blocks[1:]]
-        from .atomic import atomic_write_text
+        from ..io.atomic import atomic_write_text
 
         atomic_write_text(folder / "packet.toml", "\n[[photos]]\n".join(blocks))
     return folder
@@ -164,8 +164,8 @@ def gallery_hints(preset: Preset) -> tuple[str, float]:
 
 def quality_settings(name):
     """'preview' (quick look: small shadow maps, few dome directions) | 'draft' | 'final' | a RenderSettings."""
-    from .lights import Quality
-    from .shading import RenderSettings
+    from ..geometry.lights import Quality
+    from ..shading.model import RenderSettings
 
     if name == "preview":
         return RenderSettings(ss=2, grid=32, surface_samples=1500, gummi_res=64, gummi_layers=4,
@@ -182,7 +182,7 @@ def scaled_preset(preset: Preset, factor: float) -> Preset:
     the real size (radiance is invariant under a uniform scaling of the whole scene)."""
     import dataclasses
 
-    from .preset import SPECS
+    from ..io.preset import SPECS
 
     if factor == 1.0:
         return preset
@@ -203,7 +203,7 @@ class Rig:
     """
 
     def __init__(self, quality="draft"):
-        from .render import RenderCache
+        from .rendering import RenderCache
 
         self.quality = quality_settings(quality)
         self._tmp = tempfile.TemporaryDirectory(prefix="lookdev-gallery-")
@@ -211,7 +211,7 @@ class Rig:
         self.cache = RenderCache()
 
     def packet(self, shape, size_mm, px, frames=1, rig="gallery"):
-        from .packet import load_packet
+        from ..io.packet import load_packet
 
         key = (shape, float(size_mm), int(px), int(frames), rig)
         if key not in self._packets:
@@ -222,7 +222,7 @@ class Rig:
     def results(self, preset: Preset, px: int, frames: int = 1, rig: str = "gallery", shape: str | None = None,
                 size_mm: float | None = None) -> list:
         """RenderResult per frame (image: food only, background 0; coverage)."""
-        from .render import render
+        from .rendering import render
 
         s, z = gallery_hints(preset)
         z = float(size_mm or z)
@@ -278,7 +278,7 @@ def turntable_strip(preset: Preset | str | Path, frames: int = 8, size: int = 96
 
 def display(rgb: np.ndarray) -> np.ndarray:
     """Linear -> sRGB-encoded [0, 1] with a soft shoulder above 0.8 (highlights roll off)."""
-    from .imageio import srgb_encode
+    from ..io.images import srgb_encode
 
     x = np.maximum(np.asarray(rgb, np.float32), 0.0)
     knee = 0.8

@@ -23,8 +23,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import LookdevError
-from .imageio import srgb_encode
+from ..io.errors import LookdevError
+from ..io.images import srgb_encode
 
 METRICS_VERSION = 1  # bump when a definition above changes: it is part of the report cache key
 D65 = np.array([0.3127, 0.3290])

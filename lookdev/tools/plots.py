@@ -10,7 +10,7 @@ from typing import Sequence
 
 import numpy as np
 
-from .atomic import atomic_path
+from ..io.atomic import atomic_path
 
 
 def loss_curve(losses: Sequence[float], levels: Sequence[int], path: str | Path, level_names: Sequence[str] = (),

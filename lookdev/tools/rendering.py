@@ -13,9 +13,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import LookdevError
-from .packet import Packet, load_packet
-from .preset import Preset, load_preset
+from ..io.errors import LookdevError
+from ..io.packet import Packet, load_packet
+from ..io.preset import Preset, load_preset
 
 
 @dataclasses.dataclass
@@ -34,7 +34,7 @@ class RenderCache:
         self.statics: dict = {}
 
     def scene(self, packet: Packet):
-        from .scene import build_scene
+        from ..geometry.scene import build_scene
 
         key = str(packet.root)
         if key not in self.scenes:
@@ -73,7 +73,7 @@ def load_presets_for(packet: Packet, presets_dir: Path | None, bind: dict[str, P
 
 def static_key(photo, presets: dict[str, Preset], quality, scale: float) -> tuple:
     """What static data depends on: the photo and the presets' non-fitted settings."""
-    from .preset import PARAMS
+    from ..io.preset import PARAMS
 
     stat = tuple(sorted((s, tuple((p.key, p_.values[p.key]) for p in PARAMS if not p.fit), tuple(sorted(p_.primvars.items())))
                         for s, p_ in presets.items()))
@@ -84,7 +84,7 @@ def check_scale(photo, scale) -> None:
     """Refuse a resolution scale that is not a finite number > 0 or that asks for a gigantic image."""
     import math
 
-    from .imageio import MAX_PIXELS
+    from ..io.images import MAX_PIXELS
 
     try:
         ok = not isinstance(scale, bool) and math.isfinite(float(scale)) and float(scale) > 0
@@ -106,7 +106,7 @@ def render(packet, photo: str, presets: dict[str, Preset], *, quality="final", s
     Returns RenderResult.image (H, W, 3) float32 scene-linear Rec.709 at the photo's
     resolution times ``scale``, background 0.
     """
-    from . import shading
+    from ..shading import model as shading
 
     t0 = time.perf_counter()
     pk = _as_packet(packet)
@@ -132,7 +132,7 @@ def render(packet, photo: str, presets: dict[str, Preset], *, quality="final", s
 def render_to_files(packet, photo: str, presets_dir: Path | None = None, bind: dict[str, Path] | None = None,
                     exr: Path | None = None, png: Path | None = None, quality="final", scale: float = 1.0) -> dict:
     """``lookdev render``: writes a scene-linear EXR (render settings in its metadata) and optional PNG."""
-    from .imageio import write_exr, write_png
+    from ..io.images import write_exr, write_png
 
     pk = _as_packet(packet)
     ph = pk.photo(photo)

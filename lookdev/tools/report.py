@@ -31,8 +31,8 @@ from typing import Any, Callable
 
 import numpy as np
 
-from .atomic import atomic_write_bytes, atomic_write_text
-from .errors import LookdevError, LookdevWarning
+from ..io.atomic import atomic_write_bytes, atomic_write_text
+from ..io.errors import LookdevError, LookdevWarning
 from .metrics import HEAT_MAX, METRICS_VERSION, colour_bar_png, compare, heat_map_rgb
 
 REPORT_FORMAT = "lookdev-report/1"
@@ -138,7 +138,7 @@ def packet_digest(packet) -> str:
 def preset_digest(preset) -> str:
     if preset.file is not None and Path(preset.file).is_file():
         return _sha(Path(preset.file).read_bytes())
-    from .preset import dumps
+    from ..io.preset import dumps
 
     return _sha(dumps(preset).encode())
 
@@ -193,8 +193,8 @@ def _packet_name_guess(path: Path) -> str:
 
 def plan_packet(path: Path, presets_dir: Path | None, binds: dict, quality: str, scale: float) -> Plan:
     """Load a packet and its presets on the client and compute its cache key; errors become ``Plan.error``."""
-    from .packet import load_packet
-    from .render import load_presets_for
+    from ..io.packet import load_packet
+    from .rendering import load_presets_for
 
     try:
         with warnings.catch_warnings():  # evaluate_packet records the packet's warnings for the report
@@ -216,7 +216,7 @@ def png_bytes(rgb: np.ndarray, encoded: bool = False) -> bytes:
     """8-bit PNG of a linear (H, W, 3) image (sRGB-encoded here) or of display values already in [0, 1]."""
     from PIL import Image
 
-    from .imageio import srgb_encode
+    from ..io.images import srgb_encode
 
     img = np.asarray(rgb, np.float32) if encoded else srgb_encode(rgb)
     img8 = np.ascontiguousarray((np.clip(img, 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8))
@@ -229,7 +229,7 @@ def _resize_to(photo: np.ndarray, mask: np.ndarray, shape: tuple[int, int]):
     """Bring the photo and mask to the render's (H, W) when --resolution scaled it."""
     if photo.shape[:2] == tuple(shape):
         return photo, mask
-    from .imageio import resize_area
+    from ..io.images import resize_area
 
     return resize_area(photo, shape), resize_area(mask.astype(np.float32), shape) >= 0.5
 
@@ -262,9 +262,9 @@ def evaluate_packet(job: Job, render_fn: Callable | None = None,
 
 def _evaluate(job: Job, render_fn, on_photo, out: dict, t0: float) -> dict:
     try:
-        from .packet import load_mask, load_packet, load_photo
-        from .render import RenderCache, load_presets_for
-        from .render import render as default_render
+        from ..io.packet import load_mask, load_packet, load_photo
+        from .rendering import RenderCache, load_presets_for
+        from .rendering import render as default_render
 
         render_fn = render_fn or default_render
         # the real renderer reuses the packet's scene across its photos; an injected one gets the plain API
@@ -495,7 +495,7 @@ def run_report(packets: list[Path], presets_dir: Path | None, output: Path, *, b
 
     ``report["summary"]["exit_status"]`` is 0 (all passed) or 1 (a failure or an errored packet).
     Raises LookdevError (exit status 2) when the batch cannot run at all.
-    ``render_fn`` replaces :func:`lookdev.render.render` (same signature); with ``workers > 1`` or
+    ``render_fn`` replaces :func:`lookdev.tools.rendering.render` (same signature); with ``workers > 1`` or
     ``scheduler`` it must be picklable (a module-level function).
     """
     from .report_html import write_index
@@ -596,7 +596,7 @@ METRIC_NOTES = {
 
 def _photo_names(plan: Plan) -> list[str]:
     try:
-        from .packet import load_packet
+        from ..io.packet import load_packet
 
         return [p.name for p in load_packet(plan.path).photos]
     except Exception:

@@ -11,7 +11,7 @@ import math
 from pathlib import Path
 from urllib.parse import quote
 
-from .atomic import atomic_write_text
+from ..io.atomic import atomic_write_text
 
 
 def esc(x) -> str:

@@ -24,9 +24,9 @@ from typing import Sequence
 
 import numpy as np
 
-from .errors import LookdevError
-from .packet import UNITS
-from .preset import Preset, load_preset, save_preset, with_values
+from ..io.errors import LookdevError
+from ..io.packet import UNITS
+from ..io.preset import Preset, load_preset, save_preset, with_values
 
 DIRECTIONS = ("cooked", "rotten")
 
@@ -165,7 +165,7 @@ def load_rules(path: str | Path | None) -> Rules:
     """Rules from a TOML file with optional ``[cooked]`` / ``[rotten]`` tables (defaults for missing keys)."""
     if path is None:
         return RULES
-    from .validate import read_toml
+    from ..io.validate import read_toml
 
     path = Path(path)
     data = read_toml(path, "rules")
@@ -366,7 +366,7 @@ def write_variants(presets: Sequence[Preset | str | Path], to: str, out_dir: str
                    size: int = 128, strip: bool = True, quality="draft") -> dict:
     """``lookdev variants``: OUTDIR/NAME-TO-TTT.toml, OUTDIR/strip.png, OUTDIR/turntable/NAME-tTTT-fNN.png."""
     from .gallery import Rig, contact_sheet, display
-    from .imageio import write_png
+    from ..io.images import write_png
 
     out_dir = Path(out_dir)
     parents = [p if isinstance(p, Preset) else load_preset(p) for p in presets]

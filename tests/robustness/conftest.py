@@ -62,10 +62,10 @@ def edit_packet(folder: Path, fn) -> Path:
 def _build_base(root: Path) -> dict:
     import trimesh
 
-    from lookdev.preset import load_preset
-    from lookdev.render import render
-    from lookdev.imageio import write_exr, write_png
-    from lookdev.synth import SynthObject, SynthPhoto, write_packet
+    from lookdev.io.preset import load_preset
+    from lookdev.tools.rendering import render
+    from lookdev.io.images import write_exr, write_png
+    from lookdev.extras.synth import SynthObject, SynthPhoto, write_packet
 
     presets = root / "presets"
     write_toml(presets / "food.toml", _preset_dict())
@@ -123,7 +123,7 @@ def xla_cache(tmp_path_factory) -> Path:
 def run_cli(argv: list[str]) -> tuple[int, str, str]:
     """``lookdev ARGV`` in this process: (exit status, stdout, stderr). LookdevWarnings always shown."""
     from lookdev.cli import main
-    from lookdev.errors import LookdevWarning
+    from lookdev.io.errors import LookdevWarning
 
     out, err = io.StringIO(), io.StringIO()
     with warnings.catch_warnings(), contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
@@ -172,7 +172,7 @@ def warnings_in(err: str) -> list[str]:
 
 
 def exr_finite(path: Path) -> np.ndarray:
-    from lookdev.imageio import read_image
+    from lookdev.io.images import read_image
 
     img = read_image(path)
     assert np.all(np.isfinite(img)), f"{path} has non-finite pixels"

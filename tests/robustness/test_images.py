@@ -58,8 +58,8 @@ def _ramp(c=3):
     ("jpeg8.jpg", "uint8", 3, "srgb", 12 / 255),
 ])
 def test_photo_formats_load(packet, name, fmt, channels, colorspace, tol):
-    from lookdev.imageio import to_lin_rec709
-    from lookdev.packet import load_packet, load_photo
+    from lookdev.io.images import to_lin_rec709
+    from lookdev.io.packet import load_packet, load_photo
 
     ref = _ramp(channels)
     _write(packet / "photos" / name, ref, fmt)
@@ -77,7 +77,7 @@ def test_photo_formats_load(packet, name, fmt, channels, colorspace, tol):
 @pytest.mark.parametrize("name, fmt, channels", [
     ("mask-alpha.png", "uint8", 4), ("mask-grey16.png", "uint16", 1), ("mask.exr", "half", 1), ("mask.tif", "uint8", 3)])
 def test_mask_formats_load(packet, name, fmt, channels):
-    from lookdev.packet import load_mask, load_packet
+    from lookdev.io.packet import load_mask, load_packet
 
     m = np.zeros(SIZE + (channels,), np.float32)
     m[6:18, 6:18] = 1.0
@@ -145,7 +145,7 @@ def test_exr_with_garbage_pixels(packet):
     _photo(packet).write_bytes(bytes(data))
     rc, out, err = check(packet)
     if rc == 0:  # zip blocks that still decode: then the pixels must at least be finite
-        from lookdev.packet import load_packet, load_photo
+        from lookdev.io.packet import load_packet, load_photo
 
         pk = load_packet(packet)
         assert np.all(np.isfinite(load_photo(pk, pk.photos[0])))
@@ -154,7 +154,7 @@ def test_exr_with_garbage_pixels(packet):
 
 
 def test_photo_with_nan_pixels(packet):
-    from lookdev.imageio import write_exr
+    from lookdev.io.images import write_exr
 
     img = np.full(SIZE + (3,), 0.2, np.float32)
     img[3, 4] = np.nan

@@ -20,9 +20,9 @@ CORE = ("diffuse.color", "diffuse.softening", "diffuse.softening_distance", "sca
 
 def _static(folder, preset_file, photo="key"):
     from lookdev import shading
-    from lookdev.packet import load_packet
-    from lookdev.preset import load_preset
-    from lookdev.scene import build_scene
+    from lookdev.io.packet import load_packet
+    from lookdev.io.preset import load_preset
+    from lookdev.geometry.scene import build_scene
 
     pk = load_packet(folder)
     presets = {"food": load_preset(preset_file)}
@@ -105,7 +105,7 @@ def test_fit_from_an_absurd_start(base, tmp_path):
     # the best parameters seen are kept: never worse than the start, all finite and in range
     assert rep["loss"]["final"] is not None and math.isfinite(rep["loss"]["final"])
     assert rep["loss"]["final"] <= rep["loss"]["start"] + 1e-9
-    from lookdev.preset import PARAMS, load_preset
+    from lookdev.io.preset import PARAMS, load_preset
 
     fitted = load_preset(out / "food.toml")
     for spec in PARAMS:

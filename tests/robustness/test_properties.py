@@ -16,7 +16,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from lookdev.errors import LookdevError
+from lookdev.io.errors import LookdevError
 
 from .conftest import _preset_dict, read_toml
 
@@ -105,7 +105,7 @@ def _load_or_lookdev_error(fn, *a):
 @SETTINGS
 @given(mutated(_preset_dict()))
 def test_preset_loader_total(tmp_path, data):
-    from lookdev.preset import PARAMS, Preset, load_preset
+    from lookdev.io.preset import PARAMS, Preset, load_preset
 
     text = _dumps(data)
     if text is None:
@@ -124,7 +124,7 @@ def test_preset_loader_total(tmp_path, data):
 @SETTINGS
 @given(st.one_of(st.text(max_size=200), st.binary(max_size=200).map(lambda b: b.decode("latin-1"))))
 def test_preset_loader_random_text(tmp_path, text):
-    from lookdev.preset import load_preset
+    from lookdev.io.preset import load_preset
 
     f = tmp_path / "p.toml"
     f.write_bytes(text.encode("utf-8", "replace"))
@@ -144,7 +144,7 @@ def pk_dir(base, tmp_path_factory):
 @SETTINGS
 @given(data=st.data())
 def test_packet_loader_total(pk_dir, base, data):
-    from lookdev.packet import Packet, load_packet
+    from lookdev.io.packet import Packet, load_packet
 
     doc = data.draw(mutated(read_toml(base["packet"] / "packet.toml")))
     text = _dumps(doc)
@@ -163,7 +163,7 @@ def test_packet_loader_total(pk_dir, base, data):
 @SETTINGS
 @given(st.text(max_size=300))
 def test_packet_loader_random_text(pk_dir, text):
-    from lookdev.packet import load_packet
+    from lookdev.io.packet import load_packet
 
     (pk_dir / "packet.toml").write_bytes(text.encode("utf-8", "replace"))
     _load_or_lookdev_error(load_packet, pk_dir)
@@ -171,7 +171,7 @@ def test_packet_loader_random_text(pk_dir, text):
 
 def test_error_with_a_newline_in_its_key_stays_one_line(tmp_path):
     """Found by test_preset_loader_total: a TOML key holding a newline made a two-line error."""
-    from lookdev.preset import load_preset
+    from lookdev.io.preset import load_preset
 
     f = tmp_path / "p.toml"
     f.write_text('format = "lookdev-material/1"\nname = "x"\n[scatter]\n"a\\nb" = 1.0\n', "utf-8")

@@ -1,0 +1,16 @@
+"""The differentiable food model (course notes chapter 2 sections 3-4, lighting chapter sections 3-4).
+
+One module per seed concept: ``scatter`` (uniform-tint voxel scatter and diffuse softening),
+``blend`` (smooth max of diffuse and scatter), ``gummi`` (Gummi light through thickness maps),
+``cards`` (reflection cards, coat, small specular), ``textures`` (procedural fields, albedo,
+per-object jitter). ``model`` builds a photo's static data and assembles the terms in ``shade``.
+
+    static = build_static(packet, scene, photo, presets, settings)   # numpy, once per photo
+    image = shade(params, static)                                    # (H, W, 3) float32, pure JAX
+"""
+from ..geometry.lights import Quality
+from .model import (TERMS, RenderSettings, ScatterGroup, StaticPhoto, build_static, coverage, gbuffer, preset_params,
+                    resolve, shade, shade_jit, shade_points, shade_terms, stack_params)
+
+__all__ = ["TERMS", "Quality", "RenderSettings", "ScatterGroup", "StaticPhoto", "build_static", "coverage", "gbuffer",
+           "preset_params", "resolve", "shade", "shade_jit", "shade_points", "shade_terms", "stack_params"]
