@@ -1,27 +1,55 @@
 """lookdev: differentiable look development for food (JAX).
 
-Main entry points: :func:`render`, :func:`fit`, :func:`variants`, :func:`report`,
-and the packet / preset loaders :func:`load_packet`, :func:`load_preset`.
+The pipeline, one subpackage a stage (docs/architecture.md):
 
-``lookdev.render``, ``lookdev.fit``, ``lookdev.report`` and ``lookdev.variants`` are the
-functions; their modules stay importable as ``from lookdev.tools.rendering import ...``.
+    io (packet, preset) -> geometry (scene, camera, raster, shadows, lights)
+      -> shading (static data per photo, then ``shade``) -> fitting (unknowns, residual, solve)
+      -> tools (render a photo, report, variants, gallery); cli.py holds every argparse line.
+
+The names below are functions and classes; none of them is also a module name here, and they
+are imported on first use, so ``import lookdev`` (and ``lookdev --help``) does not import JAX
+before ``JAX_PLATFORMS`` is read.
 """
 from __future__ import annotations
 
-__version__ = "0.1.0"
+from importlib import import_module
+from importlib.metadata import PackageNotFoundError, version as _version
 
-from .io.errors import LookdevError, LookdevWarning  # noqa: F401
-from .io.packet import load_packet  # noqa: F401
-from .io.preset import load_preset, save_preset  # noqa: F401
+try:
+    __version__ = _version("lookdev")
+except PackageNotFoundError:  # a source tree that was never installed
+    __version__ = "0+unknown"
 
-# Import the modules first, then bind the function names over the submodule attributes.
-from .tools import rendering as _render_mod  # noqa: E402
+# public name -> (module, attribute)
+_EXPORTS = {
+    "render": ("lookdev.tools.rendering", "render"),
+    "RenderCache": ("lookdev.tools.rendering", "RenderCache"),
+    "RenderResult": ("lookdev.tools.rendering", "RenderResult"),
+    "fit": ("lookdev.fitting", "fit"),
+    "FitResult": ("lookdev.fitting", "FitResult"),
+    "report": ("lookdev.tools.report", "run_report"),
+    "variants": ("lookdev.tools.variants", "make_variants"),
+    "make_variants": ("lookdev.tools.variants", "make_variants"),
+    "gallery": ("lookdev.tools.gallery", "gallery"),
+    "load_packet": ("lookdev.io.packet", "load_packet"),
+    "load_preset": ("lookdev.io.preset", "load_preset"),
+    "save_preset": ("lookdev.io.preset", "save_preset"),
+    "LookdevError": ("lookdev.io.errors", "LookdevError"),
+    "LookdevWarning": ("lookdev.io.errors", "LookdevWarning"),
+}
 
-render = _render_mod.render
-from .fitting import fitter as _fit_mod  # noqa: E402
-from .tools import report as _report_mod  # noqa: E402
-from .tools import variants as _variants_mod  # noqa: E402
+__all__ = ["__version__", *_EXPORTS]
 
-fit = _fit_mod.fit
-report = _report_mod.run_report
-variants = _variants_mod.make_variants
+
+def __getattr__(name: str):
+    try:
+        mod, attr = _EXPORTS[name]
+    except KeyError:
+        raise AttributeError(f"module 'lookdev' has no attribute {name!r}") from None
+    value = getattr(import_module(mod), attr)
+    globals()[name] = value  # cached: the next look-up is a plain attribute
+    return value
+
+
+def __dir__():
+    return sorted(set(globals()) | set(_EXPORTS))

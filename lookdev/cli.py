@@ -14,14 +14,11 @@ from pathlib import Path
 from .io.errors import LookdevError, LookdevWarning
 
 
-def _bind_args(values: list[str] | None) -> dict[str, Path]:
-    out = {}
-    for v in values or []:
-        if "=" not in v:
-            raise LookdevError(f"--bind expects SLOT=FILE, got {v!r}", key="--bind")
-        slot, f = v.split("=", 1)
-        out[slot.strip()] = Path(f)
-    return out
+def _binds(values: list[str] | None) -> dict[str, Path]:
+    """``--bind SLOT=FILE`` of render and fit (io.preset.parse_binds, the one parser)."""
+    from .io.preset import binds_for, parse_binds
+
+    return binds_for(parse_binds(values))
 
 
 class _Parser(argparse.ArgumentParser):
@@ -57,7 +54,7 @@ _COUNT0 = _number(int, 0)
 def cmd_render(a) -> int:
     from .tools.rendering import render_to_files
 
-    res = render_to_files(a.packet, a.photo, presets_dir=a.presets, bind=_bind_args(a.bind), exr=a.output,
+    res = render_to_files(a.packet, a.photo, presets_dir=a.presets, bind=_binds(a.bind), exr=a.output,
                           png=a.png, quality=a.quality, scale=a.resolution)
     print(f"wrote {res['exr']}" + (f" and {res['png']}" if res.get("png") else ""))
     return 0
@@ -80,27 +77,52 @@ def cmd_presets_check(a) -> int:
 
 
 def cmd_fit(a) -> int:
-    from .fitting.fitter import fit_cli
+    """``lookdev fit``: exit 0 when converged, 1 when it did not (best parameters still written)."""
+    from .fitting import fit
 
-    return fit_cli(a)
+    res = fit(a.packet, a.preset, bind=_binds(a.bind), params=a.params, solver=a.solver, max_steps=a.max_steps,
+              resolution=a.resolution, out=a.output, quality=a.quality,
+              coarse={"auto": None, "on": True, "off": False}[a.coarse])
+    return 0 if res.converged else 1
 
 
 def cmd_report(a) -> int:
-    from .tools.report import report_cli
+    """``lookdev report``: the batch's exit status (0 pass, 1 a threshold failed, 2 unusable input)."""
+    from rich.console import Console
 
-    return report_cli(a)
+    from .tools.report import run_report
+
+    rep = run_report(list(a.packets), a.presets, a.output, bind=a.bind, workers=a.workers,
+                     max_delta_e=a.max_delta_e, max_holdout_delta_e=a.max_holdout_delta_e,
+                     turntable=a.turntable, scheduler=a.scheduler, scale=a.resolution, quality=a.quality)
+    s = rep["summary"]
+    con = Console(highlight=False)
+    con.print(f"{s['photos_passed']}/{s['photos']} photos passed, {s['photos_failed']} failed, "
+              f"{s['photos_errored'] + s['packets_errored']} errors ({s['rendered']} packets rendered, "
+              f"{s['cached']} from cache) -> {Path(a.output) / 'index.html'}", markup=False)
+    for r in rep["packets"]:
+        if r["status"] == "error":
+            con.print(f"error: {r['name']}: {r['error']}", markup=False)
+    return int(s["exit_status"])
 
 
 def cmd_variants(a) -> int:
-    from .tools.variants import variants_cli
+    from .tools.variants import write_variants
 
-    return variants_cli(a)
+    res = write_variants(a.presets, a.to, a.output, steps=a.steps, together=a.together, turntable=a.turntable,
+                         rules=a.rules, size=a.size, quality=a.quality)
+    print(f"wrote {len(res['presets'])} presets to {a.output}" + (f", {res['strip']}" if res.get("strip") else "")
+          + (f", {len(res['turntable'])} turntable frames" if res.get("turntable") else ""))
+    return 0
 
 
 def cmd_gallery(a) -> int:
-    from .tools.gallery import gallery_cli
+    from .tools.gallery import gallery
 
-    return gallery_cli(a)
+    files = list(a.presets) or sorted(Path("materials").glob("*.toml"))
+    out = gallery(files, a.output, size=a.size, quality=a.quality)
+    print(f"wrote {out} ({len(files)} presets)")
+    return 0
 
 
 def cmd_references_build(a) -> int:
@@ -116,7 +138,9 @@ def cmd_references_build(a) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     ap = _Parser(prog="lookdev", description="Differentiable look development for food.")
-    ap.add_argument("--version", action="version", version="lookdev 0.1.0")
+    from . import __version__
+
+    ap.add_argument("--version", action="version", version=f"lookdev {__version__}")
     sub = ap.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
 

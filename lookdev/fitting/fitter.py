@@ -1018,13 +1018,3 @@ def print_summary(res: FitResult, con) -> None:
         con.print(f"[yellow]unconstrained by these photos (held near the start, check them by eye):[/yellow] {', '.join(res.unconstrained)}")
     if res.out is not None:
         con.print(f"wrote {res.out}")
-
-
-def fit_cli(a) -> int:
-    """``lookdev fit``: exit 0 when converged, 1 when it did not (best parameters still written)."""
-    from ..cli import _bind_args
-
-    res = fit(a.packet, a.preset, bind=_bind_args(a.bind), params=a.params, solver=a.solver, max_steps=a.max_steps,
-              resolution=a.resolution, out=a.output, quality=getattr(a, "quality", "draft"),
-              coarse={"auto": None, "on": True, "off": False}[getattr(a, "coarse", "auto")])
-    return 0 if res.converged else 1

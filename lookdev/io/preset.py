@@ -301,3 +301,32 @@ def default_preset(name: str = "generic") -> Preset:
         "specular": {"strength": 0.05, "roughness": 0.1},
     }
     return preset_from_dict(data)
+
+
+def parse_binds(values: list[str] | None, per_packet: bool = False) -> dict[str, dict[str, Path]]:
+    """The one ``--bind`` parser: ``SLOT=FILE`` -> {"*": {slot: file}} (every packet), and, with
+    ``per_packet`` (``lookdev report``), also ``PACKET:SLOT=FILE`` -> {packet: {slot: file}}; there
+    a bound file must exist. Use ``binds_for(result, packet_name)`` for one packet's slots."""
+    out: dict[str, dict[str, Path]] = {}
+    form = "PACKET:SLOT=FILE" if per_packet else "SLOT=FILE"
+    for v in values or []:
+        if "=" not in v:
+            raise LookdevError(f"--bind expects {form}, got {v!r}", key="--bind")
+        lhs, f = v.split("=", 1)
+        pk, slot = lhs.split(":", 1) if per_packet and ":" in lhs else ("*", lhs)
+        pk, slot = pk.strip() or "*", slot.strip()
+        path = Path(f)
+        if per_packet:
+            if not slot:
+                raise LookdevError(f"--bind has no slot name in {v!r}", key="--bind")
+            if not path.is_file():
+                raise LookdevError("bound preset file does not exist", file=path, key="--bind")
+        out.setdefault(pk, {})[slot] = path
+    return out
+
+
+def binds_for(binds: dict[str, dict[str, Path]], packet_name: str = "*") -> dict[str, Path]:
+    """slot -> file for one packet from ``parse_binds``: the every-packet binds, then its own."""
+    b = dict(binds.get("*", {}))
+    b.update(binds.get(packet_name, {}))
+    return b

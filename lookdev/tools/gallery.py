@@ -339,10 +339,3 @@ def gallery(presets: Sequence[Preset | str | Path], out: str | Path, size: int =
     tiles = [imgs[i:i + ncol] for i in range(0, len(imgs), ncol)]
     labels = [[p.name for p in ps[i:i + ncol]] for i in range(0, len(ps), ncol)]
     return contact_sheet(tiles, labels, out)
-
-
-def gallery_cli(a) -> int:
-    files = list(a.presets) or sorted(Path("materials").glob("*.toml"))
-    out = gallery(files, a.output, size=a.size, quality=getattr(a, "quality", None) or "draft")
-    print(f"wrote {out} ({len(files)} presets)")
-    return 0

@@ -33,6 +33,7 @@ import numpy as np
 
 from ..io.atomic import atomic_write_bytes, atomic_write_text
 from ..io.errors import LookdevError, LookdevWarning
+from ..io.preset import binds_for, parse_binds
 from .metrics import HEAT_MAX, METRICS_VERSION, colour_bar_png, compare, heat_map_rgb
 
 REPORT_FORMAT = "lookdev-report/1"
@@ -41,12 +42,10 @@ TURNTABLE_FRAMES = 8
 
 
 def lookdev_version() -> str:
-    try:
-        from importlib.metadata import version
+    """The package version (from its metadata, like ``lookdev --version``)."""
+    from .. import __version__
 
-        return version("lookdev")
-    except Exception:  # running from a source tree that is not installed
-        return "0.1.0"
+    return __version__
 
 
 # --------------------------------------------------------------------------- inputs
@@ -77,30 +76,6 @@ def discover_packets(paths: list[Path]) -> list[Path]:
             seen.add(r)
             uniq.append(p)
     return uniq
-
-
-def parse_binds(values: list[str] | None) -> dict[str, dict[str, Path]]:
-    """``PACKET:SLOT=FILE`` (or ``SLOT=FILE`` for every packet, stored under ``"*"``) -> {packet: {slot: file}}."""
-    out: dict[str, dict[str, Path]] = {}
-    for v in values or []:
-        if "=" not in v:
-            raise LookdevError(f"--bind expects PACKET:SLOT=FILE, got {v!r}", key="--bind")
-        lhs, f = v.split("=", 1)
-        pk, slot = lhs.split(":", 1) if ":" in lhs else ("*", lhs)
-        pk, slot = pk.strip() or "*", slot.strip()
-        if not slot:
-            raise LookdevError(f"--bind has no slot name in {v!r}", key="--bind")
-        path = Path(f)
-        if not path.is_file():
-            raise LookdevError("bound preset file does not exist", file=path, key="--bind")
-        out.setdefault(pk, {})[slot] = path
-    return out
-
-
-def binds_for(binds: dict[str, dict[str, Path]], packet_name: str) -> dict[str, Path]:
-    b = dict(binds.get("*", {}))
-    b.update(binds.get(packet_name, {}))
-    return b
 
 
 # --------------------------------------------------------------------------- cache key
@@ -507,7 +482,7 @@ def run_report(packets: list[Path], presets_dir: Path | None, output: Path, *, b
         raise LookdevError(f"--resolution must be > 0, got {scale}", key="--resolution")
     if workers < 1:
         raise LookdevError(f"--workers must be >= 1, got {workers}", key="--workers")
-    binds = parse_binds(bind)
+    binds = parse_binds(bind, per_packet=True)
     paths = discover_packets(packets)
     output = Path(output)
     try:
@@ -661,25 +636,6 @@ def _run_dask(address, plans, todo, render_fn, finish, tick) -> None:
         client.close()
 
 
-def report_cli(args) -> int:
-    """Entry point of ``lookdev report`` (arguments from lookdev.cli). Returns the exit status."""
-    from rich.console import Console
-
-    rep = run_report(list(args.packets), args.presets, args.output, bind=args.bind, workers=args.workers,
-                     max_delta_e=args.max_delta_e, max_holdout_delta_e=args.max_holdout_delta_e,
-                     turntable=args.turntable, scheduler=args.scheduler, scale=args.resolution,
-                     quality=getattr(args, "quality", None) or "final")
-    s = rep["summary"]
-    con = Console(highlight=False)
-    con.print(f"{s['photos_passed']}/{s['photos']} photos passed, {s['photos_failed']} failed, "
-              f"{s['photos_errored'] + s['packets_errored']} errors ({s['rendered']} packets rendered, "
-              f"{s['cached']} from cache) -> {Path(args.output) / 'index.html'}", markup=False)
-    for r in rep["packets"]:
-        if r["status"] == "error":
-            con.print(f"error: {r['name']}: {r['error']}", markup=False)
-    return int(s["exit_status"])
-
-
-__all__ = ["run_report", "report_cli", "evaluate_packet", "discover_packets", "parse_binds", "cache_key",
+__all__ = ["run_report", "evaluate_packet", "discover_packets", "cache_key",
            "packet_digest", "preset_digest", "Job", "Plan", "apply_thresholds"]
 

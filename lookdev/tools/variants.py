@@ -393,12 +393,3 @@ def write_variants(presets: Sequence[Preset | str | Path], to: str, out_dir: str
                     tt.append(write_png(out_dir / "turntable" / name, display(im), encoded=True))
             res["turntable"] = tt
     return res
-
-
-def variants_cli(a) -> int:
-    rules = getattr(a, "rules", None)
-    res = write_variants(a.presets, a.to, a.output, steps=a.steps, together=a.together, turntable=a.turntable,
-                         rules=rules, size=getattr(a, "size", 128) or 128, quality=getattr(a, "quality", None) or "draft")
-    print(f"wrote {len(res['presets'])} presets to {a.output}" + (f", {res['strip']}" if res.get("strip") else "")
-          + (f", {len(res['turntable'])} turntable frames" if res.get("turntable") else ""))
-    return 0
