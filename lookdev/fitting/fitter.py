@@ -65,6 +65,7 @@ import dataclasses
 import datetime as _dt
 import json
 import math
+import threading
 import time
 from pathlib import Path
 from typing import Any, Callable, Sequence
@@ -372,14 +373,42 @@ def _verbose(**kw) -> None:
     jax.debug.callback(_on_step_host, acc, this)
 
 
-_STEP_LOG: list = []        # (loss_accepted, loss_this_step) per step of the running solve
-_STEP_CB: list = [None]     # live progress callback of the running solve
+class StepMonitor:
+    """The losses of one solve, step by step, and its live progress callback.
+
+    Each solve makes its own monitor, so two fits in one process never share a log. The
+    compiled solve is shared (its verbose hook is one module-level function, or jax would
+    compile the solver once per fit), so the hook reaches the monitor of the solve now
+    running through ``_ACTIVE``; ``_SOLVE_LOCK`` keeps one solve at a time in the process.
+    """
+
+    def __init__(self, on_step: Callable[[int, float, float], None] | None = None):
+        self.on_step = on_step
+        self.steps: list[tuple[float, float]] = []   # (loss at the accepted point, loss this step)
+
+    def record(self, acc, this) -> None:
+        self.steps.append((float(acc), float(this)))
+        if self.on_step is not None:
+            self.on_step(len(self.steps), float(acc), float(this))
+
+    def best_losses(self) -> list[float]:
+        """The loss at the best point so far, per step."""
+        out, best = [], math.inf
+        for _, this in self.steps:
+            if math.isfinite(this):
+                best = min(best, this)
+            out.append(best)
+        return out
+
+
+_ACTIVE: list[StepMonitor | None] = [None]
+_SOLVE_LOCK = threading.Lock()
 
 
 def _on_step_host(acc, this) -> None:
-    _STEP_LOG.append((float(acc), float(this)))
-    if _STEP_CB[0] is not None:
-        _STEP_CB[0](len(_STEP_LOG), float(acc), float(this))
+    m = _ACTIVE[0]
+    if m is not None:
+        m.record(acc, this)
 
 
 def _make_solver(name: str):
@@ -407,7 +436,9 @@ def result_name(result) -> str:
     return str(result)
 
 
-TRACES = {"solve": 0, "jacobian": 0, "images": 0}   # incremented only while jax traces (= compiles)
+# Incremented only while jax traces (= compiles). Process-wide on purpose: the compiled
+# programs are shared by every fit in the process, and this counts how often they are built.
+TRACES = {"solve": 0, "jacobian": 0, "images": 0}
 
 
 def _solve_impl(solver, z0, args, max_steps, final=None):
@@ -457,20 +488,17 @@ def _run_level(solver_name: str, z0: np.ndarray, args: _Args, max_steps: int,
     t0 = time.perf_counter()
     solver = _make_solver(solver_name)
     before = TRACES["solve"]
-    _STEP_LOG.clear()
-    _STEP_CB[0] = on_step
-    try:
-        out = _solve(solver, jnp.asarray(z0, jnp.float32), args, int(max_steps), final)
-        z, res, steps, aux = out[:4]
-        z = np.asarray(z, np.float32)
-        extra = None if final is None else tuple(jax.tree_util.tree_map(np.asarray, out[4:]))
-    finally:
-        _STEP_CB[0] = None
-    losses, best = [], math.inf
-    for _, this in _STEP_LOG:   # loss at the best point so far, per step
-        if math.isfinite(this):
-            best = min(best, this)
-        losses.append(best)
+    monitor = StepMonitor(on_step)
+    with _SOLVE_LOCK:
+        _ACTIVE[0] = monitor
+        try:
+            out = _solve(solver, jnp.asarray(z0, jnp.float32), args, int(max_steps), final)
+            z, res, steps, aux = out[:4]
+            z = np.asarray(z, np.float32)
+            extra = None if final is None else tuple(jax.tree_util.tree_map(np.asarray, out[4:]))
+        finally:
+            _ACTIVE[0] = None
+    losses = monitor.best_losses()
     name = result_name(res)
     if not np.all(np.isfinite(z)):   # cannot happen with BestSoFar, but never hand NaN on
         z, name, extra = np.asarray(z0, np.float32), "nonfinite", None

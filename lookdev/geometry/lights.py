@@ -25,7 +25,6 @@ Public API
 from __future__ import annotations
 
 import hashlib
-import threading
 from dataclasses import dataclass
 
 import numpy as np
@@ -282,11 +281,6 @@ class LightShadows:
     maps: list
 
 
-_CACHE: dict = {}
-_CACHE_MAX = 64
-_CACHE_LOCK = threading.Lock()
-
-
 def _light_key(light):
     vals = []
     for a in ("kind", "position", "look_at", "up", "size", "direction"):
@@ -320,10 +314,10 @@ def focus_box(scene: Scene) -> np.ndarray | None:
 def light_shadows(light, scene: Scene, quality=None) -> LightShadows:
     """Render (or fetch from a small cache) the shadow maps one light needs."""
     q = _quality(quality)
-    key = (id(scene), _light_key(light), q)
-    hit = _CACHE.get(key)
-    if hit is not None and hit[0] is scene:
-        return hit[1]
+    key = ("shadows", _light_key(light), q, FOCUS_RATIO, FOCUS_PAD)
+    hit = scene.cache.get(key)
+    if hit is not None:
+        return hit
     V, F, _ = merged(scene)
     bounds = scene.bounds
     focus = focus_box(scene)
@@ -355,15 +349,15 @@ def light_shadows(light, scene: Scene, quality=None) -> LightShadows:
         ls = LightShadows(kind, D, [ortho(-d, q.dome_res) for d in D])
     else:
         raise LookdevError(f"unknown light kind {kind!r}", key="lights.kind")
-    with _CACHE_LOCK:   # the fitter builds photos on two threads
-        while len(_CACHE) >= _CACHE_MAX:
-            _CACHE.pop(next(iter(_CACHE)))
-        _CACHE[key] = (scene, ls)
+    scene.cache.put(key, ls)
     return ls
 
 
-def clear_cache() -> None:
-    _CACHE.clear()
+def clear_cache(scene: Scene | None = None) -> None:
+    """Forget ``scene``'s shadow maps. The maps live on their Scene (scene.cache), so there is
+    no process-wide cache: without a scene this does nothing."""
+    if scene is not None:
+        scene.cache.clear()
 
 
 # ----------------------------------------------------------------------------- shadowed irradiance

@@ -54,12 +54,51 @@ class SceneObject:
         return float(face_areas(self.vertices, self.faces).sum())
 
 
+class DerivedCache:
+    """Static data derived from one scene (its lights' shadow maps), bounded, thread-safe.
+
+    It lives on its Scene, so two scenes (or two fits) never share entries and nothing is
+    keyed by ``id()``, which a later object may reuse. Pickling drops the entries (workers
+    rebuild them)."""
+
+    def __init__(self, max_entries: int = 64):
+        import threading
+
+        self.max_entries = max_entries
+        self._items: dict = {}
+        self._lock = threading.Lock()
+
+    def get(self, key):
+        return self._items.get(key)
+
+    def put(self, key, value) -> None:
+        with self._lock:   # the fitter builds photos on two threads
+            while len(self._items) >= self.max_entries:
+                self._items.pop(next(iter(self._items)))
+            self._items[key] = value
+
+    def clear(self) -> None:
+        with self._lock:
+            self._items.clear()
+
+    def __len__(self) -> int:
+        return len(self._items)
+
+    def __getstate__(self):
+        return {"max_entries": self.max_entries}
+
+    def __setstate__(self, state):
+        self.__init__(state["max_entries"])
+
+
 @dataclass
 class Scene:
-    """All objects of a packet. bounds (2,3) f32 over every object; units 'mm'|'cm'|'m'."""
+    """All objects of a packet. bounds (2,3) f32 over every object; units 'mm'|'cm'|'m'.
+    ``cache``: shadow maps derived from this scene (lights.light_shadows fills it)."""
     objects: list[SceneObject]
     units: str = "mm"
     bounds: np.ndarray | None = None
+    cache: DerivedCache = field(default_factory=DerivedCache, repr=False, compare=False)
 
     def bounding_sphere(self) -> tuple[np.ndarray, float]:
         """Centre (3,) f64 and radius of a sphere enclosing all geometry (box half-diagonal)."""
