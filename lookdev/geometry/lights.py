@@ -51,7 +51,9 @@ class Quality:
 
     @classmethod
     def final(cls) -> "Quality":
-        return cls(shadow_res=512, area_samples=16, dome_dirs=128, dome_res=192, pcf=3)
+        """The lighting of the "final" quality (shading.settings): the defaults. (An older, unused
+        512-texel "final" here meant a second thing by the same name.)"""
+        return cls()
 
 
 def _quality(q) -> Quality:
@@ -59,7 +61,7 @@ def _quality(q) -> Quality:
         return Quality()
     if isinstance(q, str):
         if q in ("draft", "final", "default"):
-            return Quality() if q == "default" else getattr(Quality, q)()
+            return Quality.draft() if q == "draft" else Quality.final()
         raise LookdevError(f"unknown lighting quality {q!r} (draft | default | final)", key="quality")
     return q
 

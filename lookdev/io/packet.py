@@ -26,10 +26,10 @@ import numpy as np
 
 from .errors import LookdevError, warn
 from .images import COLORSPACES, image_size, read_image, to_lin_rec709, to_rgb
+from .units import UNITS
 from .validate import NAME_RE, Table, check_number, read_toml, safe_path
 
 FORMAT = "lookdev-packet/1"
-UNITS = {"mm": 1.0, "cm": 10.0, "m": 1000.0}  # in millimetres
 LIGHT_KINDS = ("rect", "sphere", "point", "distant", "dome")
 CARD_SHAPES = ("rect", "disk", "dome")
 

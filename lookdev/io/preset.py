@@ -32,7 +32,7 @@ import numpy as np
 
 from .atomic import atomic_write_text
 from .errors import LookdevError
-from .packet import UNITS
+from .units import UNITS
 from .validate import NAME_RE, Table, read_toml
 
 FORMAT = "lookdev-material/1"

@@ -9,8 +9,9 @@ per-object jitter). ``model`` builds a photo's static data and assembles the ter
     image = shade(params, static)                                    # (H, W, 3) float32, pure JAX
 """
 from ..geometry.lights import Quality
-from .model import (TERMS, RenderSettings, ScatterGroup, StaticPhoto, build_static, coverage, gbuffer, preset_params,
+from .settings import QUALITIES, RenderSettings
+from .model import (TERMS, ScatterGroup, StaticPhoto, build_static, coverage, gbuffer, preset_params,
                     resolve, shade, shade_jit, shade_points, shade_terms, stack_params)
 
-__all__ = ["TERMS", "Quality", "RenderSettings", "ScatterGroup", "StaticPhoto", "build_static", "coverage", "gbuffer",
+__all__ = ["TERMS", "QUALITIES", "Quality", "RenderSettings", "ScatterGroup", "StaticPhoto", "build_static", "coverage", "gbuffer",
            "preset_params", "resolve", "shade", "shade_jit", "shade_points", "shade_terms", "stack_params"]

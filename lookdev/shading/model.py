@@ -38,40 +38,11 @@ from ..geometry import camera as _camera
 from ..geometry import raster as _raster
 from . import scatter as _scatter
 from ..io.errors import LookdevError, warn
-from ..geometry.lights import Quality, irradiance as _irradiance, unshadowed_irradiance
+from ..geometry.lights import irradiance as _irradiance
 from ..io.preset import PARAMS, Preset, to_params
 from ..geometry.scene import Scene, face_normals, merged, surface_samples
+from .settings import RenderSettings
 
-
-
-@dataclasses.dataclass(frozen=True)
-class RenderSettings:
-    """Static quality knobs. ``ss`` supersampling per axis; ``grid`` scatter grid resolution
-    (voxels along the longest axis); ``surface_samples`` whole-surface samples per material
-    group; ``gummi_res`` thickness map size; ``lights`` shadow quality (lights.Quality)."""
-
-    ss: int = 3
-    grid: int = 64
-    surface_samples: int = 6000
-    gummi_res: int = 192
-    gummi_layers: int = 8
-    gummi_blur: float = 1.0  # texels (the seed's mapBlur)
-    lights: Quality = dataclasses.field(default_factory=Quality)
-
-    @classmethod
-    def named(cls, name: str | "RenderSettings") -> "RenderSettings":
-        if isinstance(name, RenderSettings):
-            return name
-        if name == "draft":
-            return cls(ss=2, grid=48, surface_samples=3000, gummi_res=128, gummi_layers=6, lights=Quality.draft())
-        if name == "final":
-            return cls()
-        raise LookdevError(f"unknown quality {name!r} (draft | final)", key="quality")
-
-    def as_dict(self) -> dict:
-        d = dataclasses.asdict(self)
-        d["lights"] = dataclasses.asdict(self.lights)
-        return d
 
 
 class ScatterGroup(eqx.Module):

@@ -163,14 +163,10 @@ def gallery_hints(preset: Preset) -> tuple[str, float]:
 # --------------------------------------------------------------------------- rendering
 
 def quality_settings(name):
-    """'preview' (quick look: small shadow maps, few dome directions) | 'draft' | 'final' | a RenderSettings."""
-    from ..geometry.lights import Quality
-    from ..shading.model import RenderSettings
+    """'preview' | 'draft' | 'final' | a RenderSettings -> RenderSettings (shading.settings names them)."""
+    from ..shading.settings import RenderSettings
 
-    if name == "preview":
-        return RenderSettings(ss=2, grid=32, surface_samples=1500, gummi_res=64, gummi_layers=4,
-                              lights=Quality(shadow_res=128, area_samples=2, dome_dirs=8, dome_res=48, pcf=3))
-    return name
+    return RenderSettings.named(name)
 
 
 CANON_MM = 50.0  # every food is rendered on one canonical mesh per shape, its preset scaled to match

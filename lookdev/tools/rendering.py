@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .. import __version__
 from ..io.errors import LookdevError
 from ..io.packet import Packet, load_packet
 from ..io.preset import Preset, load_preset
@@ -125,7 +126,7 @@ def render(packet, photo: str, presets: dict[str, Preset], *, quality="final", s
         raise LookdevError("render produced non-finite pixels (please report this packet)", file=pk.file, key=ph.key)
     settings = {"packet": pk.name, "photo": ph.name, "quality": str(quality), "scale": scale,
                 "presets": {s: (str(p.file) if p.file else p.name) for s, p in presets.items()},
-                "settings": shading.RenderSettings.named(quality).as_dict(), "lookdev": "0.1.0"}
+                "settings": shading.RenderSettings.named(quality).as_dict(), "lookdev": __version__}
     return RenderResult(img, shading.coverage(st), settings, time.perf_counter() - t0)
 
 

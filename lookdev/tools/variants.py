@@ -25,7 +25,7 @@ from typing import Sequence
 import numpy as np
 
 from ..io.errors import LookdevError
-from ..io.packet import UNITS
+from ..io.units import UNITS
 from ..io.preset import Preset, load_preset, save_preset, with_values
 
 DIRECTIONS = ("cooked", "rotten")

@@ -1,0 +1,144 @@
+"""The unknowns of a fit: which preset keys, and the bounded reparametrisation (written once).
+
+Every fitted scalar (one RGB channel of a colour counts as one) lives in an unconstrained
+variable ``z``; the renderer sees ``p(z)``, so a fit can never leave a parameter's range or
+produce NaN (optimistix has no bounds for least squares): ``[lo, hi]`` ranges use
+``p = lo + (hi - lo) * sigmoid(z)``; ``[lo, inf)`` ranges use ``p = lo + exp(20 tanh(z / 20))``
+(a log parametrisation, softly clipped to e^+-20 so exp cannot overflow). Fitted photo
+exposures are ``6 tanh(z / 6)`` stops.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Sequence
+
+import numpy as np
+
+from ..io.errors import LookdevError
+from ..io.preset import PARAMS, SECTIONS, SPECS
+
+
+# every core parameter a photo can show (the issue's list plus the softening distance, the Gummi
+# amount, the reflection's IOR and the small specular): measured on the chicken-slab references,
+# fitting these too cut the backlit photo's error from 10.1 to 3.7 (they set the grazing sheen).
+DEFAULT_KEYS = ("diffuse.color", "diffuse.softening", "diffuse.softening_distance", "scatter.distance",
+                "scatter.pre_tint", "scatter.post_tint", "scatter.amount", "scatter.blend", "gummi.falloff",
+                "gummi.amount", "reflection.strength", "reflection.softness", "reflection.ior", "specular.strength",
+                "specular.roughness")
+
+
+Z_LOG = 20.0        # log-parametrised values stay within exp(+-20) of ``lo``
+
+
+Z_SIG = 7.0         # starting values are clamped to sigmoid(+-7) of their range
+
+
+Z_EXP = 6.0         # fitted exposure within +-6 stops
+
+
+def select_params(spec: str | Sequence[str] | None) -> tuple[str, ...]:
+    """Dotted keys to fit from ``--params`` (comma list; a section name means all its fit keys).
+
+    None -> :data:`DEFAULT_KEYS`. Unknown or non-fittable keys raise LookdevError naming --params.
+    """
+    if spec is None:
+        return DEFAULT_KEYS
+    items = [s.strip() for s in (spec.split(",") if isinstance(spec, str) else spec)]
+    items = [s for s in items if s]
+    if not items:
+        raise LookdevError("--params is empty; give keys like diffuse.color,scatter.distance", key="--params")
+    out: list[str] = []
+    for it in items:
+        if it in SPECS:
+            if not SPECS[it].fit:
+                raise LookdevError(f"parameter {it!r} cannot be fitted from photos", key="--params")
+            keys = [it]
+        elif it in SECTIONS:
+            keys = [p.key for p in PARAMS if p.section == it and p.fit]
+            if not keys:
+                raise LookdevError(f"section {it!r} has no parameter a photo can inform", key="--params")
+        else:
+            import difflib
+
+            close = difflib.get_close_matches(it, list(SPECS) + list(SECTIONS), n=1)
+            hint = f" (did you mean {close[0]!r}?)" if close else ""
+            raise LookdevError(f"unknown parameter {it!r}{hint}", key="--params")
+        out += [k for k in keys if k not in out]
+    return tuple(out)
+
+
+@dataclasses.dataclass(frozen=True)
+class Unknown:
+    slot: str
+    key: str
+    comp: int        # channel of a colour, -1 for scalars
+    lo: float
+    hi: float        # finite stand-in for log variables (never used there)
+    log: bool
+
+    @property
+    def label(self) -> str:
+        return f"{self.slot}/{self.key}" + (f"[{self.comp}]" if self.comp >= 0 else "")
+
+    @property
+    def relative(self) -> bool:
+        """Natural unit: relative (log) change, unless the range is [0, 1]-like."""
+        return self.log or (self.hi - self.lo) > 1.5
+
+
+def _offsets(n_slots: int) -> dict[str, tuple[int, int]]:
+    off, out = 0, {}
+    for p in PARAMS:
+        out[p.key] = (off, p.size)
+        off += n_slots * p.size
+    return out
+
+
+def _flatten(params_by_slot: dict[str, dict], slots: tuple[str, ...]) -> np.ndarray:
+    return np.concatenate([np.stack([np.asarray(params_by_slot[s][p.key], np.float32).reshape(p.size) for s in slots])
+                           .reshape(-1) for p in PARAMS]).astype(np.float32)
+
+
+def _unflatten(theta, n_slots: int) -> dict:
+    out = {}
+    for p in PARAMS:
+        off, size = _offsets(n_slots)[p.key]
+        v = theta[off:off + n_slots * size]
+        out[p.key] = v.reshape(n_slots, 3) if size == 3 else v
+    return out
+
+
+def _to_z(v: float, var: Unknown) -> float:
+    if var.log:
+        x = math.log(max(v - var.lo, 1e-4))
+        x = max(min(x, 0.99 * Z_LOG), -0.99 * Z_LOG)
+        return Z_LOG * math.atanh(x / Z_LOG)
+    u = (v - var.lo) / (var.hi - var.lo)
+    s = 1.0 / (1.0 + math.exp(Z_SIG))
+    u = min(max(u, s), 1.0 - s)
+    return math.log(u / (1.0 - u))
+
+
+def from_z(z, lo, hi, is_log, xp=np):
+    """Parameter values from unconstrained z (the module docstring's map), elementwise.
+    xp: numpy (float64 host side) or jax.numpy (inside the residual)."""
+    if xp is np:
+        sig = lo + (hi - lo) / (1.0 + np.exp(-z))
+    else:   # jax's sigmoid keeps a finite gradient far out in z, where exp(-z) overflows float32
+        import jax
+
+        sig = lo + (hi - lo) * jax.nn.sigmoid(z)
+    lg = lo + xp.exp(Z_LOG * xp.tanh(z / Z_LOG))
+    return xp.where(is_log, lg, sig)
+
+
+def _from_z_np(z: np.ndarray, lo: np.ndarray, hi: np.ndarray, is_log: np.ndarray) -> np.ndarray:
+    return from_z(np.asarray(z, np.float64), lo, hi, is_log)
+
+
+def _dp_dz_np(z, lo, hi, is_log) -> np.ndarray:
+    z = np.asarray(z, np.float64)
+    s = 1.0 / (1.0 + np.exp(-z))
+    t = np.tanh(z / Z_LOG)
+    return np.where(is_log, np.exp(Z_LOG * t) * (1 - t * t), (hi - lo) * s * (1 - s))
