@@ -41,7 +41,7 @@ def _table(lines: list[str], header: str, d: dict) -> None:
 class SynthObject:
     name: str
     mesh: Any                # trimesh.Trimesh
-    material: str
+    slot: str          # written as the packet's ``material`` key
     transform: list | None = None
 
 
@@ -71,7 +71,7 @@ def write_packet(folder: str | Path, name: str, objects: list[SynthObject], phot
     for o in objects:
         rel = f"geometry/{o.name}.ply"
         o.mesh.export(folder / rel)
-        d = {"name": o.name, "mesh": rel, "material": o.material}
+        d = {"name": o.name, "mesh": rel, "material": o.slot}
         if o.transform is not None:
             d["transform"] = o.transform
         lines.append("")

@@ -132,7 +132,7 @@ BUILD_THREADS = 2   # photos' static data built side by side (numpy and XLA rele
 
 def build_levels(pk, scene, photos, presets, settings, scale, max_distance, exp_index) -> list[_PhotoLevel]:
     """Static data, the photo and its masks at one level, for each of ``photos`` (two threads)."""
-    from ..shading import model as shading
+    from .. import shading
     from ..io.packet import load_mask, load_photo
 
     def one(ph):

@@ -96,7 +96,7 @@ def _exposure(zb, a: _Args, exp_index: int):
 
 def _data(za, zb, a: _Args):
     """(m,) data residual over the fit photos (robust, sRGB, weighted)."""
-    from ..shading import model as shading
+    from .. import shading
 
     params = _params(za, zb, a)
     rs = []
@@ -162,7 +162,7 @@ def _residual(z, a: _Args):
 
 def _images(z, a: _Args, statics: tuple, exp_index: tuple[int, ...]):
     """(h, w, 3) renders of ``statics`` at z (exposure fitted where exp_index >= 0)."""
-    from ..shading import model as shading
+    from .. import shading
 
     TRACES["images"] += 1
     ia, ib = np.array(a.group_a, np.int32), np.array(a.group_b, np.int32)

@@ -298,7 +298,8 @@ def _load_object(obj: Any, index: int, root: Path | None) -> SceneObject:
     v32 = v_world.astype(np.float32)
     return SceneObject(
         name=str(obj.name),
-        slot=str(getattr(obj, "material", None) or getattr(obj, "slot", obj.name)),
+        # duck-typed objects may carry the packet format's own key, ``material``
+        slot=str(getattr(obj, "slot", None) or getattr(obj, "material", None) or obj.name),
         vertices=v32,
         faces=faces.astype(np.int32),
         normals=n_world.astype(np.float32),
@@ -314,7 +315,7 @@ def build_scene(packet_or_objects: Any, units: str | None = None, root: str | Pa
     """Load every object's mesh (trimesh, process=False) into world space.
 
     packet_or_objects: a packet (with .objects, .units, .root) or a list of objects with
-    .name, .mesh (path; relative paths are joined to root), .material, .transform (4x4 or None).
+    .name, .mesh (path; relative paths are joined to root), .slot (or the format's .material), .transform (4x4 or None).
     Raises LookdevError naming the mesh file and key 'objects[i].mesh' for unreadable,
     empty or degenerate-only meshes.
     """

@@ -187,15 +187,3 @@ def write_png(path: str | Path, rgb_linear: np.ndarray, exposure: float = 0.0, e
         out.write_image(img8)
         out.close()
     return Path(path)
-
-
-def read_exr_metadata(path: str | Path) -> dict[str, str]:
-    oiio = _oiio()
-    inp = oiio.ImageInput.open(str(path))
-    if inp is None:
-        raise LookdevError(f"cannot read image: {oiio.geterror()}", file=path)
-    try:
-        spec = inp.spec()
-        return {a.name[len("lookdev:"):]: str(a.value) for a in spec.extra_attribs if a.name.startswith("lookdev:")}
-    finally:
-        inp.close()

@@ -101,7 +101,7 @@ class Photo:
 class PacketObject:
     name: str
     mesh: Path
-    material: str
+    slot: str          # the format's ``material`` key: the material slot a preset binds to
     transform: np.ndarray = field(compare=False)
     key: str = ""
 
@@ -122,8 +122,8 @@ class Packet:
     def slots(self) -> tuple[str, ...]:
         seen: list[str] = []
         for o in self.objects:
-            if o.material not in seen:
-                seen.append(o.material)
+            if o.slot not in seen:
+                seen.append(o.slot)
         return tuple(seen)
 
     def photo(self, name: str) -> Photo:
@@ -289,12 +289,12 @@ def load_packet(folder: str | Path) -> Packet:
         objects.append(PacketObject(
             name=ot.str("name"),
             mesh=safe_path(folder, ot.raw("mesh"), file, ot.k("mesh")),
-            material=ot.str("material", pattern=NAME_RE), transform=m, key=ot.key))
+            slot=ot.str("material", pattern=NAME_RE), transform=m, key=ot.key))
         ot.extras({"name", "mesh", "material", "transform"})
     _non_empty_unique(t, "objects", "object", objects)
     photos = tuple(_parse_photo(pt, folder) for pt in t.tables("photos"))
     _non_empty_unique(t, "photos", "photo", photos)
-    slots = {o.material for o in objects}
+    slots = {o.slot for o in objects}
     groups = []
     for gi, g in enumerate(t.raw("scatter_groups", [])):
         if not isinstance(g, list) or not all(isinstance(s, str) for s in g):

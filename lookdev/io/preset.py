@@ -1,11 +1,11 @@
 """Material presets (``../shared/spec/material-preset.md``, format ``lookdev-material/1``).
 
-A preset is read into a flat, dotted parameter map in the spirit of Mitsuba's
-``traverse``: ``"scatter.distance" -> 6.0``. :data:`PARAMS` lists every parameter with its
+A preset is read into a flat, dotted parameter map (as Mitsuba's ``traverse`` lists a
+scene's parameters): ``"scatter.distance" -> 6.0``. :data:`PARAMS` lists every parameter with its
 size, valid range, default, length dimension (for unit conversion) and whether it is a
 core key of the spec. The renderer consumes :func:`to_params` (a dict of float32 arrays,
 a JAX pytree); the fitter changes values in that dict and writes them back with
-:func:`with_params`.
+:func:`with_values`.
 
 Sections this project adds to the core (all optional; see README "Preset extensions"):
 
@@ -282,11 +282,6 @@ def to_params(preset: Preset, units: str | None = None) -> dict[str, np.ndarray]
     """Flat dotted map of float32 arrays (shape () or (3,)), lengths in ``units`` — a JAX pytree."""
     p = preset.converted(units) if units else preset
     return {k: np.asarray(v, dtype=np.float32) for k, v in p.values.items()}
-
-
-def traverse(preset: Preset) -> list[tuple[str, Any, bool, tuple[float, float]]]:
-    """Mitsuba-style flat listing: (key, value, fittable, (lo, hi)) for every parameter."""
-    return [(p.key, preset.values[p.key], p.fit, (p.lo, p.hi)) for p in PARAMS]
 
 
 def default_preset(name: str = "generic") -> Preset:

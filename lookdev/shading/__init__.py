@@ -3,15 +3,16 @@
 One module per seed concept: ``scatter`` (uniform-tint voxel scatter and diffuse softening),
 ``blend`` (smooth max of diffuse and scatter), ``gummi`` (Gummi light through thickness maps),
 ``cards`` (reflection cards, coat, small specular), ``textures`` (procedural fields, albedo,
-per-object jitter). ``model`` builds a photo's static data and assembles the terms in ``shade``.
+per-object jitter). ``static`` builds a photo's static data (one builder per term) and ``model`` assembles the
+terms in ``shade``; ``settings`` names the render qualities.
 
     static = build_static(packet, scene, photo, presets, settings)   # numpy, once per photo
     image = shade(params, static)                                    # (H, W, 3) float32, pure JAX
 """
 from ..geometry.lights import Quality
 from .settings import QUALITIES, RenderSettings
-from .model import (TERMS, ScatterGroup, StaticPhoto, build_static, coverage, gbuffer, preset_params,
-                    resolve, shade, shade_jit, shade_points, shade_terms, stack_params)
+from .model import TERMS, preset_params, resolve, shade, shade_jit, shade_points, shade_terms, stack_params
+from .static import ScatterGroup, StaticPhoto, build_static, coverage, gbuffer
 
 __all__ = ["TERMS", "QUALITIES", "Quality", "RenderSettings", "ScatterGroup", "StaticPhoto", "build_static", "coverage", "gbuffer",
            "preset_params", "resolve", "shade", "shade_jit", "shade_points", "shade_terms", "stack_params"]

@@ -217,9 +217,6 @@ def fresnel(cos_i, ior):
     return jnp.where(tir, 1.0, jnp.clip(F, 0.0, 1.0))
 
 
-fresnel_dielectric = fresnel
-
-
 def fresnel_schlick(cos_i, ior):
     """Schlick's approximation (for comparison; card_reflection uses the exact form)."""
     c = jnp.clip(jnp.asarray(cos_i, jnp.float32), 0.0, 1.0)
@@ -381,10 +378,10 @@ def cards_from_packet(cards, read_image=None):
     return tuple(out)
 
 
-def cards_for_photo(photo, root=None):
-    """All cards of a photo: those implied by its lights, then its own ``cards``.
-    A light at the camera position implies no card (the packet loader warns about it).
-    ``root`` is unused (packet card image paths are already resolved)."""
+def cards_for_photo(photo):
+    """All cards of a photo: those implied by its lights, then its own ``cards`` (their image
+    paths are already resolved by the packet loader). A light at the camera position implies
+    no card (the packet loader warns about it)."""
     cam = _get(photo, "camera")
     cam_p = None if cam is None else np.asarray(_get(cam, "position"), np.float64)
     lights = [L for L in (_get(photo, "lights", ()) or ())

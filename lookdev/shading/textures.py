@@ -205,3 +205,21 @@ def albedo(color, cell, cell_color, noise, noise_color, brown, brown_amount, bro
     b = (brown_amount * brown)[:, None]
     a = a * (1.0 - b) + brown_color * b
     return apply_jitter(a, jitter_hv[:, 0], jitter_hv[:, 1], hue, value)
+
+
+def food_fields(points_obj, values: dict):
+    """The static texture fields of a preset at object-space points (N,3): (cellular F1, fBm
+    noise, browning pattern), each (N,) float32 in [0, 1]; ``values`` a preset's value map
+    (``texture.*_scale``, ``browning.scale``). A field whose amounts are all 0 cannot change
+    the picture and is 0 (most presets)."""
+    v = values
+    zero = np.zeros(len(points_obj), np.float32)
+    cell, noise, brown = zero, zero, zero
+    if v["texture.cellular_color"] > 0 or v["texture.cellular_scatter"] > 0:
+        cell = np.clip(np.asarray(cellular(points_obj / v["texture.cellular_scale"])[0], np.float32), 0, 1)
+    if v["texture.noise_color"] > 0 or v["texture.noise_scatter"] > 0:
+        noise = np.clip(np.asarray(fbm(points_obj / v["texture.noise_scale"]), np.float32) * 0.5 + 0.5, 0, 1)
+    if v["browning.amount"] > 0:
+        brown = np.asarray(fbm(points_obj / v["browning.scale"] + 17.3), np.float32)
+        brown = np.clip((brown * 0.5 + 0.5 - 0.35) / 0.4, 0, 1)
+    return cell, noise, brown

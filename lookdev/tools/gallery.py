@@ -246,15 +246,6 @@ def composite(image: np.ndarray, coverage: np.ndarray, backdrop: float = BACKDRO
     return (image + backdrop * (1.0 - np.clip(coverage, 0, 1))[..., None]).astype(np.float32)
 
 
-def render_preset(preset: Preset | str | Path, size: int = 160, rig: Rig | None = None, **kw) -> np.ndarray:
-    """One (size, size, 3) float32 linear render of ``preset`` on the gallery rig."""
-    p = preset if isinstance(preset, Preset) else load_preset(preset)
-    if rig is not None:
-        return rig.render(p, size, **kw)[0]
-    with Rig() as r:
-        return r.render(p, size, **kw)[0]
-
-
 def turntable_strip(preset: Preset | str | Path, frames: int = 8, size: int = 96, as_frames: bool = False,
                     rig: Rig | None = None):
     """Camera orbits the food (lights fixed) in ``frames`` steps: (size, size*frames, 3) float32 linear,

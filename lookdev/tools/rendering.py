@@ -107,7 +107,7 @@ def render(packet, photo: str, presets: dict[str, Preset], *, quality="final", s
     Returns RenderResult.image (H, W, 3) float32 scene-linear Rec.709 at the photo's
     resolution times ``scale``, background 0.
     """
-    from ..shading import model as shading
+    from .. import shading
 
     t0 = time.perf_counter()
     pk = _as_packet(packet)

@@ -246,7 +246,7 @@ def _evaluate(job: Job, render_fn, on_photo, out: dict, t0: float) -> dict:
         extra = {"cache": RenderCache()} if render_fn is default_render else {}
         pk = load_packet(job.packet_dir)
         out.update(name=pk.name, description=pk.description,
-                   objects=[{"name": o.name, "slot": o.material, "mesh": _rel(o.mesh, pk.root)} for o in pk.objects])
+                   objects=[{"name": o.name, "slot": o.slot, "mesh": _rel(o.mesh, pk.root)} for o in pk.objects])
         presets = load_presets_for(pk, Path(job.presets_dir) if job.presets_dir else None,
                                    {k: Path(v) for k, v in job.bind.items()})
         out["presets"] = _preset_info(presets)

@@ -358,7 +358,7 @@ def make_variants(presets: Sequence[Preset | str | Path], to: str, steps: int = 
     return out
 
 
-variants = make_variants
+
 
 
 def write_variants(presets: Sequence[Preset | str | Path], to: str, out_dir: str | Path, steps: int = 3,
