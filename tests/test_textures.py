@@ -73,7 +73,7 @@ def test_jitter_numbers_deterministic_across_runs():
     np.testing.assert_array_equal(a, T.jitter_numbers("grape-07"))
     assert not np.allclose(a, T.jitter_numbers("grape-08"))
     # a fresh interpreter (new hash salt) gives the same numbers
-    code = "from lookdev.textures import jitter_numbers; print(list(map(float, jitter_numbers('grape-07'))))"
+    code = "from lookdev.shading.textures import jitter_numbers; print(list(map(float, jitter_numbers('grape-07'))))"
     env = dict(os.environ, PYTHONHASHSEED="123", JAX_PLATFORMS="cpu")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env,
                          cwd=os.path.dirname(os.path.dirname(__file__)), check=True).stdout
