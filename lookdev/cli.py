@@ -156,19 +156,16 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--resolution", type=_POSITIVE, default=1.0, help="scale of the photo resolution (default 1)")
     r.set_defaults(fn=cmd_render)
 
-    pk = sub.add_parser("packet", help="packet tools").add_subparsers(dest="packet_command", metavar="ACTION")
-    pk.required = True
-    pc = pk.add_parser("check", help="validate packets and print what they hold",
-                       description="Validate packets and print their objects, slots, photos, roles and lights.")
-    pc.add_argument("packets", nargs="+", type=Path)
-    pc.set_defaults(fn=cmd_packet_check)
-
-    ps = sub.add_parser("presets", help="preset tools").add_subparsers(dest="presets_command", metavar="ACTION")
-    ps.required = True
-    pcs = ps.add_parser("check", help="validate presets and print a table of them",
-                        description="Validate material presets and print a table (default: materials/*.toml).")
-    pcs.add_argument("files", nargs="*", type=Path)
-    pcs.set_defaults(fn=cmd_presets_check)
+    for group, arg, nargs, fn, what, desc in (
+            ("packet", "packets", "+", cmd_packet_check, "validate packets and print what they hold",
+             "Validate packets and print their objects, slots, photos, roles and lights."),
+            ("presets", "files", "*", cmd_presets_check, "validate presets and print a table of them",
+             "Validate material presets and print a table (default: materials/*.toml).")):
+        tools = sub.add_parser(group, help=f"{group} tools").add_subparsers(dest=f"{group}_command", metavar="ACTION")
+        tools.required = True
+        chk = tools.add_parser("check", help=what, description=desc)
+        chk.add_argument(arg, nargs=nargs, type=Path)
+        chk.set_defaults(fn=fn)
 
     f = sub.add_parser("fit", help="fit presets to a photo packet",
                        description="Fit material presets to the fit photos of a packet with optimistix.")

@@ -80,7 +80,7 @@ import numpy as np
 
 from ..io.errors import LookdevError
 from ..io.images import resize_area, srgb_encode
-from ..io.preset import INF, PARAMS, SPECS, Preset, load_preset, with_values
+from ..io.preset import INF, PARAMS, SPECS, Preset, check_bound_slots, load_preset, with_values
 from ..io.units import factor as unit_factor
 from .outputs import FORMAT, FitResult, _mean, _mean_de, _status, _progress_line, _valid_name, _value_out, print_summary, write_outputs
 from .residual import BLUR_KEYS, CAUCHY, SCALE, TRACES, _Args, _images_jit, _PhotoData
@@ -226,10 +226,7 @@ def plan_fit(packet, start, bind=None, params=None, solver: str = "lm", max_step
     pk = packet if isinstance(packet, Packet) else load_packet(packet)
     keys = select_params(params)
     bind = dict(bind or {})
-    for s in bind:
-        if s not in pk.slots:
-            raise LookdevError(f"--bind names slot {s!r}, which the packet does not have (slots: {', '.join(pk.slots)})",
-                               file=pk.file, key="objects.material")
+    check_bound_slots(bind, pk)
     start_p = _as_preset(start)
     starts = {s: _as_preset(bind[s]) if s in bind else start_p for s in pk.slots}
     inputs = tuple(p.file.resolve() for p in starts.values() if p.file is not None)

@@ -325,3 +325,11 @@ def binds_for(binds: dict[str, dict[str, Path]], packet_name: str = "*") -> dict
     b = dict(binds.get("*", {}))
     b.update(binds.get(packet_name, {}))
     return b
+
+
+def check_bound_slots(bind: dict, packet) -> None:
+    """A ``--bind`` slot the packet does not have is an error naming the packet's slots."""
+    for s in bind:
+        if s not in packet.slots:
+            raise LookdevError(f"--bind names slot {s!r}, which the packet does not have (slots: {', '.join(packet.slots)})",
+                               file=packet.file, key="objects.material")

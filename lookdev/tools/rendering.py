@@ -16,7 +16,7 @@ import numpy as np
 from .. import __version__
 from ..io.errors import LookdevError
 from ..io.packet import Packet, load_packet
-from ..io.preset import Preset, load_preset
+from ..io.preset import Preset, check_bound_slots, load_preset
 
 
 @dataclasses.dataclass
@@ -53,10 +53,7 @@ def load_presets_for(packet: Packet, presets_dir: Path | None, bind: dict[str, P
     Raises LookdevError naming the slot when a slot has no preset.
     """
     bind = dict(bind or {})
-    for s in bind:
-        if s not in packet.slots:
-            raise LookdevError(f"--bind names slot {s!r}, which the packet does not have (slots: {', '.join(packet.slots)})",
-                               file=packet.file, key="objects.material")
+    check_bound_slots(bind, packet)
     out = {}
     for s in packet.slots:
         if s in bind:
