@@ -501,17 +501,10 @@ def denoise(img, albedo, normal):
                           np.ascontiguousarray(normal), hdr=True, clean_aux=True, quality="high")
 
 
-def lab(lin):
-    import colour
-    xyz = colour.RGB_to_XYZ(np.clip(lin, 0, None), colour.RGB_COLOURSPACES["sRGB"], apply_cctf_decoding=False)
-    return colour.XYZ_to_Lab(xyz, colour.CCS_ILLUMINANTS["CIE 1931 2 Degree Standard Observer"]["D65"])
-
-
 def noise_figure(a, b, mask):
-    """Mean CIEDE2000 between two linear Rec.709 images inside mask."""
-    import colour
-    de = colour.delta_E(lab(a), lab(b), method="CIE 2000")
-    return float(de[mask].mean())
+    """Mean CIEDE2000 between two linear Rec.709 images inside mask (lookdev.tools.metrics)."""
+    from lookdev.tools.metrics import delta_e2000
+    return float(delta_e2000(a, b)[mask].mean())
 
 
 def write_exr(path, img):
@@ -559,8 +552,8 @@ def packet_dict(recipe, photos_lights, size):
 
 
 def write_toml(path, d):
-    import tomli_w
-    path.write_text(tomli_w.dumps(d))
+    from lookdev.io.packet import write_packet_toml
+    write_packet_toml(path, d)
 
 
 def truth_slots(recipe):

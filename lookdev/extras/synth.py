@@ -6,35 +6,14 @@ known preset, then fit it) and by anyone scripting packets. Everything written f
 """
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from ..io.atomic import atomic_write_text
 from ..io.images import write_exr, write_png
-
-
-def _toml_value(v: Any) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, (int, float, np.floating, np.integer)):
-        return repr(float(v)) if isinstance(v, (float, np.floating)) else str(int(v))
-    if isinstance(v, str):
-        return json.dumps(v)
-    if isinstance(v, (list, tuple, np.ndarray)):
-        return "[" + ", ".join(_toml_value(x) for x in list(v)) + "]"
-    raise TypeError(type(v))
-
-
-def _table(lines: list[str], header: str, d: dict) -> None:
-    lines.append(header)
-    for k, v in d.items():
-        if isinstance(v, dict):
-            continue
-        lines.append(f"{k} = {_toml_value(v)}")
+from ..io.packet import write_packet_toml
 
 
 @dataclass
@@ -56,6 +35,7 @@ class SynthPhoto:
     mask: np.ndarray | None = None
     exposure: float | None = None
     extras: dict = field(default_factory=dict)
+    cards: list[dict] = field(default_factory=list)   # [[photos.cards]]
 
 
 def write_packet(folder: str | Path, name: str, objects: list[SynthObject], photos: list[SynthPhoto],
@@ -64,18 +44,17 @@ def write_packet(folder: str | Path, name: str, objects: list[SynthObject], phot
     folder = Path(folder)
     (folder / "geometry").mkdir(parents=True, exist_ok=True)
     (folder / "photos").mkdir(parents=True, exist_ok=True)
-    lines = ['format = "lookdev-packet/1"', f"name = {_toml_value(name)}", f"description = {_toml_value(description)}",
-             f"units = {_toml_value(units)}"]
-    for k, v in (extras or {}).items():
-        lines.append(f"{k} = {_toml_value(v)}")
+    data: dict[str, Any] = {"format": "lookdev-packet/1", "name": name, "description": description, "units": units}
+    data.update(extras or {})
+    data["objects"] = []
     for o in objects:
         rel = f"geometry/{o.name}.ply"
         o.mesh.export(folder / rel)
         d = {"name": o.name, "mesh": rel, "material": o.slot}
         if o.transform is not None:
             d["transform"] = o.transform
-        lines.append("")
-        _table(lines, "[[objects]]", d)
+        data["objects"].append(d)
+    data["photos"] = []
     for p in photos:
         img = p.image if p.image is not None else np.zeros((*p.size, 3), np.float32)
         rel = f"photos/{p.name}.exr"
@@ -89,12 +68,12 @@ def write_packet(folder: str | Path, name: str, objects: list[SynthObject], phot
         if p.exposure is not None:
             d["exposure"] = p.exposure
         d.update(p.extras)
-        lines.append("")
-        _table(lines, "[[photos]]", d)
-        _table(lines, "[photos.camera]", p.camera)
-        for L in p.lights:
-            _table(lines, "[[photos.lights]]", L)
-    atomic_write_text(folder / "packet.toml", "\n".join(lines) + "\n")
+        d["camera"] = p.camera
+        d["lights"] = list(p.lights)
+        if p.cards:
+            d["cards"] = list(p.cards)
+        data["photos"].append(d)
+    write_packet_toml(folder / "packet.toml", data)
     return folder
 
 

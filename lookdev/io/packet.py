@@ -330,3 +330,26 @@ def load_mask(packet: Packet, photo: Photo) -> np.ndarray:
     return np.any(np.nan_to_num(m) > 0, axis=-1)
 
 
+def _plain(v):
+    """numpy scalars and arrays -> Python floats / ints / lists (what TOML can hold)."""
+    if isinstance(v, dict):
+        return {k: _plain(x) for k, x in v.items() if x is not None}
+    if isinstance(v, (list, tuple, np.ndarray)):
+        return [_plain(x) for x in list(v)]
+    if isinstance(v, (bool, np.bool_)):
+        return bool(v)
+    if isinstance(v, (np.integer,)):
+        return int(v)
+    if isinstance(v, (np.floating,)):
+        return float(v)
+    return v
+
+
+def write_packet_toml(path: str | Path, data: dict) -> Path:
+    """The one packet writer: ``data`` (the packet.toml content as a dict, photo-packet.md keys)
+    written atomically as TOML. Used by extras.synth, the gallery rig and references/build.py."""
+    import tomli_w
+
+    from .atomic import atomic_write_text
+
+    return atomic_write_text(path, tomli_w.dumps(_plain(data)))

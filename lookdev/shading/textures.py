@@ -148,26 +148,36 @@ def jitter_numbers(name: str, seed: int = 0):
     return np.array([2 * a - 1, 2 * b - 1], np.float32)
 
 
-_M1 = np.array([[0.4122214708, 0.5363325363, 0.0514459929],
-                [0.2119034982, 0.6806995451, 0.1073969566],
-                [0.0883024619, 0.2817188376, 0.6299787005]], np.float32)
-_M2 = np.array([[0.2104542553, 0.7936177850, -0.0040720468],
-                [1.9779984951, -2.4285922050, 0.4505937099],
-                [0.0259040371, 0.7827717662, -0.8086757660]], np.float32)
-_M1i = np.linalg.inv(_M1.astype(np.float64)).astype(np.float32)
-_M2i = np.linalg.inv(_M2.astype(np.float64)).astype(np.float32)
+# Oklab (Ottosson 2020, "A perceptual color space for image processing"), as colour-science
+# computes it for linear Rec.709 (docs/variants.md): M1 = colour's MATRIX_1_XYZ_TO_LMS @ the BT.709
+# RGB->XYZ matrix (D65, no adaptation), cube root, M2 = MATRIX_2_LMS_TO_LAB. Ottosson's own
+# linear-sRGB M1 differs from it by ~1e-4. The one Oklab of lookdev: jitter (JAX) and variants (numpy).
+_M1_64 = np.array([[0.412176459177, 0.536273974270, 0.051440372296],
+                   [0.211909199588, 0.680717870982, 0.107399843878],
+                   [0.088344814072, 0.281853963099, 0.630280868802]])
+_M2_64 = np.array([[0.2104542553, 0.7936177850, -0.0040720468],
+                   [1.9779984951, -2.4285922050, 0.4505937099],
+                   [0.0259040371, 0.7827717662, -0.8086757660]])
+_M1, _M2 = _M1_64.astype(np.float32), _M2_64.astype(np.float32)
+_M1i, _M2i = np.linalg.inv(_M1_64).astype(np.float32), np.linalg.inv(_M2_64).astype(np.float32)
 
 
-def rgb_to_oklab(rgb):
-    """Linear Rec.709 (= linear sRGB primaries) (...,3) -> Oklab (...,3). Negative / zero
-    LMS handled with a sign-preserving, gradient-safe cube root."""
+def rgb_to_oklab(rgb, xp=jnp):
+    """Linear Rec.709 (= linear sRGB primaries) (...,3) -> Oklab (...,3) (Ottosson 2020; L = 1
+    for RGB white 1.0). xp=jnp: float32, differentiable, negative / zero LMS through a
+    sign-preserving, gradient-safe cube root. xp=np: float64 numpy (the variants' colour moves)."""
+    if xp is np:
+        return np.cbrt(np.asarray(rgb, np.float64) @ _M1_64.T) @ _M2_64.T
     lms = jnp.asarray(rgb, jnp.float32) @ jnp.asarray(_M1).T
     a = jnp.abs(lms)
     cr = jnp.sign(lms) * jnp.where(a > 1e-12, a, 1.0) ** (1.0 / 3.0) * (a > 1e-12)
     return cr @ jnp.asarray(_M2).T
 
 
-def oklab_to_rgb(lab):
+def oklab_to_rgb(lab, xp=jnp):
+    """Oklab (...,3) -> linear Rec.709 (...,3), not clipped; xp as in ``rgb_to_oklab``."""
+    if xp is np:
+        return (np.asarray(lab, np.float64) @ np.linalg.inv(_M2_64).T) ** 3 @ np.linalg.inv(_M1_64).T
     lms_ = jnp.asarray(lab, jnp.float32) @ jnp.asarray(_M2i).T
     return (lms_ ** 3) @ jnp.asarray(_M1i).T
 

@@ -114,12 +114,6 @@ def camera_for(radius: float, azimuth_deg: float = 0.0, elevation_deg: float = 1
     return {"position": pos, "look_at": [0.0, 0.0, 0.0], "up": [0.0, 1.0, 0.0], "fov_y_deg": 30.0}
 
 
-def _toml(v) -> str:
-    from ..extras.synth import _toml_value
-
-    return _toml_value(v)
-
-
 def rig_packet(folder: str | Path, shape: str = "sphere", size_mm: float = DEFAULT_SIZE_MM, px: int = 160,
                frames: int = 1, rig: str = "gallery", slot: str = "food") -> Path:
     """Write a packet with one object (slot ``slot``) on the rig; ``frames`` photos orbit the camera
@@ -129,18 +123,10 @@ def rig_packet(folder: str | Path, shape: str = "sphere", size_mm: float = DEFAU
     mesh = shape_mesh(shape, size_mm)
     R = float(np.linalg.norm(mesh.vertices, axis=1).max())  # frame and light the bounding sphere
     lights, cards = rig_lights(R, rig)
-    photos = [SynthPhoto(f"f{i:02d}", camera_for(R, 360.0 * i / max(frames, 1)), lights, size=(px, px))
+    photos = [SynthPhoto(f"f{i:02d}", camera_for(R, 360.0 * i / max(frames, 1)), lights, size=(px, px), cards=cards)
               for i in range(frames)]
     folder = write_packet(folder, f"gallery-{shape}", [SynthObject("food", mesh, slot)], photos, units="mm",
                           description=f"lookdev gallery rig ({rig}), {shape} {size_mm:g} mm")
-    if cards:  # synth writes no cards; [[photos.cards]] of every photo, appended in TOML order per photo
-        text = (folder / "packet.toml").read_text()
-        blocks = text.split("\n[[photos]]\n")
-        card_txt = "".join("\n[[photos.cards]]\n" + "".join(f"{k} = {_toml(v)}\n" for k, v in c.items()) for c in cards)
-        blocks = [blocks[0]] + [b.rstrip("\n") + "\n" + card_txt for b in blocks[1:]]
-        from ..io.atomic import atomic_write_text
-
-        atomic_write_text(folder / "packet.toml", "\n[[photos]]\n".join(blocks))
     return folder
 
 

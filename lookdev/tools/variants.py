@@ -26,6 +26,7 @@ import numpy as np
 
 from ..io.errors import LookdevError
 from ..io.units import UNITS
+from ..shading.textures import oklab_to_rgb, rgb_to_oklab
 from ..io.preset import Preset, load_preset, save_preset, with_values
 
 DIRECTIONS = ("cooked", "rotten")
@@ -33,28 +34,14 @@ DIRECTIONS = ("cooked", "rotten")
 
 # --------------------------------------------------------------------------- colour (Oklab)
 
-def _bt709():
-    import colour
-
-    return colour.RGB_COLOURSPACES["ITU-R BT.709"]
-
-
 def lin709_to_oklab(rgb) -> np.ndarray:
-    """(..., 3) linear Rec.709 -> (..., 3) float64 Oklab (L in [0, 1] for RGB white 1.0)."""
-    import colour
-
-    cs = _bt709()
-    xyz = colour.RGB_to_XYZ(np.asarray(rgb, np.float64), cs, illuminant=cs.whitepoint, chromatic_adaptation_transform=None)
-    return np.asarray(colour.XYZ_to_Oklab(xyz), np.float64)
+    """(..., 3) linear Rec.709 -> (..., 3) float64 Oklab: shading.textures.rgb_to_oklab in numpy."""
+    return rgb_to_oklab(rgb, np)
 
 
 def oklab_to_lin709(lab) -> np.ndarray:
     """(..., 3) Oklab -> (..., 3) float64 linear Rec.709 (not clipped)."""
-    import colour
-
-    cs = _bt709()
-    xyz = colour.Oklab_to_XYZ(np.asarray(lab, np.float64))
-    return np.asarray(colour.XYZ_to_RGB(xyz, cs, illuminant=cs.whitepoint, chromatic_adaptation_transform=None), np.float64)
+    return oklab_to_rgb(lab, np)
 
 
 def oklch_hue_deg(rgb) -> float:
