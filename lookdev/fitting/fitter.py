@@ -118,7 +118,7 @@ def backlit(photo, centre) -> bool:
 
 
 @dataclasses.dataclass
-class _PhotoLevel:
+class PhotoLevel:
     photo: Any
     static: Any
     target_lin: np.ndarray     # (h, w, 3) photo at this level, exposure applied
@@ -130,7 +130,7 @@ class _PhotoLevel:
 BUILD_THREADS = 2   # photos' static data built side by side (numpy and XLA release the GIL)
 
 
-def build_levels(pk, scene, photos, presets, settings, scale, max_distance, exp_index) -> list[_PhotoLevel]:
+def build_levels(pk, scene, photos, presets, settings, scale, max_distance, exp_index) -> list[PhotoLevel]:
     """Static data, the photo and its masks at one level, for each of ``photos`` (two threads)."""
     from .. import shading
     from ..io.packet import load_mask, load_photo
@@ -141,7 +141,7 @@ def build_levels(pk, scene, photos, presets, settings, scale, max_distance, exp_
         img = resize_area(load_photo(pk, ph), shape)
         m = resize_area(load_mask(pk, ph).astype(np.float32), shape)
         cov = shading.coverage(st)
-        return _PhotoLevel(ph, st, img, (m >= COVERED) & (cov >= COVERED), m >= 0.5, exp_index.get(ph.name, -1))
+        return PhotoLevel(ph, st, img, (m >= COVERED) & (cov >= COVERED), m >= 0.5, exp_index.get(ph.name, -1))
 
     if len(photos) < 2 or BUILD_THREADS < 2:
         return [one(ph) for ph in photos]
@@ -151,7 +151,7 @@ def build_levels(pk, scene, photos, presets, settings, scale, max_distance, exp_
         return list(ex.map(one, photos))
 
 
-def _make_args(levels: list[_PhotoLevel], base: dict, vars_: list, n_exp: int, lo, hi, is_log, z_ref) -> _Args:
+def _make_args(levels: list[PhotoLevel], base: dict, vars_: list, n_exp: int, lo, hi, is_log, z_ref) -> _Args:
     fits = [pl for pl in levels if pl.photo.role == "fit"]
     data = []
     for pl in fits:
@@ -272,7 +272,7 @@ def level_settings(quality, last: bool):
     return st
 
 
-def visible_slots(levels: list[_PhotoLevel]) -> set[str]:
+def visible_slots(levels: list[PhotoLevel]) -> set[str]:
     """Slots some fit-photo pixel (inside its mask, fully covered) shows at this level."""
     seen = set()
     for pl in levels:
@@ -344,14 +344,14 @@ class Solved:
 
     z: np.ndarray
     runs: list
-    levels: list[_PhotoLevel]
+    levels: list[PhotoLevel]
     args: Any
     losses: list[float]
     level_of_step: list[int]
     static_seconds: float
 
 
-def solve_levels(plan: FitPlan, unk: Unknowns, levels0: list[_PhotoLevel], solver: str, max_steps: int, quality,
+def solve_levels(plan: FitPlan, unk: Unknowns, levels0: list[PhotoLevel], solver: str, max_steps: int, quality,
                  con=None) -> Solved:
     """One solve per level, each from the previous level's solution; statics of later levels are
     built like ``lookdev render`` builds them for the current values (scatter grid margin)."""
@@ -404,7 +404,7 @@ def final_images(sol: Solved, z_start: np.ndarray):
     return J, r, [np.asarray(x) for x in img_before], [np.asarray(x) for x in img_after]
 
 
-def photo_rows(levels: list[_PhotoLevel], img_before, img_after, z, file=None) -> tuple[list[dict], dict]:
+def photo_rows(levels: list[PhotoLevel], img_before, img_after, z, file=None) -> tuple[list[dict], dict]:
     """fit.json's per-photo rows (CIEDE2000 mean inside the mask before / after, pixel counts,
     fitted exposure) and the reference / before / after images by photo name."""
     rows, images = [], {}

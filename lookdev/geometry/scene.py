@@ -32,7 +32,7 @@ class SceneObject:
 
     vertices (V,3) f32 world; faces (F,3) i32; normals (V,3) f32 unit, smooth, world;
     uv (V,2) f32 or None; primvars {name: (V,) f32}; closed: watertight after welding
-    coincident vertices; bounds (2,3) f32 [min, max]; mesh_file: the source file (alias mesh_path).
+    coincident vertices; bounds (2,3) f32 [min, max]; mesh_file: the source file.
     """
     name: str
     slot: str
@@ -44,10 +44,6 @@ class SceneObject:
     closed: bool = False
     bounds: np.ndarray | None = None
     mesh_file: Path | None = None
-
-    @property
-    def mesh_path(self) -> Path | None:
-        return self.mesh_file
 
     @property
     def area(self) -> float:

@@ -261,13 +261,13 @@ def _outward_faces(vertices, faces):
 
 
 def _to_light(light, points):
-    """Unit vectors (N,3) from points toward a light (distant: minus its direction)."""
+    """Unit vectors (N,3) float64 from points toward a light (distant: minus its direction)."""
     p = np.asarray(points, np.float64).reshape(-1, 3)
     if light.kind == "distant":
         d = -np.asarray(light.direction, np.float64)
-        return np.broadcast_to(d / np.linalg.norm(d), p.shape).astype(np.float32)
+        return np.broadcast_to(d / np.linalg.norm(d), p.shape)
     d = np.asarray(light.position, np.float64)[None] - p
-    return (d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-30)).astype(np.float32)
+    return d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-30)
 
 
 def thickness_map_for_light(light, scene, res: int = 192, layers: int = 8) -> ThicknessMap:
@@ -311,9 +311,9 @@ def gummi_light(light, points, normals):
     (see the module docstring). Multiply by attenuation(falloff, thickness) and amount."""
     from ..geometry.lights import unshadowed_irradiance
 
-    l = _to_light(light, points)
-    e0 = np.asarray(unshadowed_irradiance(light, points, l), np.float32)
-    n = np.asarray(normals, np.float32).reshape(-1, 3)
+    l = _to_light(light, points)   # float64: the far-side factor is a difference near the terminator
+    e0 = np.asarray(unshadowed_irradiance(light, points, l))
+    n = np.asarray(normals).reshape(-1, 3)
     return (e0 * far_side(n, l)).astype(np.float32)
 
 

@@ -189,7 +189,7 @@ def texture_fields(scene: Scene, g: dict, packet_objects: list, pre: dict[str, P
             want = pre[o.slot].primvars.get(k)
             if want and want not in o.primvars:
                 warn(f"primvar {want!r} not found on mesh (available: {', '.join(o.primvars) or 'none'}); using its default",
-                     file=o.mesh_path, key=f"primvars.{k}")
+                     file=o.mesh_file, key=f"primvars.{k}")
     out["pv_scatter"] = np.clip(pv, 0, None)
     out["fleck"] = np.clip(fleck, 0, 1)
     return out
@@ -265,7 +265,7 @@ def _warn_open_translucent(scene: Scene, slots: list[str], pre: dict[str, Preset
             for o in scene.objects:
                 if o.slot == s and not o.closed:
                     warn(f"translucent slot {s!r} is bound to an open mesh; it only occludes (no thickness)",
-                         file=o.mesh_path, key=f"objects.{o.name}.mesh")
+                         file=o.mesh_file, key=f"objects.{o.name}.mesh")
 
 
 def scatter_groups(packet, scene: Scene, slots: list[str], obj_slot: np.ndarray, slot: np.ndarray, pos, lights: list,

@@ -195,14 +195,19 @@ def jitter(name: str, hue_amount, value_amount, color, seed: int = 0):
 
 
 def apply_jitter(color, h, v, hue_amount, value_amount):
-    """``jitter`` with explicit numbers h, v in [-1, 1] (broadcastable to color[..., 0])."""
+    """``jitter`` with explicit numbers h, v in [-1, 1] (broadcastable to color[..., 0]).
+
+    Written as ``color + (rgb(jittered lab) - rgb(lab))``: the float32 round trip's error
+    cancels, so zero amounts give ``color`` exactly (most presets), and the result is the Oklab
+    jitter to float32 precision otherwise."""
+    color = jnp.asarray(color, jnp.float32)
     lab = rgb_to_oklab(color)
     ang = 2.0 * jnp.pi * jnp.asarray(hue_amount, jnp.float32) * h
     c, s = jnp.cos(ang), jnp.sin(ang)
     L = lab[..., 0] * (1.0 + jnp.asarray(value_amount, jnp.float32) * v)
     a = c * lab[..., 1] - s * lab[..., 2]
     b = s * lab[..., 1] + c * lab[..., 2]
-    return jnp.maximum(oklab_to_rgb(jnp.stack([L, a, b], -1)), 0.0)
+    return jnp.maximum(color + (oklab_to_rgb(jnp.stack([L, a, b], -1)) - oklab_to_rgb(lab)), 0.0)
 
 
 def albedo(color, cell, cell_color, noise, noise_color, brown, brown_amount, brown_color, jitter_hv, hue, value):
