@@ -148,13 +148,14 @@ def jitter_numbers(name: str, seed: int = 0):
     return np.array([2 * a - 1, 2 * b - 1], np.float32)
 
 
-# Oklab (Ottosson 2020, "A perceptual color space for image processing"), as colour-science
-# computes it for linear Rec.709 (docs/variants.md): M1 = colour's MATRIX_1_XYZ_TO_LMS @ the BT.709
-# RGB->XYZ matrix (D65, no adaptation), cube root, M2 = MATRIX_2_LMS_TO_LAB. Ottosson's own
-# linear-sRGB M1 differs from it by ~1e-4. The one Oklab of lookdev: jitter (JAX) and variants (numpy).
-_M1_64 = np.array([[0.412176459177, 0.536273974270, 0.051440372296],
-                   [0.211909199588, 0.680717870982, 0.107399843878],
-                   [0.088344814072, 0.281853963099, 0.630280868802]])
+# Oklab (Ottosson 2020, "A perceptual color space for image processing"), his published matrices
+# for linear sRGB (= Rec.709 primaries, D65): M1 to LMS, cube root, M2 to Lab. They map RGB grey to
+# a = b = 0 (a hue jitter leaves greys grey); colour-science's XYZ route (its BT.709 matrix times
+# the XYZ M1) differs by ~1e-4 and tints white. The one Oklab of lookdev: jitter (JAX) and the
+# variants' colour moves (numpy, float64).
+_M1_64 = np.array([[0.4122214708, 0.5363325363, 0.0514459929],
+                   [0.2119034982, 0.6806995451, 0.1073969566],
+                   [0.0883024619, 0.2817188376, 0.6299787005]])
 _M2_64 = np.array([[0.2104542553, 0.7936177850, -0.0040720468],
                    [1.9779984951, -2.4285922050, 0.4505937099],
                    [0.0259040371, 0.7827717662, -0.8086757660]])

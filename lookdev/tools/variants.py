@@ -6,10 +6,10 @@ citing the course-notes passage it comes from; their strengths are the documente
 TD may override with ``--rules FILE`` (a TOML file with ``[cooked]`` and/or ``[rotten]``
 tables using the same field names; see docs/variants.md).
 
-Colour moves are computed in **Oklab** (Ottosson 2020, via colour-science): its hue is
-close to perceptually uniform and a straight line in its a/b plane sweeps the hue angle
-monotonically, so "move toward a warm brown" is a plain lerp of (L, a, b). Linear Rec.709
-colours are converted with the BT.709 matrices (D65), no chromatic adaptation.
+Colour moves are computed in **Oklab** (Ottosson 2020; shading.textures.rgb_to_oklab, his
+linear-sRGB matrices, float64 here): its hue is close to perceptually uniform and a straight
+line in its a/b plane sweeps the hue angle monotonically, so "move toward a warm brown" is a
+plain lerp of (L, a, b).
 
 ``t = 0`` returns the parent's values and sections unchanged (only the name and provenance
 differ), so it renders identically to the parent.
