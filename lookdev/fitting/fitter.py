@@ -159,7 +159,8 @@ def _make_args(levels: list[PhotoLevel], base: dict, vars_: list, n_exp: int, lo
         if len(idx) == 0:
             raise LookdevError("no pixel of this fit photo is both inside its mask and covered by the food",
                                file=pl.photo.file, key=f"{pl.photo.key}.mask")
-        tgt = srgb_encode(pl.target_lin.reshape(-1, 3)[idx], clip=False)
+        # encoded by XLA like the renders it is compared with (numpy's pow differs in the last bit)
+        tgt = np.asarray(srgb_encode(jnp.asarray(pl.target_lin.reshape(-1, 3)[idx]), clip=False), np.float32)
         w = SCALE / math.sqrt(3.0 * len(idx) * len(fits))
         data.append(_PhotoData(pl.static, jnp.asarray(idx), jnp.asarray(tgt), jnp.float32(w), pl.exp_index))
     slots = list(dict.fromkeys(v.slot for v in vars_))

@@ -1,4 +1,5 @@
-"""Direct irradiance from packet lights, with shadows (static: geometry and lights only).
+"""Direct irradiance from packet lights, with shadows (static: geometry and lights only;
+lighting chapter section 2, "Quality of Light": soft area lights and their shadows).
 
 Light meanings follow the packet spec's lights table; the emitted value is color * intensity:
     point    radiant intensity I      E = I max(0, n.l) / d^2

@@ -1,5 +1,6 @@
-"""Shadow maps: depth maps rendered from a light's point of view (numpy z-buffer by default,
-lookdev.raster.rasterize with BACKEND = "raster"; both give the same maps).
+"""Shadow maps (lighting chapter section 2, soft shadows of area lights): depth maps rendered
+from a light's point of view (numpy z-buffer by default, lookdev.geometry.raster.rasterize with
+BACKEND = "raster"; both give the same maps).
 
 Static (geometry and lights never change during a fit), so lookups are numpy.
 

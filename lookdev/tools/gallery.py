@@ -1,4 +1,5 @@
-"""Preset gallery on a default food-photography rig (``lookdev gallery``) and turntable strips.
+"""Preset gallery on a default food-photography rig (``lookdev gallery``) and turntable strips
+(lighting chapter sections 2, 4 and 5: a softbox key, reflection cards, a restrained set).
 
 The rig follows the lighting chapter: a soft rectangular key (softbox) from the upper left
 front, a large dim fill from the right with its scatter turned down (§3.1), a soft back

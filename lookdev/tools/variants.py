@@ -1,4 +1,5 @@
-"""Raw -> cooked and fresh -> rotten shader variants (``lookdev variants``).
+"""Raw -> cooked and fresh -> rotten shader variants (``lookdev variants``; course notes chapter 2
+section 4.3, lighting chapter section 6 "Good Food vs. Bad Food").
 
 A variant is the parent preset moved by a continuous amount ``t`` in [0, 1] along one
 direction. Every rule lives in :class:`CookedRules` / :class:`RottenRules` below, each field
