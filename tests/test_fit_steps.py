@@ -1,0 +1,62 @@
+"""The fit's named steps, each on its own and without a solve (fitting.fitter, fitting.unknowns)."""
+import numpy as np
+import pytest
+
+from lookdev.fitting import fitter, unknowns
+from lookdev.io.errors import LookdevError
+from lookdev.io.preset import SPECS, load_preset, parse_binds
+
+REF = "references/potato-sphere"
+
+
+@pytest.fixture(scope="module")
+def plan():
+    return fitter.plan_fit(REF, "materials/generic.toml")
+
+
+def test_plan_checks_inputs_and_chooses_levels(plan):
+    assert plan.slots == ("potato",) and plan.keys == unknowns.DEFAULT_KEYS
+    assert plan.scales == [1.0]            # 160 px photos: no coarse level
+    assert plan.warnings == []             # the backlit photo is a fit photo
+    assert {p.name for p in plan.fit_photos} == {"key-left", "backlit"}
+    assert fitter.plan_fit(REF, "materials/generic.toml", resolution=2.0, coarse=None).scales == [1.0, 2.0]
+    with pytest.raises(LookdevError, match="--bind names slot 'nope'"):
+        fitter.plan_fit(REF, "materials/generic.toml", bind={"nope": "materials/generic.toml"})
+    with pytest.raises(LookdevError, match="unknown solver"):
+        fitter.plan_fit(REF, "materials/generic.toml", solver="newton")
+
+
+def test_unknowns_start_at_the_preset_and_map_back(plan):
+    unk = fitter.make_unknowns(plan, {"potato"})
+    n = sum(SPECS[k].size for k in plan.keys)
+    assert len(unk.vars) == n and unk.z0.shape == (n,) and unk.unseen == []
+    start = plan.work["potato"].converted("mm").values
+    back = unk.params_at(unk.z0, 1)
+    s = 1.0 / (1.0 + np.exp(unknowns.Z_SIG))   # bounded starts are kept sigmoid(+-7) inside their range
+    for k in plan.keys:
+        sp = SPECS[k]
+        want = np.asarray(start[k], np.float64)
+        if sp.hi != float("inf"):
+            want = np.clip(want, sp.lo + s * (sp.hi - sp.lo), sp.hi - s * (sp.hi - sp.lo))
+        np.testing.assert_allclose(np.asarray(back[k][0]), want, rtol=1e-4, atol=1e-6, err_msg=k)
+    # a slot no fit pixel shows gets no unknowns
+    none = fitter.make_unknowns(plan, set())
+    assert none.vars == [] and none.unseen == ["potato"]
+
+
+def test_reparametrisation_is_bounded_and_inverts():
+    lo, hi = np.array([0.0, 0.5]), np.array([1.0, 1.0])
+    is_log = np.array([False, True])
+    z = np.array([-40.0, 60.0])
+    p = unknowns.from_z(z, lo, hi, is_log)
+    assert np.all(np.isfinite(p)) and 0.0 <= p[0] <= 1.0 and p[1] > 0.5
+    u = unknowns.Unknown("s", "diffuse.softening", -1, 0.0, 1.0, False)
+    assert unknowns.from_z(np.array(unknowns._to_z(0.3, u)), 0.0, 1.0, False) == pytest.approx(0.3)
+
+
+def test_level_settings_and_binds():
+    coarse, last = fitter.level_settings("final", False), fitter.level_settings("final", True)
+    assert coarse.ss == 2 and coarse.grid == 48 and last.ss == 3 and last.grid == 64
+    b = parse_binds(["food=a.toml", "pk:veg=b.toml"])
+    assert b == {"*": {"food": __import__("pathlib").Path("a.toml"), "pk:veg": __import__("pathlib").Path("b.toml")}}
+    assert load_preset("materials/generic.toml").name == "generic"
