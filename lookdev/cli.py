@@ -11,17 +11,14 @@ import sys
 import warnings
 from pathlib import Path
 
-from .errors import LookdevError, LookdevWarning
+from .io.errors import LookdevError, LookdevWarning
 
 
-def _bind_args(values: list[str] | None) -> dict[str, Path]:
-    out = {}
-    for v in values or []:
-        if "=" not in v:
-            raise LookdevError(f"--bind expects SLOT=FILE, got {v!r}", key="--bind")
-        slot, f = v.split("=", 1)
-        out[slot.strip()] = Path(f)
-    return out
+def _binds(values: list[str] | None) -> dict[str, Path]:
+    """``--bind SLOT=FILE`` of render and fit (io.preset.parse_binds, the one parser)."""
+    from .io.preset import binds_for, parse_binds
+
+    return binds_for(parse_binds(values))
 
 
 class _Parser(argparse.ArgumentParser):
@@ -55,16 +52,16 @@ _COUNT0 = _number(int, 0)
 
 
 def cmd_render(a) -> int:
-    from .render import render_to_files
+    from .tools.rendering import render_to_files
 
-    res = render_to_files(a.packet, a.photo, presets_dir=a.presets, bind=_bind_args(a.bind), exr=a.output,
+    res = render_to_files(a.packet, a.photo, presets_dir=a.presets, bind=_binds(a.bind), exr=a.output,
                           png=a.png, quality=a.quality, scale=a.resolution)
     print(f"wrote {res['exr']}" + (f" and {res['png']}" if res.get("png") else ""))
     return 0
 
 
 def cmd_packet_check(a) -> int:
-    from .checks import packet_check
+    from .tools.checks import packet_check
 
     ok = True
     for p in a.packets:
@@ -73,34 +70,59 @@ def cmd_packet_check(a) -> int:
 
 
 def cmd_presets_check(a) -> int:
-    from .checks import presets_check
+    from .tools.checks import presets_check
 
     files = a.files or sorted(Path("materials").glob("*.toml"))
     return 0 if presets_check(files) else 2
 
 
 def cmd_fit(a) -> int:
-    from .fit import fit_cli
+    """``lookdev fit``: exit 0 when converged, 1 when it did not (best parameters still written)."""
+    from .fitting import fit
 
-    return fit_cli(a)
+    res = fit(a.packet, a.preset, bind=_binds(a.bind), params=a.params, solver=a.solver, max_steps=a.max_steps,
+              resolution=a.resolution, out=a.output, quality=a.quality,
+              coarse={"auto": None, "on": True, "off": False}[a.coarse])
+    return 0 if res.converged else 1
 
 
 def cmd_report(a) -> int:
-    from .report import report_cli
+    """``lookdev report``: the batch's exit status (0 pass, 1 a threshold failed, 2 unusable input)."""
+    from rich.console import Console
 
-    return report_cli(a)
+    from .tools.report import run_report
+
+    rep = run_report(list(a.packets), a.presets, a.output, bind=a.bind, workers=a.workers,
+                     max_delta_e=a.max_delta_e, max_holdout_delta_e=a.max_holdout_delta_e,
+                     turntable=a.turntable, scheduler=a.scheduler, scale=a.resolution, quality=a.quality)
+    s = rep["summary"]
+    con = Console(highlight=False)
+    con.print(f"{s['photos_passed']}/{s['photos']} photos passed, {s['photos_failed']} failed, "
+              f"{s['photos_errored'] + s['packets_errored']} errors ({s['rendered']} packets rendered, "
+              f"{s['cached']} from cache) -> {Path(a.output) / 'index.html'}", markup=False)
+    for r in rep["packets"]:
+        if r["status"] == "error":
+            con.print(f"error: {r['name']}: {r['error']}", markup=False)
+    return int(s["exit_status"])
 
 
 def cmd_variants(a) -> int:
-    from .variants import variants_cli
+    from .tools.variants import write_variants
 
-    return variants_cli(a)
+    res = write_variants(a.presets, a.to, a.output, steps=a.steps, together=a.together, turntable=a.turntable,
+                         rules=a.rules, size=a.size, quality=a.quality)
+    print(f"wrote {len(res['presets'])} presets to {a.output}" + (f", {res['strip']}" if res.get("strip") else "")
+          + (f", {len(res['turntable'])} turntable frames" if res.get("turntable") else ""))
+    return 0
 
 
 def cmd_gallery(a) -> int:
-    from .gallery import gallery_cli
+    from .tools.gallery import gallery
 
-    return gallery_cli(a)
+    files = list(a.presets) or sorted(Path("materials").glob("*.toml"))
+    out = gallery(files, a.output, size=a.size, quality=a.quality)
+    print(f"wrote {out} ({len(files)} presets)")
+    return 0
 
 
 def cmd_references_build(a) -> int:
@@ -116,7 +138,9 @@ def cmd_references_build(a) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     ap = _Parser(prog="lookdev", description="Differentiable look development for food.")
-    ap.add_argument("--version", action="version", version="lookdev 0.1.0")
+    from . import __version__
+
+    ap.add_argument("--version", action="version", version=f"lookdev {__version__}")
     sub = ap.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
 
@@ -132,19 +156,16 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--resolution", type=_POSITIVE, default=1.0, help="scale of the photo resolution (default 1)")
     r.set_defaults(fn=cmd_render)
 
-    pk = sub.add_parser("packet", help="packet tools").add_subparsers(dest="packet_command", metavar="ACTION")
-    pk.required = True
-    pc = pk.add_parser("check", help="validate packets and print what they hold",
-                       description="Validate packets and print their objects, slots, photos, roles and lights.")
-    pc.add_argument("packets", nargs="+", type=Path)
-    pc.set_defaults(fn=cmd_packet_check)
-
-    ps = sub.add_parser("presets", help="preset tools").add_subparsers(dest="presets_command", metavar="ACTION")
-    ps.required = True
-    pcs = ps.add_parser("check", help="validate presets and print a table of them",
-                        description="Validate material presets and print a table (default: materials/*.toml).")
-    pcs.add_argument("files", nargs="*", type=Path)
-    pcs.set_defaults(fn=cmd_presets_check)
+    for group, arg, nargs, fn, what, desc in (
+            ("packet", "packets", "+", cmd_packet_check, "validate packets and print what they hold",
+             "Validate packets and print their objects, slots, photos, roles and lights."),
+            ("presets", "files", "*", cmd_presets_check, "validate presets and print a table of them",
+             "Validate material presets and print a table (default: materials/*.toml).")):
+        tools = sub.add_parser(group, help=f"{group} tools").add_subparsers(dest=f"{group}_command", metavar="ACTION")
+        tools.required = True
+        chk = tools.add_parser("check", help=what, description=desc)
+        chk.add_argument(arg, nargs=nargs, type=Path)
+        chk.set_defaults(fn=fn)
 
     f = sub.add_parser("fit", help="fit presets to a photo packet",
                        description="Fit material presets to the fit photos of a packet with optimistix.")

@@ -56,7 +56,7 @@ def enable(flag: str | None = None) -> Path | None:
     user owns or may write to, is not used (a warning says why) and the run compiles as if
     the cache were off.
     """
-    from .errors import warn
+    from .io.errors import warn
 
     path = resolve(flag)
     if path is None:
@@ -72,7 +72,7 @@ def enable(flag: str | None = None) -> Path | None:
     import jax
 
     jax.config.update("jax_compilation_cache_dir", str(path))
-    # small programs too: the fit's many little static kernels add up on a cold start
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.2)
+    # every program: the static build's many little kernels add up on a cold start
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
     return path

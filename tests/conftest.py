@@ -18,7 +18,7 @@ jax.config.update("jax_persistent_cache_min_compile_time_secs",
 def pytest_terminal_summary(terminalreporter):
     """Say which Mitsuba variant the comparison tests rendered with (chosen by a probe render)."""
     try:
-        from lookdev.mitsuba_bridge import choose_variant
+        from lookdev.extras.mitsuba_bridge import choose_variant
         variant = choose_variant()
     except Exception as e:  # mitsuba missing or unusable: the Mitsuba tests said so themselves
         variant = f"none ({e})"

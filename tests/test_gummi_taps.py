@@ -7,7 +7,7 @@ of T(z) = sum_k inside_k * clip(z - t_k, 0, t_{k+1} - t_k), clamped at the map's
 import numpy as np
 import pytest
 
-from lookdev import gummi as G
+from lookdev.shading import gummi as G
 
 
 def _reference(tmap, uv, z, blur, taps):

@@ -19,8 +19,8 @@ pxr = pytest.importorskip("pxr")
 from pxr import Sdf, Usd, UsdGeom, UsdShade  # noqa: E402
 
 from lookdev.interchange import mtlx, usd  # noqa: E402
-from lookdev.interchange.cli import export_main, import_main  # noqa: E402
-from lookdev.preset import dumps, load_preset, preset_from_dict, to_dict, with_values  # noqa: E402
+from lookdev.interchange.cli import export_beside, export_main, import_main  # noqa: E402
+from lookdev.io.preset import dumps, load_preset, preset_from_dict, to_dict, with_values  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 PRESETS = sorted((ROOT / "materials").rglob("*.toml"))
@@ -235,10 +235,10 @@ def test_export_beside_a_fitted_preset(tmp_path):
 
     toml = tmp_path / "potato.toml"
     toml.write_text((ROOT / "materials" / "potato-raw.toml").read_text())
-    out = mtlx.export_beside(toml)
+    out = export_beside(toml)
     assert out == tmp_path / "potato.mtlx" and export_link(toml) == out
     assert _toml(mtlx.import_mtlx(out)[0]) == _toml(load_preset(toml))
-    u = mtlx.export_beside(toml, to="usd")
+    u = export_beside(toml, to="usd")
     assert u == tmp_path / "potato.usda" and usd.check_usd(u) == []
 
 
@@ -338,9 +338,9 @@ def test_packet_skeleton_from_usd_loads_as_a_packet(tmp_path, capsys):
     import numpy as np
     import trimesh
 
-    from lookdev.imageio import write_exr
+    from lookdev.io.images import write_exr
     from lookdev.interchange.cli import packet_from_usd_main
-    from lookdev.packet import load_packet
+    from lookdev.io.packet import load_packet
 
     _lit_stage(tmp_path / "shot.usda")
     src = (tmp_path / "shot.usda").read_bytes()
@@ -390,7 +390,7 @@ def test_without_the_extra_it_is_one_line_naming_the_extra(tmp_path):
         "import sys; sys.modules['MaterialX'] = None; sys.modules['pxr'] = None\n"
         "from lookdev.interchange import mtlx, usd\n"
         "from lookdev.interchange.cli import export_main\n"
-        "from lookdev.preset import load_preset\n"
+        "from lookdev.io.preset import load_preset\n"
         f"assert mtlx.report_export(load_preset({str(ROOT / 'materials' / 'carrot.toml')!r}), {str(tmp_path)!r}) is None\n"
         f"sys.exit(export_main([{str(ROOT / 'materials' / 'carrot.toml')!r}, '--to', sys.argv[1], "
         f"'-o', {str(tmp_path / 'o')!r}]))\n")

@@ -14,14 +14,14 @@ import pytest
 
 pytest.importorskip("mitsuba")
 
-from lookdev import mitsuba_bridge as mb  # noqa: E402
+from lookdev.extras import mitsuba_bridge as mb  # noqa: E402
 
 # Dr.Jit rejects this library at initialisation (it is not libLLVM): a clean, portable failure.
 NOT_LLVM = "/nonexistent/libLLVM-19.so"
 
 CHILD = """
-from lookdev import mitsuba_bridge as mb
-from lookdev.errors import LookdevError
+from lookdev.extras import mitsuba_bridge as mb
+from lookdev.io.errors import LookdevError
 try:
     v = mb.choose_variant()
 except LookdevError as e:

@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from lookdev.scene import _is_closed, _weld_index
+from lookdev.geometry.scene import _is_closed, _weld_index
 
 
 def _cases():

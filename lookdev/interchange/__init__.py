@@ -12,7 +12,7 @@ Nothing here imports them at package import time, so ``import lookdev`` never ne
 """
 from __future__ import annotations
 
-from ..errors import LookdevError
+from ..io.errors import LookdevError
 
 EXTRA = "pip install .[interchange]   (materialx, usd-core)"
 

@@ -19,8 +19,8 @@ import sys
 import warnings
 from pathlib import Path
 
-from lookdev.errors import LookdevError, LookdevWarning
-from lookdev.preset import load_preset, save_preset
+from lookdev.io.errors import LookdevError, LookdevWarning
+from lookdev.io.preset import load_preset, save_preset
 
 UNIT_CHOICES = ("mm", "cm", "m")
 
@@ -157,3 +157,19 @@ def export_link(preset_toml: str | Path, to: str = "mtlx") -> Path | None:
 
 if __name__ == "__main__":
     sys.exit(export_main())
+
+
+def export_beside(toml_path: str | Path, to: str = "mtlx", units: str | None = None) -> Path:
+    """``NAME.mtlx`` (or ``NAME.usda``) next to a written ``NAME.toml``: what
+    ``lookdev fit --export mtlx|usd`` calls for each fitted preset."""
+    toml_path = Path(toml_path)
+    preset = load_preset(toml_path)
+    if to == "usd":
+        from .usd import write_usd
+
+        return write_usd([preset], toml_path.with_suffix(".usda"), units)
+    if to != "mtlx":
+        raise LookdevError(f"unknown export format {to!r} (mtlx | usd)", key="--export")
+    from .mtlx import write_mtlx
+
+    return write_mtlx(preset, toml_path.with_suffix(".mtlx"), units)

@@ -27,10 +27,10 @@ from typing import Iterator
 
 import tomli_w
 
-from lookdev.atomic import atomic_write_text
-from lookdev.errors import LookdevError, warn
-from lookdev.packet import UNITS
-from lookdev.preset import FORMAT, PARAMS, SPECS, TEXT_KEYS, Preset, load_preset, preset_from_dict
+from lookdev.io.atomic import atomic_write_text
+from lookdev.io.errors import LookdevError, warn
+from lookdev.io.units import UNITS
+from lookdev.io.preset import FORMAT, PARAMS, SPECS, TEXT_KEYS, Preset, load_preset, preset_from_dict
 
 from . import require
 
@@ -315,20 +315,6 @@ def write_mtlx(preset: Preset, path: str | Path, units: str | None = None) -> Pa
     if preset.file is not None and path.exists() and path.resolve() == Path(preset.file).resolve():
         raise LookdevError("refusing to overwrite an input preset; choose another output", file=path)
     return atomic_write_text(path, to_xml(export_document(preset, units)))
-
-
-def export_beside(toml_path: str | Path, to: str = "mtlx", units: str | None = None) -> Path:
-    """``NAME.mtlx`` (or ``NAME.usda``) next to a written ``NAME.toml``: what
-    ``lookdev fit --export mtlx|usd`` calls for each fitted preset."""
-    toml_path = Path(toml_path)
-    preset = load_preset(toml_path)
-    if to == "usd":
-        from .usd import write_usd
-
-        return write_usd([preset], toml_path.with_suffix(".usda"), units)
-    if to != "mtlx":
-        raise LookdevError(f"unknown export format {to!r} (mtlx | usd)", key="--export")
-    return write_mtlx(preset, toml_path.with_suffix(".mtlx"), units)
 
 
 def report_export(preset: Preset, output: str | Path, subdir: str = "materials") -> str | None:

@@ -17,10 +17,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from lookdev.atomic import atomic_write_text
-from lookdev.errors import LookdevError
-from lookdev.packet import UNITS
-from lookdev.preset import Preset
+from lookdev.io.atomic import atomic_write_text
+from lookdev.io.errors import LookdevError
+from lookdev.io.units import UNITS
+from lookdev.io.preset import Preset
 
 from . import require
 from .mtlx import MX_UNITS, OPENPBR_NODEDEF, openpbr_inputs

@@ -31,10 +31,10 @@ from pathlib import Path
 import numpy as np
 import tomli_w
 
-from lookdev.atomic import atomic_path, atomic_write_text
-from lookdev.errors import LookdevError, warn
-from lookdev.packet import FORMAT as PACKET_FORMAT
-from lookdev.packet import UNITS
+from lookdev.io.atomic import atomic_path, atomic_write_text
+from lookdev.io.errors import LookdevError, warn
+from lookdev.io.packet import FORMAT as PACKET_FORMAT
+from lookdev.io.units import UNITS
 
 from . import require
 

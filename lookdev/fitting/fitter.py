@@ -1,0 +1,574 @@
+"""Fit material presets to photo packets with optimistix (``lookdev fit``): the driver.
+
+    fit(packet, start, bind=None, params=None, solver="lm", max_steps=40, resolution=1.0, out=None,
+        *, quality="draft", coarse=None, progress=True, console=None) -> FitResult
+
+``fit`` runs named steps, each testable without a solve: ``plan_fit`` (inputs, sections,
+levels), ``build_levels`` (static data per photo and level), ``visible_slots``,
+``make_unknowns`` (fitting.unknowns), ``solve_levels`` (fitting.residual, fitting.solve),
+``photo_rows``, ``fitted_presets`` (with fitting.uncertainty) and ``fit_report``; then
+fitting.outputs writes the files.
+
+Method
+------
+* **Unknowns.** Every fitted scalar (one RGB channel of a colour counts as one) lives in an
+  unconstrained variable ``z``; the renderer sees ``p(z)``, so a fit can never leave a
+  parameter's range or produce NaN (optimistix has no bounds for least squares):
+  ``[lo, hi]`` ranges use ``p = lo + (hi - lo) * sigmoid(z)``; ``[lo, inf)`` ranges use
+  ``p = lo + exp(20 tanh(z / 20))`` (a log parametrisation, softly clipped to e^+-20 so
+  exp cannot overflow). Fitted photo exposures are ``6 tanh(z / 6)`` stops.
+* **Residual.** Over all ``fit`` photos jointly, at every pixel inside the photo's mask
+  AND fully covered by the render (coverage >= 0.999, so silhouettes mixed with an
+  unknown background do not pull the fit). The space is **sRGB-encoded radiance**
+  (IEC 61966-2-1 curve, linear toe, extended above 1): roughly perceptually even and,
+  unlike log, bounded in slope near black. Each channel difference ``d`` goes through a
+  sqrt-Cauchy transform ``d * sqrt(log1p(u) / u), u = (d / c)^2, c = 0.04`` so the squared
+  residual is the Cauchy loss ``c^2 log(1 + (d/c)^2)``: highlights, edges and noise cannot
+  dominate. Each photo is weighted by ``1 / sqrt(3 K)`` (K its pixels) so every photo
+  counts the same and the loss is a mean, independent of the resolution.
+* **Static work once.** ``shading.build_static`` (G-buffers, shadows, thickness, grids)
+  runs once per photo and level; each step only re-shades. Each level is ONE
+  ``optx.least_squares`` call (``throw=False``) inside a module-level ``eqx.filter_jit``:
+  the residual is traced and compiled once per level however many steps run, and a second
+  fit of the same problem structure reuses the compiled code (``TRACES`` counts traces,
+  ``FitResult.compiles`` per level). The final level's program also returns the Jacobian
+  and the before/after images, so nothing else compiles the shading graph again. Live
+  progress comes from the solver's ``verbose`` hook through ``jax.debug.callback``.
+* **Which unknowns.** Every selected key of every slot that some fit-photo pixel (inside the
+  mask, fully covered) shows; other slots (a board outside the masks) keep their start values
+  and are listed in ``fit.json`` ``not_fitted``.
+* **Cheap Jacobians.** The data residual has a custom JVP that materialises J in two
+  groups (variables feeding a scatter/softening blur, and the rest, whose tangents skip the
+  blurs) and returns ``J @ t``; the solver's batched forward mode then costs a matmul.
+* **Scaling and a weak prior.** Residuals are multiplied by 30 so ``J^T J`` dwarfs the
+  solvers' initial damping (else LM takes a tiny first step and its Cauchy test stops
+  it), and ``3e-3 (z - z_start)`` rows pin directions the photos cannot see (the fit
+  leaves them at the start instead of drifting; they are then flagged).
+* **Coarse to fine.** Level 0 at 0.5 x ``resolution`` with ss <= 2 and a 48-voxel scatter
+  grid, then level 1 at ``resolution`` with the requested quality. Level 0 runs only when the
+  final photos are at least 320 px on their short side: below that a second level costs more
+  (its own static build and compile, ~15 s at 160 px on 2 cores) than its cheap steps save.
+  ``max_steps`` applies to each level. Statics are built like ``lookdev render`` builds them
+  for the level's starting values.
+* **Solvers.** ``lm``: ``optx.LevenbergMarquardt``; ``gauss-newton``: ``optx.GaussNewton``
+  (SVD least squares, so degenerate directions take the minimum-norm step); ``bfgs``:
+  ``optx.BFGS`` on the scalar loss; each wrapped in ``optx.BestSoFar*`` so the best point
+  seen is kept. rtol 1e-3, atol 1e-6.
+* **Uncertainty.** ``J`` (jacfwd of the residual in z at the solution). Covariance
+  ``s^2 (J^T J)^-1`` with ``s^2 = sum r^2 / (m - n)``, inverted by SVD of the column-
+  normalised J with singular values floored at 1e-6 of the largest (degenerate directions
+  get huge variances instead of being dropped). Standard errors are mapped to preset units
+  with dp/dz. A parameter is **unconstrained** when the photos barely inform it:
+  marginal sensitivity ``1 / sqrt((J^T J)^-1_jj)`` below 1e-3 (sRGB RMS per natural unit:
+  absolute for [0, 1]-like params, relative for the others) or standard error above 0.25
+  natural units; and directions with a singular value under 1e-3 of the largest are
+  reported in ``degenerate`` (e.g. pre_tint vs post_tint, whose product is all that shows).
+* **CIEDE2000** (``lookdev.metrics.delta_e2000``, colour-science) is reported at the final
+  level inside the photo mask (the report's definition), for fit and holdout photos.
+"""
+from __future__ import annotations
+
+import dataclasses
+import datetime as _dt
+import math
+import time
+from pathlib import Path
+from typing import Any, Sequence
+
+import jax.numpy as jnp
+import numpy as np
+
+from ..io.errors import LookdevError
+from ..io.images import resize_area, srgb_encode
+from ..io.preset import INF, PARAMS, SPECS, Preset, check_bound_slots, load_preset, with_values
+from ..io.units import factor as unit_factor
+from .outputs import FORMAT, FitResult, _mean, _mean_de, _status, _progress_line, _valid_name, _value_out, print_summary, write_outputs
+from .residual import BLUR_KEYS, CAUCHY, SCALE, TRACES, _Args, _images_jit, _PhotoData
+from .solve import SOLVERS, _jacobian, _run_level
+from .uncertainty import _uncertainty
+from .unknowns import DEFAULT_KEYS, Z_EXP, Unknown, _flatten, _from_z_np, _offsets, _to_z, _unflatten, select_params
+
+__all__ = ["fit", "FitResult", "FitPlan", "Unknowns", "plan_fit", "level_settings", "build_levels", "visible_slots",
+           "make_unknowns", "solve_levels", "photo_rows", "fitted_presets", "fit_report", "backlit", "select_params",
+           "SOLVERS", "TRACES", "DEFAULT_KEYS"]
+
+COVERED = 0.999     # a residual pixel must be fully covered by the render
+
+
+COARSE_MIN_PX = 320  # the coarse level runs only for photos at least this big (final level)
+
+
+BACKLIT_COS = -0.3   # light and camera more than ~107 degrees apart, seen from the food
+
+
+def backlit(photo, centre) -> bool:
+    """True when one of ``photo``'s lights (not the dome) shines from behind the food at ``centre``
+    (3,) toward the camera. Distant lights use their travel direction (packet spec)."""
+    cam = np.asarray(photo.camera.position, np.float64) - centre
+    for L in photo.lights:
+        if L.kind == "dome":
+            continue
+        if L.kind == "distant":
+            to_l = -np.asarray(L.direction, np.float64)
+        else:
+            to_l = np.asarray(L.position, np.float64) - centre
+        if np.dot(to_l, cam) < BACKLIT_COS * np.linalg.norm(to_l) * np.linalg.norm(cam):
+            return True
+    return False
+
+
+@dataclasses.dataclass
+class PhotoLevel:
+    photo: Any
+    static: Any
+    target_lin: np.ndarray     # (h, w, 3) photo at this level, exposure applied
+    mask_fit: np.ndarray       # (h, w) bool residual pixels
+    mask_metric: np.ndarray    # (h, w) bool the photo mask (>= 0.5 after resampling)
+    exp_index: int
+
+
+BUILD_THREADS = 2   # photos' static data built side by side (numpy and XLA release the GIL)
+
+
+def build_levels(pk, scene, photos, presets, settings, scale, max_distance, exp_index) -> list[PhotoLevel]:
+    """Static data, the photo and its masks at one level, for each of ``photos`` (two threads)."""
+    from .. import shading
+    from ..io.packet import load_mask, load_photo
+
+    def one(ph):
+        st = shading.build_static(pk, scene, ph, presets, settings, scale, max_distance=max_distance)
+        shape = (st.height, st.width)
+        img = resize_area(load_photo(pk, ph), shape)
+        m = resize_area(load_mask(pk, ph).astype(np.float32), shape)
+        cov = shading.coverage(st)
+        return PhotoLevel(ph, st, img, (m >= COVERED) & (cov >= COVERED), m >= 0.5, exp_index.get(ph.name, -1))
+
+    if len(photos) < 2 or BUILD_THREADS < 2:
+        return [one(ph) for ph in photos]
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(BUILD_THREADS) as ex:
+        return list(ex.map(one, photos))
+
+
+def _make_args(levels: list[PhotoLevel], base: dict, vars_: list, n_exp: int, lo, hi, is_log, z_ref) -> _Args:
+    fits = [pl for pl in levels if pl.photo.role == "fit"]
+    data = []
+    for pl in fits:
+        idx = np.flatnonzero(pl.mask_fit.reshape(-1)).astype(np.int32)
+        if len(idx) == 0:
+            raise LookdevError("no pixel of this fit photo is both inside its mask and covered by the food",
+                               file=pl.photo.file, key=f"{pl.photo.key}.mask")
+        # encoded by XLA like the renders it is compared with (numpy's pow differs in the last bit)
+        tgt = np.asarray(srgb_encode(jnp.asarray(pl.target_lin.reshape(-1, 3)[idx]), clip=False), np.float32)
+        w = SCALE / math.sqrt(3.0 * len(idx) * len(fits))
+        data.append(_PhotoData(pl.static, jnp.asarray(idx), jnp.asarray(tgt), jnp.float32(w), pl.exp_index))
+    slots = list(dict.fromkeys(v.slot for v in vars_))
+    all_slots = levels[0].static.slot_names
+    keys: dict[str, tuple[list, list]] = {}
+    for i, v in enumerate(vars_):
+        zp, fl = keys.setdefault(v.key, ([], []))
+        zp.append(i)
+        fl.append(all_slots.index(v.slot) * SPECS[v.key].size + max(v.comp, 0))
+    grp = [0 if v.key in BLUR_KEYS else 1 for v in vars_] + [1] * n_exp
+    loc, counts = [], [0, 0]
+    for g in grp:
+        loc.append((g, counts[g]))
+        counts[g] += 1
+    del slots
+    return _Args(base={k: jnp.asarray(v, jnp.float32) for k, v in base.items()},
+                 lo=jnp.asarray(lo, jnp.float32), hi=jnp.asarray(hi, jnp.float32), is_log=jnp.asarray(is_log),
+                 z_ref=jnp.asarray(z_ref, jnp.float32), photos=tuple(data),
+                 keys=tuple((k, tuple(zp), tuple(fl)) for k, (zp, fl) in keys.items()), loc=tuple(loc),
+                 group_a=tuple(i for i, g in enumerate(grp) if g == 0),
+                 group_b=tuple(i for i, g in enumerate(grp) if g == 1))
+
+
+def _as_preset(p) -> Preset:
+    return p if isinstance(p, Preset) else load_preset(p)
+
+
+# --------------------------------------------------------------------------- the steps
+
+
+@dataclasses.dataclass
+class FitPlan:
+    """Checked inputs of a fit (``plan_fit``): the packet, its scene, the keys, each slot's start
+    preset and working preset (fitted sections switched on, packet units), the coarse-to-fine
+    scales, and warnings."""
+
+    packet: Any
+    scene: Any
+    keys: tuple[str, ...]
+    slots: tuple[str, ...]
+    starts: dict[str, Preset]
+    work: dict[str, Preset]
+    fit_photos: list
+    scales: list[float]
+    inputs: tuple[Path, ...]
+    out: Path | None
+    warnings: list[str]
+
+
+def plan_fit(packet, start, bind=None, params=None, solver: str = "lm", max_steps: int = 40, resolution: float = 1.0,
+             out=None, coarse: bool | None = None, cache=None) -> FitPlan:
+    """Validate the inputs, switch on fitted sections absent in a start preset (their defaults),
+    choose the levels (a 0.5x level first when ``coarse``, or for photos of COARSE_MIN_PX or
+    more when None) and warn when no fit photo is backlit. No static data, no solve."""
+    from ..io.packet import Packet, load_packet
+    from ..tools.rendering import RenderCache
+
+    if solver not in SOLVERS:
+        raise LookdevError(f"unknown solver {solver!r} ({' | '.join(SOLVERS)})", key="--solver")
+    if not max_steps or max_steps < 1:
+        raise LookdevError("--max-steps must be at least 1", key="--max-steps")
+    if not (resolution > 0):
+        raise LookdevError("--resolution must be positive", key="--resolution")
+    pk = packet if isinstance(packet, Packet) else load_packet(packet)
+    keys = select_params(params)
+    bind = dict(bind or {})
+    check_bound_slots(bind, pk)
+    start_p = _as_preset(start)
+    starts = {s: _as_preset(bind[s]) if s in bind else start_p for s in pk.slots}
+    inputs = tuple(p.file.resolve() for p in starts.values() if p.file is not None)
+    if out is not None:
+        out = Path(out)
+        for s in pk.slots:
+            if (out / f"{s}.toml").resolve() in inputs:
+                raise LookdevError(f"the output {s}.toml would overwrite a start preset; choose another output folder",
+                                   file=out / f"{s}.toml", key="-o")
+    fit_photos = pk.photos_with_role("fit")
+    if not fit_photos:
+        raise LookdevError("the packet has no photo with role = \"fit\"", file=pk.file, key="photos")
+    slots = tuple(pk.slots)
+    work: dict[str, Preset] = {}
+    for s in slots:
+        p = starts[s]
+        turn_on = {SPECS[k].section for k in keys} - set(p.sections)
+        vals = {q.key: q.default for q in PARAMS if q.section in turn_on}
+        work[s] = with_values(p, vals) if vals else p
+    small = min(min(p.height, p.width) for p in fit_photos) * resolution
+    two = (small >= COARSE_MIN_PX) if coarse is None else bool(coarse) and small * 0.5 >= 8
+    scales = [0.5 * resolution, resolution] if two else [resolution]
+    scene = (cache or RenderCache()).scene(pk)
+    warnings = []
+    food = [o for o in scene.objects if o.closed] or list(scene.objects)
+    V = np.concatenate([o.vertices for o in food])
+    centre = 0.5 * (V.min(0) + V.max(0))
+    if any(k.split(".")[0] in ("scatter", "gummi") for k in keys) and not any(backlit(ph, centre) for ph in fit_photos):
+        # measured on potato-sphere: fitting two front-lit photos left the backlit holdout at
+        # CIEDE2000 8.5 (scatter and Gummi came out unconstrained); with one backlit fit photo, 1.9
+        warnings.append("no fit photo is backlit: scatter and Gummi (translucency) are barely constrained; "
+                        "add a photo lit from behind the food for a preset that holds up in backlight")
+    return FitPlan(pk, scene, keys, slots, starts, work, fit_photos, scales, inputs, out, warnings)
+
+
+def level_settings(quality, last: bool):
+    """RenderSettings of a level: ``quality``'s, with ss <= 2 and a 48-voxel grid before the last."""
+    from ..shading import RenderSettings
+
+    st = RenderSettings.named(quality)
+    if not last:  # early steps are cheap: fewer supersamples and a coarser scatter grid
+        st = dataclasses.replace(st, ss=min(st.ss, 2), grid=min(st.grid, 48))
+    return st
+
+
+def visible_slots(levels: list[PhotoLevel]) -> set[str]:
+    """Slots some fit-photo pixel (inside its mask, fully covered) shows at this level."""
+    seen = set()
+    for pl in levels:
+        if pl.photo.role == "fit":
+            st = pl.static
+            on = pl.mask_fit.reshape(-1)[np.asarray(st.pix)]
+            seen |= {st.slot_names[i] for i in np.unique(np.asarray(st.slot)[on])}
+    return seen
+
+
+@dataclasses.dataclass
+class Unknowns:
+    """The fitted scalars: ``vars`` (Unknown per z entry before the exposures), their ranges, where
+    each sits in the flat parameter vector ``theta0`` (``var_idx``), the start ``z0`` (exposures
+    last, 0 stops) and ``exp_index`` (photo name -> its exposure's z index)."""
+
+    vars: list[Unknown]
+    lo: np.ndarray
+    hi: np.ndarray
+    is_log: np.ndarray
+    var_idx: list[int]
+    theta0: np.ndarray
+    z0: np.ndarray
+    exp_index: dict[str, int]
+    unseen: list[str]
+
+    def params_at(self, z, n_slots: int) -> dict:
+        """key -> (S,) | (S,3) parameter values (packet units) at z."""
+        theta = self.theta0.copy()
+        theta[np.asarray(self.var_idx)] = _from_z_np(np.asarray(z)[:len(self.vars)], self.lo, self.hi, self.is_log)
+        return _unflatten(theta, n_slots)
+
+
+def make_unknowns(plan: FitPlan, seen: set[str]) -> Unknowns:
+    """One Unknown per selected key (and RGB channel) of every slot in ``seen``, plus one exposure
+    per fit photo marked exposure_uncertain; z0 from the working presets."""
+    pk, slots = plan.packet, plan.slots
+    unseen = [s for s in slots if s not in seen]
+    vars_: list[Unknown] = []
+    offs = _offsets(len(slots))
+    var_idx = []
+    for si, s in enumerate(slots):
+        if s in unseen:
+            continue
+        for k in plan.keys:
+            sp = SPECS[k]
+            for c in (range(3) if sp.size == 3 else [-1]):
+                is_log = sp.hi == INF
+                vars_.append(Unknown(s, k, c, sp.lo, sp.lo + 1.0 if is_log else sp.hi, is_log))
+                off, size = offs[k]
+                var_idx.append(off + si * size + max(c, 0))
+    lo = np.array([v.lo for v in vars_], np.float64)
+    hi = np.array([v.hi for v in vars_], np.float64)
+    is_log = np.array([v.log for v in vars_], bool)
+    vals_pk = {s: {k: np.asarray(v, np.float32) for k, v in plan.work[s].converted(pk.units).values.items()}
+               for s in slots}
+    theta0 = _flatten(vals_pk, slots)
+    z0 = np.array([_to_z(float(theta0[i]), v) for i, v in zip(var_idx, vars_)], np.float64)
+    exp_photos = [ph.name for ph in plan.fit_photos if ph.exposure_uncertain]
+    exp_index = {name: len(vars_) + i for i, name in enumerate(exp_photos)}
+    z = np.concatenate([z0, np.zeros(len(exp_photos))]).astype(np.float32)
+    return Unknowns(vars_, lo, hi, is_log, var_idx, theta0, z, exp_index, unseen)
+
+
+@dataclasses.dataclass
+class Solved:
+    """What ``solve_levels`` returns: the solution z, each level's run, the final level's photo
+    data and residual arguments, the best loss per step with its level, and static-build time."""
+
+    z: np.ndarray
+    runs: list
+    levels: list[PhotoLevel]
+    args: Any
+    losses: list[float]
+    level_of_step: list[int]
+    static_seconds: float
+
+
+def solve_levels(plan: FitPlan, unk: Unknowns, levels0: list[PhotoLevel], solver: str, max_steps: int, quality,
+                 con=None) -> Solved:
+    """One solve per level, each from the previous level's solution; statics of later levels are
+    built like ``lookdev render`` builds them for the current values (scatter grid margin)."""
+    pk, slots, scales = plan.packet, plan.slots, plan.scales
+    z = unk.z0.copy()
+    z_start = unk.z0.copy()
+    n_exp = len(unk.exp_index)
+    losses, lev_of_step, runs = [], [], []
+    levels = args = None
+    static_s = 0.0
+    for li, scale in enumerate(scales):
+        cur_params = unk.params_at(z, len(slots))
+        cur_presets = {s: with_values(plan.work[s].converted(pk.units), {k: np.asarray(cur_params[k][si]) for k in plan.keys})
+                       for si, s in enumerate(slots)}
+        last = li == len(scales) - 1
+        tt = time.perf_counter()
+        if li == 0:
+            levels = levels0
+        else:
+            with _status(con, f"level {li}: building static data at {scale:g}x"):
+                levels = build_levels(pk, plan.scene, pk.photos if last else plan.fit_photos, cur_presets,
+                                      level_settings(quality, last), scale, None, unk.exp_index)
+        static_s += time.perf_counter() - tt
+        args = _make_args(levels, cur_params, unk.vars, n_exp, unk.lo, unk.hi, unk.is_log, z_start)
+        label = f"{scale:g}x"
+        final = (jnp.asarray(z_start), tuple(pl.static for pl in levels), tuple(pl.exp_index for pl in levels)) \
+            if last else None
+        run = _run_level(solver, z, args, max_steps, _progress_line(con, label) if con is not None else None, final)
+        if con is not None:
+            con.print(f"  level {label}: {run.steps} steps, {run.result}, loss {run.losses[-1] if run.losses else float('nan'):.4g}, "
+                      f"{run.seconds:.1f} s")
+        z = run.z
+        losses += run.losses
+        lev_of_step += [li] * len(run.losses)
+        runs.append(run)
+    return Solved(z, runs, levels, args, losses, lev_of_step, static_s)
+
+
+def final_images(sol: Solved, z_start: np.ndarray):
+    """(J, r) in per-pixel mean units and the before / after renders of every final-level photo."""
+    statics = tuple(pl.static for pl in sol.levels)
+    eidx = tuple(pl.exp_index for pl in sol.levels)
+    if sol.runs[-1].final is not None:   # computed inside the final solve
+        J, r, img_before, img_after = sol.runs[-1].final
+    else:                                # the solve fell back to its start: evaluate there
+        J, r = _jacobian(jnp.asarray(sol.z), sol.args)
+        img_before = _images_jit(jnp.asarray(z_start), sol.args, statics, eidx)
+        img_after = _images_jit(jnp.asarray(sol.z), sol.args, statics, eidx)
+    J, r = np.asarray(J) / SCALE, np.asarray(r) / SCALE   # per-pixel mean units (thresholds)
+    return J, r, [np.asarray(x) for x in img_before], [np.asarray(x) for x in img_after]
+
+
+def photo_rows(levels: list[PhotoLevel], img_before, img_after, z, file=None) -> tuple[list[dict], dict]:
+    """fit.json's per-photo rows (CIEDE2000 mean inside the mask before / after, pixel counts,
+    fitted exposure) and the reference / before / after images by photo name."""
+    rows, images = [], {}
+    for pl, b, f in zip(levels, img_before, img_after):
+        if not (np.all(np.isfinite(f)) and np.all(np.isfinite(b))):
+            raise LookdevError("the fitted render has non-finite pixels (please report this packet)", file=file,
+                               key=pl.photo.key)
+        row = {"name": pl.photo.name, "role": pl.photo.role,
+               "delta_e2000_mean_before": _mean_de(pl.target_lin, b, pl.mask_metric),
+               "delta_e2000_mean_after": _mean_de(pl.target_lin, f, pl.mask_metric),
+               "pixels_fit": int(pl.mask_fit.sum()) if pl.photo.role == "fit" else 0,
+               "pixels_metric": int(pl.mask_metric.sum())}
+        if pl.exp_index >= 0:
+            row["exposure_fitted"] = float(Z_EXP * math.tanh(float(z[pl.exp_index]) / Z_EXP))
+        rows.append(row)
+        images[pl.photo.name] = {"reference": pl.target_lin, "before": b, "after": f}
+    return rows, images
+
+
+def fitted_presets(plan: FitPlan, unk: Unknowns, unc: dict, rows: list[dict], solver: str, result: str, date: str):
+    """Per slot: the fitted Preset in its start preset's units (values clamped exactly into
+    range, provenance filled), the fitted values and standard errors, and its unconstrained keys.
+    Returns (presets, params, stderr, unconstrained by slot, flagged 'slot/key' labels)."""
+    pk, vars_ = plan.packet, unk.vars
+    fit_after = [p["delta_e2000_mean_after"] for p in rows if p["role"] == "fit" and p["delta_e2000_mean_after"] is not None]
+    hold_after = [p["delta_e2000_mean_after"] for p in rows if p["role"] == "holdout" and p["delta_e2000_mean_after"] is not None]
+    vals = unc["values"]
+    out_presets, out_params, out_stderr, slot_unc = {}, {}, {}, {}
+    flagged_labels = []
+    for s in plan.slots:
+        pv: dict[str, Any] = {}
+        se: dict[str, Any] = {}
+        fl: list[str] = []
+        for i in [i for i, v in enumerate(vars_) if v.slot == s]:
+            v = vars_[i]
+            if v.comp < 0:
+                pv[v.key] = float(vals[i])
+                se[v.key] = float(unc["stderr"][i])
+            else:
+                pv.setdefault(v.key, [0.0, 0.0, 0.0])[v.comp] = float(vals[i])
+                se.setdefault(v.key, [0.0, 0.0, 0.0])[v.comp] = float(unc["stderr"][i])
+            if unc["flagged"][i] and v.key not in fl:
+                fl.append(v.key)
+        units = plan.starts[s].units
+        f = unit_factor(pk.units, units)  # one packet unit in preset units
+        fitted = with_values(plan.work[s].converted(pk.units), {k: np.asarray(v) for k, v in pv.items()}).converted(units)
+        out_params[s] = {k: _value_out(v, SPECS[k], f) for k, v in pv.items()}
+        out_stderr[s] = {k: _value_out(v, SPECS[k], f) for k, v in se.items()}
+        # the sanitised value written (clamped exactly into range)
+        for k in out_params[s]:
+            out_params[s][k] = list(fitted.values[k]) if SPECS[k].size == 3 else fitted.values[k]
+        slot_unc[s] = fl
+        flagged_labels += [f"{s}/{k}" for k in fl]
+        start = plan.starts[s]
+        prov = {"packet": str(pk.root), "packet_name": pk.name,
+                "start": str(start.file) if start.file else start.name, "date": date, "solver": solver,
+                "result": result, "fitted": list(pv),
+                "delta_e2000_fit_before": _mean([p["delta_e2000_mean_before"] for p in rows if p["role"] == "fit"]),
+                "delta_e2000_fit_after": _mean(fit_after), "delta_e2000_holdout_after": _mean(hold_after),
+                "unconstrained": fl}
+        if s in unk.unseen:
+            prov["not_fitted"] = "no fit-photo pixel inside a mask shows this slot; values kept from the start"
+        out_presets[s] = dataclasses.replace(
+            fitted, name=s if _valid_name(s) else fitted.name,
+            description=f"Fitted to packet {pk.name!r} from {prov['start']}", provenance=prov, file=None)
+    return out_presets, out_params, out_stderr, slot_unc, flagged_labels
+
+
+def fit_report(plan: FitPlan, unk: Unknowns, sol: Solved, unc: dict, rows: list[dict], params: dict, stderr: dict,
+               slot_unc: dict, flagged: list[str], *, solver: str, max_steps: int, resolution: float, quality,
+               date: str, seconds: float, timings: dict) -> dict:
+    """The content of fit.json (format ``lookdev-fit/1``)."""
+    pk, slots, runs = plan.packet, plan.slots, sol.runs
+    result = runs[-1].result
+    converged = result == "successful"
+    return {
+        "format": FORMAT, "packet": str(pk.root), "packet_name": pk.name, "date": date,
+        "start": {s: (str(plan.starts[s].file) if plan.starts[s].file else plan.starts[s].name) for s in slots},
+        "solver": solver, "max_steps": max_steps, "resolution": resolution, "quality": str(quality),
+        "levels": plan.scales, "seconds": seconds, "steps": sum(r_.steps for r_ in runs),
+        "steps_per_level": [r_.steps for r_ in runs], "seconds_per_level": [r_.seconds for r_ in runs],
+        "result": result, "converged": converged, "status": "converged" if converged else "did not converge",
+        "results_per_level": [r_.result for r_ in runs],
+        "loss": {"start": sol.losses[0] if sol.losses else None,
+                 "final": min((x for x in runs[-1].losses if math.isfinite(x)), default=None)},
+        "residual": {"space": "sRGB-encoded linear Rec.709", "robust": f"sqrt-Cauchy, c = {CAUCHY}",
+                     "mask": "photo mask AND render coverage >= 0.999", "metric_mask": "photo mask"},
+        "slots": {s: {"params": params[s], "stderr": stderr[s], "unconstrained": slot_unc[s],
+                      "fitted": s not in unk.unseen, "preset": f"{s}.toml"} for s in slots},
+        "not_fitted": unk.unseen, "warnings": plan.warnings,
+        "unconstrained": flagged, "degenerate": unc["degenerate"],
+        "photos": rows, "compiles": [r_.traces for r_ in runs],
+        "singular_values": unc["singular_values"], "timings": timings,
+    }
+
+
+# --------------------------------------------------------------------------- the fit
+
+def fit(packet, start: Preset | str | Path, bind: dict[str, Preset | str | Path] | None = None,
+        params: str | Sequence[str] | None = None, solver: str = "lm", max_steps: int = 40, resolution: float = 1.0,
+        out: str | Path | None = None, *, quality: str = "draft", coarse: bool | None = None, progress: bool = True,
+        console=None) -> FitResult:
+    """Fit the packet's material slots to its ``fit`` photos, starting from ``start`` (every slot)
+    or ``bind[slot]``. Writes SLOT.toml, fit.json, PNGs and loss.png into ``out`` when given.
+
+    ``params``: keys / sections to fit (see :func:`select_params`); ``solver``: lm | gauss-newton |
+    bfgs; ``max_steps`` per coarse-to-fine level; ``resolution``: scale of the photos at the final
+    level; ``quality``: RenderSettings name for the statics; ``coarse``: run the 0.5x level
+    first (True), never (False), or when the photos are at least COARSE_MIN_PX on their short
+    side (None, the default).
+    """
+    t_start = time.perf_counter()
+    plan = plan_fit(packet, start, bind, params, solver, max_steps, resolution, out, coarse)
+    pk = plan.packet
+    con = console
+    if progress and con is None:
+        from rich.console import Console
+
+        con = Console(stderr=True)
+    for w in plan.warnings:
+        if con is not None:
+            con.print(f"[yellow]warning:[/yellow] {w}")
+
+    # level 0's statics come first (built for the start values): the slots its fit photos show
+    # decide the unknowns. A slot no fit pixel shows (a board outside the masks) keeps its
+    # start values instead of adding columns the photos cannot fill.
+    tt = time.perf_counter()
+    one = len(plan.scales) == 1
+    with _status(con, f"level 0: building static data at {plan.scales[0]:g}x"):
+        levels0 = build_levels(pk, plan.scene, pk.photos if one else plan.fit_photos,
+                               {s: plan.work[s].converted(pk.units) for s in plan.slots}, level_settings(quality, one),
+                               plan.scales[0], None, {})
+    static_s = time.perf_counter() - tt
+    unk = make_unknowns(plan, visible_slots(levels0))
+    for pl in levels0:
+        pl.exp_index = unk.exp_index.get(pl.photo.name, -1)
+    if unk.unseen and con is not None:
+        con.print(f"[yellow]not fitted (no fit-photo pixel inside a mask shows them; kept as given):[/yellow] {', '.join(unk.unseen)}")
+
+    sol = solve_levels(plan, unk, levels0, solver, max_steps, quality, con)
+    timings = {"static": static_s + sol.static_seconds}
+    for scale, run in zip(plan.scales, sol.runs):
+        timings[f"solve_{scale:g}x"] = run.seconds
+
+    # uncertainty and the photos' errors at the solution (final level)
+    tt = time.perf_counter()
+    J, r, img_before, img_after = final_images(sol, unk.z0)
+    unc = _uncertainty(J, r, sol.z, unk.vars, unk.lo, unk.hi, unk.is_log)
+    timings["uncertainty"] = time.perf_counter() - tt
+    rows, images = photo_rows(sol.levels, img_before, img_after, sol.z, file=pk.file)
+
+    result = sol.runs[-1].result
+    date = _dt.datetime.now(_dt.timezone.utc).replace(microsecond=0).isoformat()
+    presets, out_params, out_stderr, slot_unc, flagged = fitted_presets(plan, unk, unc, rows, solver, result, date)
+    report = fit_report(plan, unk, sol, unc, rows, out_params, out_stderr, slot_unc, flagged, solver=solver,
+                        max_steps=max_steps, resolution=resolution, quality=quality, date=date,
+                        seconds=time.perf_counter() - t_start, timings=timings)
+    res = FitResult(presets, out_params, out_stderr, flagged, unc["degenerate"], result, report["converged"],
+                    report["steps"], report["seconds"], sol.losses, sol.level_of_step, rows, report["compiles"], report,
+                    images, None)
+    if plan.out is not None:
+        res.out = write_outputs(res, plan.out, plan.inputs, [f"{s:g}x" for s in plan.scales])
+        res.report["seconds"] = res.seconds = time.perf_counter() - t_start
+    if con is not None:
+        print_summary(res, con)
+    return res

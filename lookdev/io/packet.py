@@ -1,0 +1,355 @@
+"""Photo packets (``../shared/spec/photo-packet.md``, format ``lookdev-packet/1``).
+
+``load_packet(folder)`` parses and validates ``packet.toml`` and returns an immutable
+:class:`Packet`. Pixels are read on demand by :func:`load_photo` and :func:`load_mask`.
+
+Optional keys this project adds (older tools ignore them, as the spec asks):
+
+* ``[[photos]] exposure_uncertain = true`` — the fitter may fit this photo's exposure.
+* ``[[photos]] width = 160``, ``height = 160`` — declared image size; checked against the file.
+* ``[[photos.lights]] scatter = 1.0`` — weight of this light in the scatter pass (the
+  lighting chapter turns scatter down in rims and fills), ``>= 0``.
+* ``[[photos.lights]] gummi = 1.0`` — weight of this light's Gummi transmission, ``>= 0``.
+* ``[[photos.lights]] card = true`` — whether a rect/sphere light implies a reflection card.
+* ``[[photos.cards]]`` — extra reflection cards (see ``lookdev.cards``): ``shape`` rect | disk |
+  dome, ``position``, ``look_at``, ``up``, ``size``, ``color``, ``intensity``, optional ``image``
+  (a path inside the packet) or ``pattern = "broken"``.
+* ``scatter_groups = [["steak", "potato"]]`` — slots listed together share one scatter grid
+  (the seed's rotten pile, where irradiance bleeding between foods is wanted).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .errors import LookdevError, warn
+from .images import COLORSPACES, image_size, read_image, to_lin_rec709, to_rgb
+from .units import UNITS
+from .validate import NAME_RE, Table, check_number, read_toml, safe_path
+
+FORMAT = "lookdev-packet/1"
+LIGHT_KINDS = ("rect", "sphere", "point", "distant", "dome")
+CARD_SHAPES = ("rect", "disk", "dome")
+
+
+@dataclass(frozen=True)
+class Camera:
+    position: tuple[float, float, float]
+    look_at: tuple[float, float, float]
+    up: tuple[float, float, float]
+    fov_y_deg: float
+
+
+@dataclass(frozen=True)
+class Light:
+    """One light. Unused placement keys are None. ``radiance`` etc. are ``color * intensity``."""
+
+    kind: str
+    color: tuple[float, float, float]
+    intensity: float
+    position: tuple[float, float, float] | None = None
+    look_at: tuple[float, float, float] | None = None
+    up: tuple[float, float, float] | None = None
+    size: tuple[float, ...] | None = None
+    direction: tuple[float, float, float] | None = None
+    scatter: float = 1.0
+    gummi: float = 1.0
+    card: bool = True
+    extras: dict = field(default_factory=dict, compare=False)
+
+    @property
+    def emitted(self) -> np.ndarray:
+        return np.asarray(self.color, np.float32) * np.float32(self.intensity)
+
+
+@dataclass(frozen=True)
+class Card:
+    """An extra reflection card declared by the packet (``[[photos.cards]]``)."""
+
+    shape: str
+    position: tuple[float, float, float]
+    look_at: tuple[float, float, float]
+    up: tuple[float, float, float]
+    size: tuple[float, ...]
+    color: tuple[float, float, float]
+    intensity: float
+    image: Path | None = None
+    pattern: str | None = None
+
+
+@dataclass(frozen=True)
+class Photo:
+    name: str
+    file: Path
+    colorspace: str
+    role: str
+    camera: Camera
+    lights: tuple[Light, ...]
+    height: int
+    width: int
+    mask: Path | None = None
+    exposure: float = 0.0
+    exposure_uncertain: bool = False
+    cards: tuple[Card, ...] = ()
+    key: str = ""  # 'photos[i]', for messages
+    extras: dict = field(default_factory=dict, compare=False)
+
+
+@dataclass(frozen=True)
+class PacketObject:
+    name: str
+    mesh: Path
+    slot: str          # the format's ``material`` key: the material slot a preset binds to
+    transform: np.ndarray = field(compare=False)
+    key: str = ""
+
+
+@dataclass(frozen=True)
+class Packet:
+    root: Path
+    file: Path
+    name: str
+    description: str
+    units: str
+    objects: tuple[PacketObject, ...]
+    photos: tuple[Photo, ...]
+    scatter_groups: tuple[tuple[str, ...], ...] = ()
+    extras: dict = field(default_factory=dict, compare=False)
+
+    @property
+    def slots(self) -> tuple[str, ...]:
+        seen: list[str] = []
+        for o in self.objects:
+            if o.slot not in seen:
+                seen.append(o.slot)
+        return tuple(seen)
+
+    def photo(self, name: str) -> Photo:
+        for p in self.photos:
+            if p.name == name:
+                return p
+        raise LookdevError(f"no photo named {name!r}; photos are: {', '.join(p.name for p in self.photos)}",
+                           file=self.file, key="photos")
+
+    def photos_with_role(self, role: str) -> tuple[Photo, ...]:
+        return tuple(p for p in self.photos if p.role == role)
+
+
+def _vec3(t: Table, name: str, default=None, **kw):
+    return t.vec(name, 3, default, **kw) if default is not None else t.vec(name, 3, **kw)
+
+
+def _parse_light(t: Table) -> Light:
+    kind = t.str("kind", choices=LIGHT_KINDS)
+    color = t.vec("color", 3, (1.0, 1.0, 1.0), lo=0.0)
+    intensity = t.float("intensity", lo=0.0)
+    kw: dict = {}
+    known = {"kind", "color", "intensity", "scatter", "gummi", "card"}
+    if kind in ("rect", "sphere", "point"):
+        kw["position"] = _vec3(t, "position")
+        known.add("position")
+    if kind == "rect":
+        kw["look_at"] = _vec3(t, "look_at")
+        kw["up"] = _vec3(t, "up", (0.0, 1.0, 0.0))
+        kw["size"] = t.vec("size", 2, lo=0.0, lo_open=True)
+        known |= {"look_at", "up", "size"}
+        d = np.subtract(kw["look_at"], kw["position"])
+        if np.linalg.norm(d) < 1e-9:
+            raise t.err("look_at", "rect light look_at equals its position; it has no facing direction")
+        if np.linalg.norm(np.cross(d, kw["up"])) < 1e-6 * np.linalg.norm(d) * max(np.linalg.norm(kw["up"]), 1e-30):
+            # e.g. a softbox straight overhead with the default up: only its in-plane rotation
+            # is undefined, so pick one deterministically instead of refusing the packet
+            dn = d / np.linalg.norm(d)
+            kw["up"] = (0.0, 0.0, -1.0) if abs(dn[1]) > 0.9 else (0.0, 1.0, 0.0)
+            warn(f"rect light up is parallel to its facing direction; using up = {list(kw['up'])}",
+                 file=t.file, key=t.k("up"))
+    if kind == "sphere":
+        kw["size"] = t.vec("size", 1, lo=0.0, lo_open=True)
+        known.add("size")
+    if kind == "distant":
+        d = _vec3(t, "direction")
+        if np.linalg.norm(d) < 1e-12:
+            raise t.err("direction", "direction must not be the zero vector")
+        kw["direction"] = tuple(float(x) for x in np.asarray(d) / np.linalg.norm(d))
+        known.add("direction")
+    kw["scatter"] = t.float("scatter", 1.0, lo=0.0)
+    kw["gummi"] = t.float("gummi", 1.0, lo=0.0)
+    kw["card"] = t.bool("card", True)
+    extras = t.extras(known)
+    return Light(kind=kind, color=color, intensity=intensity, extras=extras, **kw)
+
+
+def _parse_camera(t: Table) -> Camera:
+    pos = _vec3(t, "position")
+    look = _vec3(t, "look_at")
+    up = _vec3(t, "up", (0.0, 1.0, 0.0))
+    fov = t.float("fov_y_deg", lo=0.0, lo_open=True, hi=179.0)
+    d = np.subtract(look, pos)
+    if np.linalg.norm(d) < 1e-9:
+        raise t.err("look_at", "camera look_at equals its position")
+    if np.linalg.norm(np.cross(d / np.linalg.norm(d), up)) < 1e-6:
+        raise t.err("up", "camera up is parallel to the viewing direction")
+    t.extras({"position", "look_at", "up", "fov_y_deg"})
+    return Camera(pos, look, up, fov)
+
+
+def _parse_card(t: Table, root: Path) -> Card:
+    shape = t.str("shape", choices=CARD_SHAPES)
+    img = t.raw("image", None)
+    known = {"shape", "position", "look_at", "up", "size", "color", "intensity", "image", "pattern"}
+    card = Card(
+        shape=shape,
+        position=_vec3(t, "position", (0.0, 0.0, 0.0)) if shape == "dome" else _vec3(t, "position"),
+        look_at=_vec3(t, "look_at", (0.0, 0.0, 0.0)),
+        up=_vec3(t, "up", (0.0, 1.0, 0.0)),
+        size=t.vec("size", (1, 2), lo=0.0, lo_open=True),
+        color=t.vec("color", 3, (1.0, 1.0, 1.0), lo=0.0),
+        intensity=t.float("intensity", lo=0.0),
+        image=safe_path(root, img, t.file, t.k("image")) if img is not None else None,
+        pattern=t.str("pattern", None, choices=("broken",)),
+    )
+    t.extras(known)
+    return card
+
+
+def _parse_photo(t: Table, root: Path) -> Photo:
+    name = t.str("name", pattern=NAME_RE)
+    file = safe_path(root, t.raw("file"), t.file, t.k("file"))
+    h, w, _ = image_size(file, key=t.k("file"))
+    mask_rel = t.raw("mask", None)
+    mask = None
+    if mask_rel is not None:
+        mask = safe_path(root, mask_rel, t.file, t.k("mask"))
+        mh, mw, _ = image_size(mask, key=t.k("mask"))
+        if (mh, mw) != (h, w):
+            raise t.err("mask", f"mask is {mw}x{mh} but the photo is {w}x{h}")
+    lights = tuple(_parse_light(lt) for lt in t.tables("lights"))
+    if not lights:
+        raise t.err("lights", "a photo needs at least one light")
+    cards = tuple(_parse_card(ct, root) for ct in t.tables("cards", []))
+    cam = _parse_camera(t.table("camera"))
+    for i, L in enumerate(lights):
+        if L.position is not None and np.linalg.norm(np.subtract(L.position, cam.position)) < 1e-6:
+            warn("light is at the camera position (its reflection card, if any, is skipped)",
+                 file=t.file, key=f"{t.k('lights')}[{i}].position")
+    for dim, have in (("width", w), ("height", h)):
+        if t.has(dim):
+            want = t.float(dim, lo=1.0)
+            if int(want) != have:
+                raise t.err(dim, f"declares {dim} {int(want)} but the image {t.data.get('file')!r} has {have}")
+    known = {"name", "file", "colorspace", "mask", "role", "exposure", "exposure_uncertain", "camera", "lights", "cards",
+             "width", "height"}
+    photo = Photo(
+        name=name, file=file, colorspace=t.str("colorspace", choices=COLORSPACES), role=t.str("role", choices=("fit", "holdout")),
+        camera=cam, lights=lights, height=h, width=w, mask=mask, exposure=t.float("exposure", 0.0, lo=-30.0, hi=30.0),
+        exposure_uncertain=t.bool("exposure_uncertain", False), cards=cards, key=t.key, extras=t.extras(known),
+    )
+    return photo
+
+
+def _non_empty_unique(t: Table, key: str, what: str, items) -> None:
+    if not items:
+        raise t.err(key, f"a packet needs at least one {what}")
+    names = [x.name for x in items]
+    for i, n in enumerate(names):
+        if names.index(n) != i:
+            raise t.err(f"{key}[{i}].name", f"duplicate {what} name {n!r}")
+
+
+def load_packet(folder: str | Path) -> Packet:
+    """Load and validate a packet folder (or its ``packet.toml``). Raises LookdevError naming file and key."""
+    folder = Path(folder)
+    if folder.is_file() and folder.name == "packet.toml":
+        folder = folder.parent
+    if not folder.is_dir():
+        raise LookdevError("packet folder does not exist", file=folder)
+    file = folder / "packet.toml"
+    t = Table(read_toml(file, "packet.toml"), file)
+    fmt = t.str("format")
+    if fmt != FORMAT:
+        raise t.err("format", f"unsupported packet format {fmt!r}; this lookdev reads {FORMAT!r}")
+    name = t.str("name", pattern=NAME_RE)
+    if not t.has("units"):
+        warn("no units given; assuming mm", file=file, key="units")
+    units = t.str("units", "mm", choices=tuple(UNITS))
+    objects = []
+    for ot in t.tables("objects"):
+        tr = ot.raw("transform", None)
+        if tr is None:
+            m = np.eye(4, dtype=np.float64)
+        else:
+            if not (isinstance(tr, list) and len(tr) == 4 and all(isinstance(r, list) and len(r) == 4 for r in tr)):
+                raise ot.err("transform", "must be a 4x4 row-major matrix (list of 4 lists of 4 numbers)")
+            m = np.asarray([[check_number(x, file, f"{ot.k('transform')}[{i}][{j}]") for j, x in enumerate(r)]
+                            for i, r in enumerate(tr)], dtype=np.float64)
+            if abs(np.linalg.det(m[:3, :3])) < 1e-12:
+                raise ot.err("transform", "transform is singular (zero scale)")
+        objects.append(PacketObject(
+            name=ot.str("name"),
+            mesh=safe_path(folder, ot.raw("mesh"), file, ot.k("mesh")),
+            slot=ot.str("material", pattern=NAME_RE), transform=m, key=ot.key))
+        ot.extras({"name", "mesh", "material", "transform"})
+    _non_empty_unique(t, "objects", "object", objects)
+    photos = tuple(_parse_photo(pt, folder) for pt in t.tables("photos"))
+    _non_empty_unique(t, "photos", "photo", photos)
+    slots = {o.slot for o in objects}
+    groups = []
+    for gi, g in enumerate(t.raw("scatter_groups", [])):
+        if not isinstance(g, list) or not all(isinstance(s, str) for s in g):
+            raise t.err(f"scatter_groups[{gi}]", "must be a list of slot names")
+        for s in g:
+            if s not in slots:
+                raise t.err(f"scatter_groups[{gi}]", f"unknown slot {s!r}")
+        groups.append(tuple(g))
+    known = {"format", "name", "description", "units", "objects", "photos", "scatter_groups"}
+    return Packet(root=folder.resolve(), file=file, name=name, description=t.str("description", ""), units=units,
+                  objects=tuple(objects), photos=photos, scatter_groups=tuple(groups), extras=t.extras(known))
+
+
+def load_photo(packet: Packet, photo: Photo) -> np.ndarray:
+    """Photo pixels as (H, W, 3) float32 lin_rec709 with the photo's ``exposure`` (stops) applied."""
+    raw = read_image(photo.file, key=f"{photo.key}.file")
+    rgb = to_lin_rec709(to_rgb(raw), photo.colorspace)
+    if not np.all(np.isfinite(rgb)):
+        bad = int((~np.isfinite(rgb)).any(-1).sum())
+        raise LookdevError(f"photo has {bad} NaN or infinite pixels", file=photo.file, key=f"{photo.key}.file")
+    return (rgb * np.float32(2.0 ** photo.exposure)).astype(np.float32)
+
+
+def load_mask(packet: Packet, photo: Photo) -> np.ndarray:
+    """(H, W) bool, True where a pixel shows food to fit. No mask -> all True."""
+    if photo.mask is None:
+        return np.ones((photo.height, photo.width), bool)
+    m = read_image(photo.mask, key=f"{photo.key}.mask")
+    if m.shape[:2] != (photo.height, photo.width):
+        raise LookdevError(f"mask is {m.shape[1]}x{m.shape[0]} but the photo is {photo.width}x{photo.height}",
+                           file=packet.file, key=f"{photo.key}.mask")
+    # alpha-only or RGB masks: any non-zero channel marks food
+    return np.any(np.nan_to_num(m) > 0, axis=-1)
+
+
+def _plain(v):
+    """numpy scalars and arrays -> Python floats / ints / lists (what TOML can hold)."""
+    if isinstance(v, dict):
+        return {k: _plain(x) for k, x in v.items() if x is not None}
+    if isinstance(v, (list, tuple, np.ndarray)):
+        return [_plain(x) for x in list(v)]
+    if isinstance(v, (bool, np.bool_)):
+        return bool(v)
+    if isinstance(v, (np.integer,)):
+        return int(v)
+    if isinstance(v, (np.floating,)):
+        return float(v)
+    return v
+
+
+def write_packet_toml(path: str | Path, data: dict) -> Path:
+    """The one packet writer: ``data`` (the packet.toml content as a dict, photo-packet.md keys)
+    written atomically as TOML. Used by extras.synth, the gallery rig and references/build.py."""
+    import tomli_w
+
+    from .atomic import atomic_write_text
+
+    return atomic_write_text(path, tomli_w.dumps(_plain(data)))

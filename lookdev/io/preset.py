@@ -1,0 +1,335 @@
+"""Material presets (``../shared/spec/material-preset.md``, format ``lookdev-material/1``).
+
+A preset is read into a flat, dotted parameter map (as Mitsuba's ``traverse`` lists a
+scene's parameters): ``"scatter.distance" -> 6.0``. :data:`PARAMS` lists every parameter with its
+size, valid range, default, length dimension (for unit conversion) and whether it is a
+core key of the spec. The renderer consumes :func:`to_params` (a dict of float32 arrays,
+a JAX pytree); the fitter changes values in that dict and writes them back with
+:func:`with_values`.
+
+Sections this project adds to the core (all optional; see README "Preset extensions"):
+
+* ``[coat]`` strength, softness, ior — the thin transparent oily coat on cooked food.
+* ``[texture]`` cellular_scale, cellular_color, cellular_scatter, noise_scale, noise_color,
+  noise_scatter — object-space Voronoi F1 and fBm modulating diffuse colour and scatter amount.
+* ``[browning]`` amount, color, scale — texture-driven browning (cooked variants).
+* ``[surface]`` dimple, dimple_scale — dimpled, pitted normal perturbation (rotten variants).
+* ``[jitter]`` hue, value — per-object colour offset seeded by the object name.
+* ``[primvars]`` scatter = "NAME", softening_mask = "NAME" — per-vertex PLY properties that
+  weight the scatter amount, and mask flecks out of diffuse softening.
+* ``[provenance]`` free-form table (source, parent, direction, t, packet, fitted errors, date).
+
+A missing core section switches its component off (amount/strength 0), as the spec says.
+"""
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .atomic import atomic_write_text
+from .errors import LookdevError
+from .units import UNITS
+from .validate import NAME_RE, Table, read_toml
+
+FORMAT = "lookdev-material/1"
+INF = float("inf")
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    key: str            # "section.name"
+    size: int           # 1 or 3
+    lo: float
+    hi: float
+    default: float | tuple  # used when the section is present but the key is not
+    off: float | tuple      # value when the whole section is absent (component switched off)
+    length: int = 0     # length dimension: 1 a length, -1 per length (falloff), 0 none
+    core: bool = True
+    fit: bool = True    # can a photo inform it (default --params set)
+    lo_open: bool = False
+
+    @property
+    def section(self) -> str:
+        return self.key.split(".")[0]
+
+    @property
+    def name(self) -> str:
+        return self.key.split(".")[1]
+
+
+_W = (1.0, 1.0, 1.0)
+PARAMS: tuple[ParamSpec, ...] = (
+    ParamSpec("diffuse.color", 3, 0.0, 1.0, (0.5, 0.5, 0.5), (0.0, 0.0, 0.0)),
+    ParamSpec("diffuse.softening", 1, 0.0, 1.0, 0.0, 0.0),
+    ParamSpec("diffuse.softening_distance", 1, 0.0, INF, 0.4, 0.4, length=1),
+    ParamSpec("scatter.distance", 1, 0.0, INF, 1.0, 1.0, length=1),
+    ParamSpec("scatter.pre_tint", 3, 0.0, 16.0, _W, _W),
+    ParamSpec("scatter.post_tint", 3, 0.0, 16.0, _W, _W),
+    ParamSpec("scatter.amount", 1, 0.0, 100.0, 1.0, 0.0),
+    ParamSpec("scatter.blend", 1, 0.0, 1.0, 0.1, 0.1),
+    ParamSpec("gummi.falloff", 3, 0.0, INF, _W, _W, length=-1),
+    ParamSpec("gummi.amount", 1, 0.0, 100.0, 1.0, 0.0),
+    ParamSpec("reflection.strength", 1, 0.0, 100.0, 1.0, 0.0),
+    ParamSpec("reflection.softness", 1, 0.0, 1.0, 0.15, 0.15),
+    ParamSpec("reflection.ior", 1, 1.0, 3.0, 1.33, 1.33),
+    ParamSpec("specular.strength", 1, 0.0, 100.0, 0.05, 0.0),
+    ParamSpec("specular.roughness", 1, 0.0, 1.0, 0.05, 0.05, lo_open=True),
+    # project extensions
+    ParamSpec("coat.strength", 1, 0.0, 100.0, 0.5, 0.0, core=False, fit=False),
+    ParamSpec("coat.softness", 1, 0.0, 1.0, 0.3, 0.3, core=False, fit=False),
+    ParamSpec("coat.ior", 1, 1.0, 3.0, 1.45, 1.45, core=False, fit=False),
+    ParamSpec("texture.cellular_scale", 1, 0.0, INF, 5.0, 5.0, length=1, core=False, fit=False, lo_open=True),
+    ParamSpec("texture.cellular_color", 1, 0.0, 1.0, 0.0, 0.0, core=False, fit=False),
+    ParamSpec("texture.cellular_scatter", 1, 0.0, 1.0, 0.0, 0.0, core=False, fit=False),
+    ParamSpec("texture.noise_scale", 1, 0.0, INF, 5.0, 5.0, length=1, core=False, fit=False, lo_open=True),
+    ParamSpec("texture.noise_color", 1, 0.0, 1.0, 0.0, 0.0, core=False, fit=False),
+    ParamSpec("texture.noise_scatter", 1, 0.0, 1.0, 0.0, 0.0, core=False, fit=False),
+    ParamSpec("browning.amount", 1, 0.0, 1.0, 0.0, 0.0, core=False, fit=False),
+    ParamSpec("browning.color", 3, 0.0, 1.0, (0.30, 0.13, 0.04), (0.30, 0.13, 0.04), core=False, fit=False),
+    ParamSpec("browning.scale", 1, 0.0, INF, 4.0, 4.0, length=1, core=False, fit=False, lo_open=True),
+    ParamSpec("surface.dimple", 1, 0.0, 1.0, 0.0, 0.0, core=False, fit=False),
+    ParamSpec("surface.dimple_scale", 1, 0.0, INF, 1.0, 1.0, length=1, core=False, fit=False, lo_open=True),
+    ParamSpec("jitter.hue", 1, 0.0, 0.5, 0.0, 0.0, core=False, fit=False),
+    ParamSpec("jitter.value", 1, 0.0, 1.0, 0.0, 0.0, core=False, fit=False),
+)
+SPECS = {p.key: p for p in PARAMS}
+SECTIONS = tuple(dict.fromkeys(p.section for p in PARAMS))
+TEXT_KEYS = {"primvars": ("scatter", "softening_mask")}
+FREE_SECTIONS = ("provenance",)
+TOP_KEYS = ("format", "name", "description", "units")
+
+
+@dataclass(frozen=True)
+class Preset:
+    """One material. ``values`` maps every key of :data:`PARAMS` to a float or 3-tuple, in ``units``."""
+
+    name: str
+    description: str
+    units: str
+    values: dict[str, Any]
+    sections: frozenset[str]          # sections present in the file (others are switched off)
+    primvars: dict[str, str] = field(default_factory=dict)
+    provenance: dict = field(default_factory=dict)
+    file: Path | None = None
+
+    def get(self, key: str):
+        return self.values[key]
+
+    def converted(self, units: str) -> "Preset":
+        """The same preset with every length expressed in ``units`` (mm | cm | m)."""
+        if units == self.units:
+            return self
+        f = UNITS[self.units] / UNITS[units]  # one preset unit in target units
+        vals = {}
+        for k, v in self.values.items():
+            p = SPECS[k].length
+            s = f ** p
+            vals[k] = tuple(x * s for x in v) if isinstance(v, tuple) else v * s
+        return dataclasses.replace(self, values=vals, units=units)
+
+
+def _parse(data: dict, file: Path | None) -> Preset:
+    fpath = file if file is not None else Path("<preset>")
+    t = Table(data, fpath)
+    fmt = t.str("format")
+    if fmt != FORMAT:
+        raise t.err("format", f"unsupported preset format {fmt!r}; this lookdev reads {FORMAT!r}")
+    name = t.str("name", pattern=NAME_RE)
+    desc = t.str("description", "")
+    units = t.str("units", "mm", choices=tuple(UNITS))
+    present = set()
+    values: dict[str, Any] = {}
+    for sec in SECTIONS:
+        st = t.table(sec, None)
+        specs = [p for p in PARAMS if p.section == sec]
+        if st is None:
+            for p in specs:
+                values[p.key] = p.off
+            continue
+        present.add(sec)
+        for p in specs:
+            if p.size == 3:
+                values[p.key] = st.vec(p.name, 3, p.default, lo=p.lo, hi=p.hi if p.hi != INF else None, lo_open=p.lo_open)
+            else:
+                values[p.key] = st.float(p.name, p.default, lo=p.lo, hi=p.hi if p.hi != INF else None, lo_open=p.lo_open)
+        unknown = set(st.data) - {p.name for p in specs}
+        if unknown:
+            k = sorted(unknown)[0]
+            close = [p.name for p in specs if _similar(p.name, k)]
+            hint = f" (did you mean {close[0]!r}?)" if close else f"; known keys: {', '.join(p.name for p in specs)}"
+            raise st.err(k, f"unknown key{hint}")
+    primvars: dict[str, str] = {}
+    pv = t.table("primvars", None)
+    if pv is not None:
+        for k in pv.data:
+            if k not in TEXT_KEYS["primvars"]:
+                raise pv.err(k, f"unknown key; known keys: {', '.join(TEXT_KEYS['primvars'])}")
+            primvars[k] = pv.str(k)
+    prov = t.raw("provenance", {})
+    if not isinstance(prov, dict):
+        raise t.err("provenance", "must be a table")
+    unknown = set(data) - set(TOP_KEYS) - set(SECTIONS) - set(TEXT_KEYS) - set(FREE_SECTIONS)
+    if unknown:
+        k = sorted(unknown)[0]
+        close = [s for s in (*SECTIONS, *TOP_KEYS) if _similar(s, k)]
+        hint = f" (did you mean {close[0]!r}?)" if close else ""
+        raise t.err(k, f"unknown section or key{hint}")
+    return Preset(name=name, description=desc, units=units, values=values, sections=frozenset(present),
+                  primvars=primvars, provenance=dict(prov), file=file)
+
+
+def _similar(a: str, b: str) -> bool:
+    import difflib
+
+    return difflib.SequenceMatcher(None, a, b).ratio() >= 0.75
+
+
+def load_preset(path: str | Path) -> Preset:
+    """Load and validate a preset TOML file. Raises LookdevError naming the file, key and range."""
+    path = Path(path)
+    return _parse(read_toml(path, "preset"), path)
+
+
+def preset_from_dict(data: dict, file: str | Path | None = None) -> Preset:
+    return _parse(data, Path(file) if file else None)
+
+
+def to_dict(preset: Preset) -> dict:
+    """The preset as a TOML-ready dict (only sections that are present are written)."""
+    out: dict[str, Any] = {"format": FORMAT, "name": preset.name}
+    if preset.description:
+        out["description"] = preset.description
+    out["units"] = preset.units
+    for sec in SECTIONS:
+        if sec not in preset.sections:
+            continue
+        d = {}
+        for p in PARAMS:
+            if p.section == sec:
+                v = preset.values[p.key]
+                d[p.name] = [_round(x) for x in v] if isinstance(v, tuple) else _round(v)
+        out[sec] = d
+    if preset.primvars:
+        out["primvars"] = dict(preset.primvars)
+    if preset.provenance:
+        out["provenance"] = _plain(preset.provenance)
+    return out
+
+
+def _round(x: float) -> float:
+    return float(f"{float(x):.6g}")
+
+
+def _plain(v):
+    if isinstance(v, dict):
+        return {str(k): _plain(x) for k, x in v.items() if x is not None}
+    if isinstance(v, (list, tuple)):
+        return [_plain(x) for x in v]
+    if isinstance(v, (np.floating, np.integer)):
+        return v.item()
+    if isinstance(v, Path):
+        return str(v)
+    return v
+
+
+def dumps(preset: Preset) -> str:
+    import re
+
+    import tomli_w
+
+    text = tomli_w.dumps(to_dict(preset))
+    # tomli_w writes one number per line; a TD reads colours on one line
+    return re.sub(r"\[\n((?:\s+[-+0-9.eE]+,\n)+)\]",
+                  lambda m: "[" + ", ".join(x.strip().rstrip(",") for x in m.group(1).splitlines()) + "]", text)
+
+
+def save_preset(preset: Preset, path: str | Path, overwrite_inputs: tuple[Path, ...] = ()) -> Path:
+    """Write atomically. Refuses to overwrite any path in ``overwrite_inputs`` (input presets are sacred)."""
+    path = Path(path)
+    for p in overwrite_inputs:
+        if p is not None and path.exists() and path.resolve() == Path(p).resolve():
+            raise LookdevError("refusing to overwrite an input preset; choose another output folder", file=path)
+    text = dumps(preset)
+    _parse(__import__("tomllib").loads(text), path)  # never write what we could not read back
+    return atomic_write_text(path, text)
+
+
+def with_values(preset: Preset, values: dict[str, Any], **changes) -> Preset:
+    """A copy with some parameter values replaced; sections they belong to become present."""
+    vals = dict(preset.values)
+    secs = set(preset.sections)
+    for k, v in values.items():
+        spec = SPECS[k]
+        if spec.size == 3:
+            v = tuple(float(x) for x in np.asarray(v).reshape(3))
+        else:
+            v = float(np.asarray(v).reshape(()))
+        lo, hi = spec.lo, spec.hi
+        if spec.size == 3:
+            v = tuple(min(max(x, lo), hi) for x in v)
+        else:
+            v = min(max(v, lo), hi)
+        vals[k] = v
+        secs.add(spec.section)
+    return dataclasses.replace(preset, values=vals, sections=frozenset(secs), **changes)
+
+
+def to_params(preset: Preset, units: str | None = None) -> dict[str, np.ndarray]:
+    """Flat dotted map of float32 arrays (shape () or (3,)), lengths in ``units`` — a JAX pytree."""
+    p = preset.converted(units) if units else preset
+    return {k: np.asarray(v, dtype=np.float32) for k, v in p.values.items()}
+
+
+def default_preset(name: str = "generic") -> Preset:
+    """A generic translucent starting point (every core section on)."""
+    data = {
+        "format": FORMAT, "name": name, "units": "mm",
+        "description": "Generic translucent food: mid albedo, medium scatter, soft Gummi, wet card reflection",
+        "diffuse": {"color": [0.5, 0.4, 0.3], "softening": 0.3, "softening_distance": 0.5},
+        "scatter": {"distance": 3.0, "pre_tint": [1.0, 0.8, 0.6], "post_tint": [1.0, 0.9, 0.8], "amount": 1.0, "blend": 0.3},
+        "gummi": {"falloff": [0.3, 0.5, 0.8], "amount": 0.5},
+        "reflection": {"strength": 1.0, "softness": 0.2, "ior": 1.33},
+        "specular": {"strength": 0.05, "roughness": 0.1},
+    }
+    return preset_from_dict(data)
+
+
+def parse_binds(values: list[str] | None, per_packet: bool = False) -> dict[str, dict[str, Path]]:
+    """The one ``--bind`` parser: ``SLOT=FILE`` -> {"*": {slot: file}} (every packet), and, with
+    ``per_packet`` (``lookdev report``), also ``PACKET:SLOT=FILE`` -> {packet: {slot: file}}; there
+    a bound file must exist. Use ``binds_for(result, packet_name)`` for one packet's slots."""
+    out: dict[str, dict[str, Path]] = {}
+    form = "PACKET:SLOT=FILE" if per_packet else "SLOT=FILE"
+    for v in values or []:
+        if "=" not in v:
+            raise LookdevError(f"--bind expects {form}, got {v!r}", key="--bind")
+        lhs, f = v.split("=", 1)
+        pk, slot = lhs.split(":", 1) if per_packet and ":" in lhs else ("*", lhs)
+        pk, slot = pk.strip() or "*", slot.strip()
+        path = Path(f)
+        if per_packet:
+            if not slot:
+                raise LookdevError(f"--bind has no slot name in {v!r}", key="--bind")
+            if not path.is_file():
+                raise LookdevError("bound preset file does not exist", file=path, key="--bind")
+        out.setdefault(pk, {})[slot] = path
+    return out
+
+
+def binds_for(binds: dict[str, dict[str, Path]], packet_name: str = "*") -> dict[str, Path]:
+    """slot -> file for one packet from ``parse_binds``: the every-packet binds, then its own."""
+    b = dict(binds.get("*", {}))
+    b.update(binds.get(packet_name, {}))
+    return b
+
+
+def check_bound_slots(bind: dict, packet) -> None:
+    """A ``--bind`` slot the packet does not have is an error naming the packet's slots."""
+    for s in bind:
+        if s not in packet.slots:
+            raise LookdevError(f"--bind names slot {s!r}, which the packet does not have (slots: {', '.join(packet.slots)})",
+                               file=packet.file, key="objects.material")

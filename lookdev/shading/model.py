@@ -1,0 +1,122 @@
+"""The Ratatouille food shading model, assembled: ``shade(params, static)``, pure JAX.
+
+Radiance of a shaded point (all terms per RGB channel, lights summed; course notes chapter 2
+sections 3-4, lighting chapter sections 3-4), each term one call of its module's function:
+
+    albedo   = diffuse.color * textures * browning, jittered per object       (textures.albedo)
+    E        = direct irradiance at the point (shadowed)                       (static.direct_light)
+    E_soft   = normalised short blur of whole-surface irradiance, no tint      (scatter.scatter)
+    diffuse  = albedo / pi * mix(E, E_soft, softening * (1 - fleck mask))      (scatter.softened_diffuse)
+    scatter  = amount * post_tint * blur(pre_tint * E_surface; distance) / pi  (scatter.scatter_radiance)
+    base     = smooth_max(diffuse, scatter; blend)                             (blend.smooth_max)
+    gummi    = gummi.amount * albedo / pi * sum_l w_l E0_l clamp(exp(-falloff t_l), 0, 1) (1 - n.l_l)/2
+                                                                               (gummi.gummi_radiance)
+    coated   = (base + gummi) * (1 - clip(coat.strength, 0, 1) F_coat) + coat cards   (cards.coat)
+    cards    = reflection.strength * F(ior) * card radiance                   (cards.card_reflection)
+    specular = specular.strength * GGX lobe of point-like lights               (cards.specular)
+    L        = coated + cards + specular
+
+``params``: key -> (S, ...) float32 stacked per slot (``stack_params``, ``preset_params``).
+"""
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+
+from ..io.preset import PARAMS, Preset, to_params
+from . import blend as _blend
+from . import cards as _cards
+from . import gummi as _gummi
+from . import scatter as _scatter
+from . import textures as _tex
+from .static import StaticPhoto
+
+
+def stack_params(params_by_slot: dict[str, dict], slot_names: tuple[str, ...]) -> dict[str, jax.Array]:
+    """slot -> {key: value} into key -> (S, ...) float32 arrays, in ``slot_names`` order."""
+    return {p.key: jnp.stack([jnp.asarray(params_by_slot[s][p.key], jnp.float32) for s in slot_names]) for p in PARAMS}
+
+
+TERMS = ("albedo", "diffuse", "scatter", "base", "gummi", "coated", "cards", "specular")
+
+
+def shade_terms(params: dict[str, jax.Array], st: StaticPhoto) -> dict[str, jax.Array]:
+    """Every term of the model at the shaded points, each (P,3) float32, keyed by ``TERMS``.
+
+    Each term is one call of the function that owns it (textures.albedo, scatter.softened_diffuse,
+    scatter.scatter_radiance, blend.smooth_max, gummi.gummi_radiance, cards.coat,
+    cards.card_reflection, cards.specular); ``shade_points`` is ``coated + cards + specular``.
+    tests/test_terms.py checks each against a direct call, so no copy can drift.
+    """
+    sl = st.slot
+    gp = lambda k: params[k][sl]  # noqa: E731  per-point parameter
+    P = st.pos.shape[0]
+    albedo = _tex.albedo(gp("diffuse.color"), st.tex_cell, gp("texture.cellular_color"), st.tex_noise,
+                         gp("texture.noise_color"), st.tex_brown, gp("browning.amount"), gp("browning.color"),
+                         st.jitter, gp("jitter.hue"), gp("jitter.value"))
+    blurred, soft = _blurs(params, st)
+    diffuse = _scatter.softened_diffuse(albedo, st.e_diffuse, soft, gp("diffuse.softening"), st.fleck)
+    scatter = _scatter.scatter_radiance(gp("scatter.amount") * st.pv_scatter, blurred)
+    base = _blend.smooth_max(diffuse, scatter, gp("scatter.blend")[:, None])
+    gummi = jnp.zeros((P, 3), jnp.float32)
+    if st.gummi_t.shape[1] > 0:   # a diffuse light of transmitted colour
+        gummi = _gummi.gummi_radiance(albedo, gp("gummi.amount"), st.gummi_e, gp("gummi.falloff"), st.gummi_t)
+    # the oily coat over base + Gummi: its base keeps (1 - F) however strong the coat
+    coated = _cards.coat(st.cards, st.pos, st.nrm, st.view, base + gummi, gp("coat.strength"), gp("coat.softness"),
+                         gp("coat.ior"))
+    cards = _cards.card_reflection(st.cards, st.pos, st.nrm, st.view, gp("reflection.strength"),
+                                   gp("reflection.softness"), gp("reflection.ior"))
+    spec = jnp.zeros((P, 3), jnp.float32)
+    if st.spec_l.shape[1] > 0:
+        spec = _cards.specular(st.nrm, st.view, st.spec_l, st.spec_e, gp("specular.strength"), gp("specular.roughness"),
+                               gp("reflection.ior"))
+    return {"albedo": albedo, "diffuse": diffuse, "scatter": scatter, "base": base, "gummi": gummi,
+            "coated": coated, "cards": cards, "specular": spec}
+
+
+def _blurs(params: dict[str, jax.Array], st: StaticPhoto) -> tuple[jax.Array, jax.Array]:
+    """(P,3) blurred scatter irradiance (post_tint applied, before amount/pi) and (P,3) softened
+    irradiance (points outside every grid keep their direct irradiance), one grid at a time."""
+    sl = st.slot
+    P = st.pos.shape[0]
+    scat = jnp.zeros((P, 3), jnp.float32)
+    soft = st.e_diffuse
+    for grp in st.groups:
+        pre = params["scatter.pre_tint"][grp.sample_slot] * grp.sample_amount[:, None]
+        e_in = grp.e_scatter * pre
+        for si in grp.slots:
+            # distances in voxels: the geometry's layout has voxel = 1 (see build_static)
+            s_term = _scatter.scatter(grp.geom, e_in, params["scatter.distance"][si] / grp.voxel, jnp.ones(3),
+                                      params["scatter.post_tint"][si])
+            so_term = _scatter.scatter(grp.geom, grp.e_soft, params["diffuse.softening_distance"][si] / grp.voxel,
+                                       jnp.ones(3), jnp.ones(3))
+            mine = (sl[grp.pix] == si)[:, None]
+            scat = scat.at[grp.pix].set(jnp.where(mine, s_term, scat[grp.pix]))
+            soft = soft.at[grp.pix].set(jnp.where(mine, so_term, soft[grp.pix]))
+    return scat, soft
+
+
+def shade_points(params: dict[str, jax.Array], st: StaticPhoto) -> jax.Array:
+    """Radiance (P,3) float32 at the shaded points. ``params``: key -> (S, ...) (see stack_params)."""
+    t = shade_terms(params, st)
+    return t["coated"] + t["cards"] + t["specular"]
+
+
+def resolve(points_rgb: jax.Array, st: StaticPhoto) -> jax.Array:
+    """Box-filter shaded supersamples into the (H, W, 3) image (background 0)."""
+    img = jax.ops.segment_sum(points_rgb, st.pix, num_segments=st.height * st.width)
+    return (img / float(st.ss * st.ss)).reshape(st.height, st.width, 3)
+
+
+def shade(params: dict[str, jax.Array], st: StaticPhoto) -> jax.Array:
+    """(H, W, 3) float32 scene-linear Rec.709 image of the photo."""
+    return resolve(shade_points(params, st), st)
+
+
+shade_jit = eqx.filter_jit(shade)
+
+
+def preset_params(presets: dict[str, Preset], st: StaticPhoto, units: str) -> dict[str, jax.Array]:
+    """Stacked JAX parameters for ``shade`` from bound presets (lengths in packet ``units``)."""
+    return stack_params({s: to_params(presets[s], units) for s in st.slot_names}, st.slot_names)
