@@ -82,7 +82,13 @@ def cmd_fit(a) -> int:
 
     res = fit(a.packet, a.preset, bind=_binds(a.bind), params=a.params, solver=a.solver, max_steps=a.max_steps,
               resolution=a.resolution, out=a.output, quality=a.quality,
-              coarse={"auto": None, "on": True, "off": False}[a.coarse])
+              coarse={"auto": None, "on": True, "off": False}[a.coarse],
+              **({} if a.stop_rtol is None else {"stop_rtol": a.stop_rtol}))
+    if a.export:
+        from .interchange.files import export_beside
+
+        for slot in res.presets:
+            print(f"wrote {export_beside(Path(a.output) / f'{slot}.toml', to=a.export)}")
     return 0 if res.converged else 1
 
 
@@ -125,6 +131,31 @@ def cmd_gallery(a) -> int:
     return 0
 
 
+def cmd_export(a) -> int:
+    from .interchange.files import export_presets
+
+    for w in export_presets(a.presets, a.to, a.output, a.units):
+        print(f"wrote {w}")
+    return 0
+
+
+def cmd_import(a) -> int:
+    from .interchange.files import import_documents
+
+    for w in import_documents(a.files, a.output):
+        print(f"wrote {w}")
+    return 0
+
+
+def cmd_packet_from_usd(a) -> int:
+    """A packet skeleton from a USD stage; the photos (photos/CAMERA.exr) are the TD's to supply."""
+    from .interchange.usd_packet import packet_from_usd
+
+    w = packet_from_usd(a.stage, a.output, name=a.name, time=a.time)
+    print(f"wrote {w} (supply the photos it names)")
+    return 0
+
+
 def cmd_references_build(a) -> int:
     import runpy
 
@@ -141,6 +172,8 @@ def build_parser() -> argparse.ArgumentParser:
     from . import __version__
 
     ap.add_argument("--version", action="version", version=f"lookdev {__version__}")
+    ap.add_argument("--compile-cache", metavar="DIR|off",
+                    help="JAX's persistent compile cache (default $LOOKDEV_COMPILE_CACHE, else ~/.cache/lookdev/jax)")
     sub = ap.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
 
@@ -166,6 +199,15 @@ def build_parser() -> argparse.ArgumentParser:
         chk = tools.add_parser("check", help=what, description=desc)
         chk.add_argument(arg, nargs=nargs, type=Path)
         chk.set_defaults(fn=fn)
+        if group == "packet":
+            fu = tools.add_parser("from-usd", help="a packet skeleton from a USD stage (pip install .[interchange])",
+                                  description="Meshes, cameras and UsdLux lights of a USD stage become a packet "
+                                              "skeleton; the photos it names are yours to supply.")
+            fu.add_argument("stage", type=Path, help="USD stage (.usd, .usda, .usdc)")
+            fu.add_argument("-o", "--output", type=Path, required=True, help="packet folder to write")
+            fu.add_argument("--name", help="packet name (default: from the stage file name)")
+            fu.add_argument("--time", type=float, help="time code to sample (default: the default time)")
+            fu.set_defaults(fn=cmd_packet_from_usd)
 
     f = sub.add_parser("fit", help="fit presets to a photo packet",
                        description="Fit material presets to the fit photos of a packet with optimistix.")
@@ -181,7 +223,29 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--resolution", type=_POSITIVE, default=1.0, help="scale of the photo resolution for the final level")
     f.add_argument("--coarse", choices=("auto", "on", "off"), default="auto",
                    help="a 0.5x level first: auto = only for photos of 320 px or more (default)")
+    f.add_argument("--stop-rtol", type=_NONNEG,
+                   help="stop a level when the best loss of the last 6 steps improved by less than this share "
+                        "of itself (default 1e-3; 0 runs --max-steps every time)")
+    f.add_argument("--export", choices=("mtlx", "usd"),
+                   help="also write each fitted preset as SLOT.mtlx / SLOT.usda (pip install .[interchange])")
     f.set_defaults(fn=cmd_fit)
+
+    ex = sub.add_parser("export", help="presets to MaterialX (.mtlx) or USD (.usda)",
+                        description="Export presets: a MaterialX document (the lossless lookdev node plus an "
+                                    "OpenPBR Surface) or a USD stage (docs/interchange.md).")
+    ex.add_argument("presets", nargs="+", type=Path, help="preset TOML files")
+    ex.add_argument("--to", choices=("mtlx", "usd"), required=True)
+    ex.add_argument("-o", "--output", type=Path, required=True,
+                    help="OUT.mtlx (one preset) / OUT.usda (all presets), or a folder (one file per preset)")
+    ex.add_argument("--units", choices=("mm", "cm", "m"),
+                    help="length unit of the OpenPBR approximation and of the USD stage (default: the preset's)")
+    ex.set_defaults(fn=cmd_export)
+
+    im = sub.add_parser("import", help="MaterialX documents back to presets",
+                        description="Read lookdev nodes (exactly) or OpenPBR Surfaces (approximately) into presets.")
+    im.add_argument("files", nargs="+", type=Path, help=".mtlx documents")
+    im.add_argument("-o", "--output", type=Path, required=True, help="output folder for NAME.toml")
+    im.set_defaults(fn=cmd_import)
 
     v = sub.add_parser("variants", help="raw -> cooked -> rotten shader variants",
                        description="Derive cooked or rotten variants of presets (continuous amount t in [0, 1]).")
@@ -238,6 +302,9 @@ def main(argv: list[str] | None = None) -> int:
 
     warnings.showwarning = _show
     try:
+        from .compile_cache import enable
+
+        enable(a.compile_cache)
         return int(a.fn(a) or 0)
     except LookdevError as e:
         print(f"lookdev: error: {e}", file=sys.stderr)

@@ -185,13 +185,19 @@ def test_cli_end_to_end(sphere, tmp_path):
     start = tmp_path / "start.toml"
     P.save_preset(P.with_values(truth(), {"diffuse.color": (0.4, 0.5, 0.3)}, name="start"), start)
     out = tmp_path / "out"
-    rc = main(["fit", str(sphere), "--preset", str(start), "-o", str(out), "--params", "diffuse", "--max-steps", "20"])
+    rc = main(["fit", str(sphere), "--preset", str(start), "-o", str(out), "--params", "diffuse", "--max-steps", "20",
+               "--export", "mtlx"])
     doc = json.loads((out / "fit.json").read_text())
     # the photos are renders of truth() and only diffuse.color is off: the fit converges (7 steps), exit 0
     assert rc == 0, (rc, doc["result"], doc["steps"], doc["loss"])
     assert doc["converged"] is True and doc["status"] == "converged"
     assert set(doc["slots"]["food"]["params"]) == {"diffuse.color", "diffuse.softening", "diffuse.softening_distance"}
     assert P.load_preset(out / "food.toml").name == "food"
+    # --export mtlx: the fitted preset as MaterialX beside its TOML, reading back equal
+    from lookdev.interchange.mtlx import import_mtlx
+
+    (back,) = import_mtlx(out / "food.mtlx")
+    assert P.dumps(back) == P.dumps(P.load_preset(out / "food.toml"))
 
 
 def test_cli_errors(sphere, tmp_path, capsys):

@@ -19,7 +19,8 @@ pxr = pytest.importorskip("pxr")
 from pxr import Sdf, Usd, UsdGeom, UsdShade  # noqa: E402
 
 from lookdev.interchange import mtlx, usd  # noqa: E402
-from lookdev.interchange.cli import export_beside, export_main, import_main  # noqa: E402
+from lookdev.cli import main as lookdev_main  # noqa: E402
+from lookdev.interchange.files import export_beside  # noqa: E402
 from lookdev.io.preset import dumps, load_preset, preset_from_dict, to_dict, with_values  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -161,7 +162,7 @@ def test_usd_every_preset_opens_and_passes_the_checker(tmp_path):
     assert pbr.GetInput("subsurface_radius").Get() == pytest.approx(gp.get("scatter.distance") / 1000, rel=1e-6)
     assert usd.check_usd(out) == []
     for p in presets[:3]:  # per-preset files through the CLI
-        assert export_main([str(p.file), "--to", "usd", "-o", str(tmp_path / "per")]) == 0
+        assert lookdev_main(["export", str(p.file), "--to", "usd", "-o", str(tmp_path / "per")]) == 0
         assert usd.check_usd(tmp_path / "per" / f"{p.name}.usda") == []
 
 
@@ -217,10 +218,10 @@ def test_openpbr_only_document_imports_as_nearest_preset(tmp_path):
 def test_cli_export_import_folder_round_trip(tmp_path, capsys):
     srcs = [str(f) for f in PRESETS[:4]]
     before = {f: Path(f).read_bytes() for f in srcs}
-    assert export_main([*srcs, "--to", "mtlx", "-o", str(tmp_path / "mtlx")]) == 0
+    assert lookdev_main(["export", *srcs, "--to", "mtlx", "-o", str(tmp_path / "mtlx")]) == 0
     files = sorted((tmp_path / "mtlx").glob("*.mtlx"))
     assert len(files) == 4
-    assert import_main([*map(str, files), "-o", str(tmp_path / "back")]) == 0
+    assert lookdev_main(["import", *map(str, files), "-o", str(tmp_path / "back")]) == 0
     for f in srcs:
         name = load_preset(f).name
         assert tomllib.loads((tmp_path / "back" / f"{name}.toml").read_text()) == tomllib.loads(Path(f).read_text())
@@ -231,7 +232,7 @@ def test_cli_export_import_folder_round_trip(tmp_path, capsys):
 
 def test_export_beside_a_fitted_preset(tmp_path):
     """What ``fit --export mtlx`` calls: NAME.mtlx next to NAME.toml, importing back equal."""
-    from lookdev.interchange.cli import export_link
+    from lookdev.interchange.files import export_link
 
     toml = tmp_path / "potato.toml"
     toml.write_text((ROOT / "materials" / "potato-raw.toml").read_text())
@@ -265,31 +266,31 @@ def _one_line_error(capsys, *must):
 def test_bad_input_is_one_line_and_exit_2(tmp_path, capsys):
     bad = tmp_path / "bad.toml"
     bad.write_text('format = "lookdev-material/1"\nname = "bad"\n[diffuse]\ncolor = [2.0, 0.1, 0.1]\n')
-    assert export_main([str(bad), "--to", "mtlx", "-o", str(tmp_path / "o.mtlx")]) == 2
+    assert lookdev_main(["export", str(bad), "--to", "mtlx", "-o", str(tmp_path / "o.mtlx")]) == 2
     _one_line_error(capsys, str(bad), "diffuse.color")
     assert not (tmp_path / "o.mtlx").exists()
 
     good = ROOT / "materials" / "carrot.toml"
-    assert export_main([str(good), str(ROOT / "materials" / "lemon.toml"), "--to", "mtlx",
+    assert lookdev_main(["export", str(good), str(ROOT / "materials" / "lemon.toml"), "--to", "mtlx",
                         "-o", str(tmp_path / "two.mtlx")]) == 2
     _one_line_error(capsys, "two.mtlx", "one preset per .mtlx")
     # an existing file given as the output folder is refused, not clobbered
     keep = tmp_path / "keep.toml"
     keep.write_text("precious")
-    assert export_main([str(good), "--to", "mtlx", "-o", str(keep)]) == 2
+    assert lookdev_main(["export", str(good), "--to", "mtlx", "-o", str(keep)]) == 2
     _one_line_error(capsys, "keep.toml")
     assert keep.read_text() == "precious"
 
     broken = tmp_path / "broken.mtlx"
     broken.write_text("<materialx version='1.39'><nodedef")
-    assert import_main([str(broken), "-o", str(tmp_path / "x")]) == 2
+    assert lookdev_main(["import", str(broken), "-o", str(tmp_path / "x")]) == 2
     _one_line_error(capsys, "broken.mtlx")
 
     # a hand-edited lossless document with an out-of-range value names file and key
     doc = (tmp_path / "c.mtlx")
     mtlx.write_mtlx(load_preset(good), doc)
     doc.write_text(doc.read_text().replace('name="scatter_amount" type="float" value="', 'name="scatter_amount" type="float" value="-'))
-    assert import_main([str(doc), "-o", str(tmp_path / "y")]) == 2
+    assert lookdev_main(["import", str(doc), "-o", str(tmp_path / "y")]) == 2
     _one_line_error(capsys, "c.mtlx", "scatter.amount")
     assert not (tmp_path / "y").exists() or not list((tmp_path / "y").iterdir())
 
@@ -339,12 +340,11 @@ def test_packet_skeleton_from_usd_loads_as_a_packet(tmp_path, capsys):
     import trimesh
 
     from lookdev.io.images import write_exr
-    from lookdev.interchange.cli import packet_from_usd_main
     from lookdev.io.packet import load_packet
 
     _lit_stage(tmp_path / "shot.usda")
     src = (tmp_path / "shot.usda").read_bytes()
-    assert packet_from_usd_main([str(tmp_path / "shot.usda"), "-o", str(tmp_path / "pk")]) == 0
+    assert lookdev_main(["packet", "from-usd", str(tmp_path / "shot.usda"), "-o", str(tmp_path / "pk")]) == 0
     assert (tmp_path / "shot.usda").read_bytes() == src
     write_exr(tmp_path / "pk" / "photos" / "keycam.exr", np.zeros((8, 12, 3), np.float32))  # "you supply the photos"
     pk = load_packet(tmp_path / "pk")
@@ -375,7 +375,7 @@ def test_packet_skeleton_from_usd_loads_as_a_packet(tmp_path, capsys):
     tri.CreateFaceVertexIndicesAttr([0, 1, 2])
     bare.GetRootLayer().Save()
     capsys.readouterr()
-    assert packet_from_usd_main([str(tmp_path / "bare.usda"), "-o", str(tmp_path / "pk2")]) == 2
+    assert lookdev_main(["packet", "from-usd", str(tmp_path / "bare.usda"), "-o", str(tmp_path / "pk2")]) == 2
     _one_line_error(capsys, "bare.usda", "no camera")
     assert not (tmp_path / "pk2" / "packet.toml").exists()
 
@@ -389,10 +389,10 @@ def test_without_the_extra_it_is_one_line_naming_the_extra(tmp_path):
     code = (
         "import sys; sys.modules['MaterialX'] = None; sys.modules['pxr'] = None\n"
         "from lookdev.interchange import mtlx, usd\n"
-        "from lookdev.interchange.cli import export_main\n"
+        "from lookdev.cli import main\n"
         "from lookdev.io.preset import load_preset\n"
         f"assert mtlx.report_export(load_preset({str(ROOT / 'materials' / 'carrot.toml')!r}), {str(tmp_path)!r}) is None\n"
-        f"sys.exit(export_main([{str(ROOT / 'materials' / 'carrot.toml')!r}, '--to', sys.argv[1], "
+        f"sys.exit(main(['export', {str(ROOT / 'materials' / 'carrot.toml')!r}, '--to', sys.argv[1], "
         f"'-o', {str(tmp_path / 'o')!r}]))\n")
     for to in ("mtlx", "usd"):
         r = subprocess.run([sys.executable, "-c", code, to], capture_output=True, text=True, cwd=ROOT)

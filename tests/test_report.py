@@ -19,7 +19,7 @@ from lookdev.tools.report import _resize_to, cache_key, render_settings, run_rep
 from lookdev.cli import main as cli_main
 from lookdev.io.images import write_exr, write_png
 from lookdev.io.packet import load_packet
-from lookdev.io.preset import default_preset, load_preset, save_preset, with_values
+from lookdev.io.preset import default_preset, dumps, load_preset, save_preset, with_values
 
 CHROMIUM = "/usr/bin/chromium"
 XSS_DESC = "<script>alert(1)</script>"
@@ -139,6 +139,12 @@ def test_report_json_schema_and_verdicts(batch):
         assert ph["delta_e2000_mean_after"] == 0.5 and sorted(ph["images"]) == ["after", "before", "reference"]
         assert all((batch["out"] / rel).is_file() for rel in ph["images"].values())
         assert pr["turntable"] is None  # not asked for
+        # each preset's MaterialX export is on the page, and reads back as the same preset
+        from lookdev.interchange.mtlx import import_mtlx
+
+        (back,) = import_mtlx(batch["out"] / pr["export"])
+        assert dumps(back) == dumps(load_preset(pr["file"]))
+        assert f'href="{pr["export"]}"' in (batch["out"] / "index.html").read_text()
     assert (batch["out"] / "index.html").is_file() and (batch["out"] / "colorbar.png").is_file()
 
 

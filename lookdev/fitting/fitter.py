@@ -84,7 +84,7 @@ from ..io.preset import INF, PARAMS, SPECS, Preset, check_bound_slots, load_pres
 from ..io.units import factor as unit_factor
 from .outputs import FORMAT, FitResult, _mean, _mean_de, _status, _progress_line, _valid_name, _value_out, print_summary, write_outputs
 from .residual import BLUR_KEYS, CAUCHY, SCALE, TRACES, _Args, _images_jit, _PhotoData
-from .solve import SOLVERS, _jacobian, _run_level
+from .solve import SOLVERS, STOP_RTOL, STOP_WINDOW, _jacobian, _run_level
 from .uncertainty import _uncertainty
 from .unknowns import DEFAULT_KEYS, Z_EXP, Unknown, _flatten, _from_z_np, _offsets, _to_z, _unflatten, select_params
 
@@ -130,13 +130,16 @@ class PhotoLevel:
 BUILD_THREADS = 2   # photos' static data built side by side (numpy and XLA release the GIL)
 
 
-def build_levels(pk, scene, photos, presets, settings, scale, max_distance, exp_index) -> list[PhotoLevel]:
-    """Static data, the photo and its masks at one level, for each of ``photos`` (two threads)."""
+def build_levels(pk, scene, photos, presets, settings, scale, max_distance, exp_index, keys=()) -> list[PhotoLevel]:
+    """Static data, the photo and its masks at one level, for each of ``photos`` (two threads):
+    the optional terms the presets use, and those fitting ``keys`` can switch on."""
     from .. import shading
     from ..io.packet import load_mask, load_photo
 
+    terms = shading.used_terms(presets) | shading.terms_of_keys(keys)
+
     def one(ph):
-        st = shading.build_static(pk, scene, ph, presets, settings, scale, max_distance=max_distance)
+        st = shading.build_static(pk, scene, ph, presets, settings, scale, max_distance=max_distance, terms=terms)
         shape = (st.height, st.width)
         img = resize_area(load_photo(pk, ph), shape)
         m = resize_area(load_mask(pk, ph).astype(np.float32), shape)
@@ -353,7 +356,7 @@ class Solved:
 
 
 def solve_levels(plan: FitPlan, unk: Unknowns, levels0: list[PhotoLevel], solver: str, max_steps: int, quality,
-                 con=None) -> Solved:
+                 con=None, stop_rtol: float = STOP_RTOL) -> Solved:
     """One solve per level, each from the previous level's solution; statics of later levels are
     built like ``lookdev render`` builds them for the current values (scatter grid margin)."""
     pk, slots, scales = plan.packet, plan.slots, plan.scales
@@ -374,13 +377,14 @@ def solve_levels(plan: FitPlan, unk: Unknowns, levels0: list[PhotoLevel], solver
         else:
             with _status(con, f"level {li}: building static data at {scale:g}x"):
                 levels = build_levels(pk, plan.scene, pk.photos if last else plan.fit_photos, cur_presets,
-                                      level_settings(quality, last), scale, None, unk.exp_index)
+                                      level_settings(quality, last), scale, None, unk.exp_index, plan.keys)
         static_s += time.perf_counter() - tt
         args = _make_args(levels, cur_params, unk.vars, n_exp, unk.lo, unk.hi, unk.is_log, z_start)
         label = f"{scale:g}x"
         final = (jnp.asarray(z_start), tuple(pl.static for pl in levels), tuple(pl.exp_index for pl in levels)) \
             if last else None
-        run = _run_level(solver, z, args, max_steps, _progress_line(con, label) if con is not None else None, final)
+        run = _run_level(solver, z, args, max_steps, _progress_line(con, label) if con is not None else None, final,
+                         stop_rtol)
         if con is not None:
             con.print(f"  level {label}: {run.steps} steps, {run.result}, loss {run.losses[-1] if run.losses else float('nan'):.4g}, "
                       f"{run.seconds:.1f} s")
@@ -507,7 +511,7 @@ def fit_report(plan: FitPlan, unk: Unknowns, sol: Solved, unc: dict, rows: list[
 def fit(packet, start: Preset | str | Path, bind: dict[str, Preset | str | Path] | None = None,
         params: str | Sequence[str] | None = None, solver: str = "lm", max_steps: int = 40, resolution: float = 1.0,
         out: str | Path | None = None, *, quality: str = "draft", coarse: bool | None = None, progress: bool = True,
-        console=None) -> FitResult:
+        console=None, stop_rtol: float = STOP_RTOL) -> FitResult:
     """Fit the packet's material slots to its ``fit`` photos, starting from ``start`` (every slot)
     or ``bind[slot]``. Writes SLOT.toml, fit.json, PNGs and loss.png into ``out`` when given.
 
@@ -515,7 +519,8 @@ def fit(packet, start: Preset | str | Path, bind: dict[str, Preset | str | Path]
     bfgs; ``max_steps`` per coarse-to-fine level; ``resolution``: scale of the photos at the final
     level; ``quality``: RenderSettings name for the statics; ``coarse``: run the 0.5x level
     first (True), never (False), or when the photos are at least COARSE_MIN_PX on their short
-    side (None, the default).
+    side (None, the default); ``stop_rtol``: stop a level once the best loss of the last
+    STOP_WINDOW steps improved by less than this share of itself (0: run every step).
     """
     t_start = time.perf_counter()
     plan = plan_fit(packet, start, bind, params, solver, max_steps, resolution, out, coarse)
@@ -537,7 +542,7 @@ def fit(packet, start: Preset | str | Path, bind: dict[str, Preset | str | Path]
     with _status(con, f"level 0: building static data at {plan.scales[0]:g}x"):
         levels0 = build_levels(pk, plan.scene, pk.photos if one else plan.fit_photos,
                                {s: plan.work[s].converted(pk.units) for s in plan.slots}, level_settings(quality, one),
-                               plan.scales[0], None, {})
+                               plan.scales[0], None, {}, plan.keys)
     static_s = time.perf_counter() - tt
     unk = make_unknowns(plan, visible_slots(levels0))
     for pl in levels0:
@@ -545,7 +550,9 @@ def fit(packet, start: Preset | str | Path, bind: dict[str, Preset | str | Path]
     if unk.unseen and con is not None:
         con.print(f"[yellow]not fitted (no fit-photo pixel inside a mask shows them; kept as given):[/yellow] {', '.join(unk.unseen)}")
 
-    sol = solve_levels(plan, unk, levels0, solver, max_steps, quality, con)
+    if not (stop_rtol >= 0):
+        raise LookdevError("--stop-rtol must be >= 0", key="--stop-rtol")
+    sol = solve_levels(plan, unk, levels0, solver, max_steps, quality, con, stop_rtol)
     timings = {"static": static_s + sol.static_seconds}
     for scale, run in zip(plan.scales, sol.runs):
         timings[f"solve_{scale:g}x"] = run.seconds
@@ -563,6 +570,7 @@ def fit(packet, start: Preset | str | Path, bind: dict[str, Preset | str | Path]
     report = fit_report(plan, unk, sol, unc, rows, out_params, out_stderr, slot_unc, flagged, solver=solver,
                         max_steps=max_steps, resolution=resolution, quality=quality, date=date,
                         seconds=time.perf_counter() - t_start, timings=timings)
+    report["stopping"] = {"window": STOP_WINDOW, "loss_rtol": float(stop_rtol)}
     res = FitResult(presets, out_params, out_stderr, flagged, unc["degenerate"], result, report["converged"],
                     report["steps"], report["seconds"], sol.losses, sol.level_of_step, rows, report["compiles"], report,
                     images, None)

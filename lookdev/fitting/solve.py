@@ -20,6 +20,9 @@ SOLVERS = ("lm", "gauss-newton", "bfgs")
 
 
 RTOL, ATOL = 1e-3, 1e-6
+# Early stop: the best loss of the last STOP_WINDOW steps improved by less than STOP_RTOL of
+# itself. Measured on the reference packets (README, Fit quality): no error grew by 0.01.
+STOP_WINDOW, STOP_RTOL = 6, 1e-3
 
 
 def _verbose(**kw) -> None:
@@ -69,16 +72,23 @@ def _on_step_host(acc, this) -> None:
         m.record(acc, this)
 
 
-def _make_solver(name: str):
+def _make_solver(name: str, stop_rtol: float = STOP_RTOL):
+    """The solver ``name`` as optimistix configuration; least-squares solvers stop early by
+    :class:`~lookdev.fitting.stopping.WindowStopLeastSquares` unless ``stop_rtol`` is 0."""
     import lineax as lx
     import optimistix as optx
 
+    from .stopping import WindowStopLeastSquares
+
+    def windowed(s):
+        return WindowStopLeastSquares(s, window=STOP_WINDOW, loss_rtol=float(stop_rtol)) if stop_rtol > 0 else s
+
     # module-level verbose hook + equal fields: equal solvers, so jax's jit cache is reused
     if name == "lm":
-        return optx.BestSoFarLeastSquares(optx.LevenbergMarquardt(rtol=RTOL, atol=ATOL, verbose=_verbose))
+        return windowed(optx.BestSoFarLeastSquares(optx.LevenbergMarquardt(rtol=RTOL, atol=ATOL, verbose=_verbose)))
     if name == "gauss-newton":
-        return optx.BestSoFarLeastSquares(optx.GaussNewton(rtol=RTOL, atol=ATOL, verbose=_verbose,
-                                                           linear_solver=lx.AutoLinearSolver(well_posed=False)))
+        return windowed(optx.BestSoFarLeastSquares(optx.GaussNewton(
+            rtol=RTOL, atol=ATOL, verbose=_verbose, linear_solver=lx.AutoLinearSolver(well_posed=False))))
     if name == "bfgs":
         return optx.BestSoFarMinimiser(optx.BFGS(rtol=RTOL, atol=ATOL, verbose=_verbose))
     raise LookdevError(f"unknown solver {name!r} ({' | '.join(SOLVERS)})", key="--solver")
@@ -136,10 +146,11 @@ class _LevelRun:
 
 
 def _run_level(solver_name: str, z0: np.ndarray, args: _Args, max_steps: int,
-               on_step: Callable[[int, float, float], None] | None, final=None) -> _LevelRun:
+               on_step: Callable[[int, float, float], None] | None, final=None,
+               stop_rtol: float = STOP_RTOL) -> _LevelRun:
     """One optimistix solve (jitted once per problem structure; steps run inside it)."""
     t0 = time.perf_counter()
-    solver = _make_solver(solver_name)
+    solver = _make_solver(solver_name, stop_rtol)
     before = TRACES["solve"]
     monitor = StepMonitor(on_step)
     with _SOLVE_LOCK:

@@ -4,8 +4,9 @@
   ``ND_lookdev_food_surface`` node plus an OpenPBR Surface approximation; and the way back.
 * :mod:`lookdev.interchange.usd` — a ``.usda`` with one ``UsdShade.Material`` per preset
   (OpenPBR on ``outputs:mtlx:surface``, ``UsdPreviewSurface`` on ``outputs:surface``).
-* :mod:`lookdev.interchange.cli` — ``export_main(argv)`` / ``import_main(argv)`` for the
-  ``lookdev export`` and ``lookdev import`` commands.
+* :mod:`lookdev.interchange.files` — ``export_presets``, ``import_documents``, ``export_beside``:
+  what ``lookdev export``, ``lookdev import`` and ``lookdev fit --export`` call (``lookdev.cli``).
+* :mod:`lookdev.interchange.usd_packet` — a packet skeleton from a USD stage.
 
 Both libraries are optional (``pip install .[interchange]``): ``materialx`` and ``usd-core``.
 Nothing here imports them at package import time, so ``import lookdev`` never needs them.

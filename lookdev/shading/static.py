@@ -38,6 +38,9 @@ from . import textures as _tex
 from .settings import RenderSettings
 
 
+OPTIONAL_TERMS = ("scatter", "gummi", "cards", "specular")   # terms whose static data is built on demand
+
+
 class ScatterGroup(eqx.Module):
     """Static scatter data of one grid (one material, or a documented shared group)."""
 
@@ -63,7 +66,8 @@ class StaticPhoto(eqx.Module):
       gummi_e (P,G,3) light reaching the point if nothing absorbed it (cosine factor applied);
       gummi_t (P,G) thickness travelled inside closed objects from the light;
       spec_l (P,S,3) unit directions to point-like lights; spec_e (P,S,3) their irradiance;
-      card arrays (see cards.py) passed through ``cards``.
+      card arrays (see cards.py) passed through ``cards``;
+      terms: the optional terms built (build_static's ``terms``); the others are empty.
     """
 
     pix: jax.Array
@@ -89,6 +93,7 @@ class StaticPhoto(eqx.Module):
     width: int = eqx.field(static=True)
     ss: int = eqx.field(static=True)
     slot_names: tuple[str, ...] = eqx.field(static=True)
+    terms: tuple[str, ...] = eqx.field(static=True, default=OPTIONAL_TERMS)   # optional terms built
 
 
 # --------------------------------------------------------------------------- G-buffer
@@ -328,17 +333,50 @@ def scatter_groups(packet, scene: Scene, slots: list[str], obj_slot: np.ndarray,
     return tuple(groups)
 
 
+def used_terms(presets: dict[str, Preset]) -> frozenset[str]:
+    """The optional terms whose static data the presets need (of ``OPTIONAL_TERMS``).
+
+    A term whose strength is 0 in every preset contributes exactly 0 (scatter and softening:
+    amount / softening 0; Gummi: amount 0; cards and coat: strength 0; specular: strength 0),
+    so leaving its static data out renders bit-identically and saves its build (Gummi's
+    thickness maps, the scatter grids' whole-surface irradiance, the cards).
+    """
+    out = set()
+    for p in presets.values():
+        v = p.values
+        if v["scatter.amount"] > 0 or v["diffuse.softening"] > 0:
+            out.add("scatter")
+        if v["gummi.amount"] > 0:
+            out.add("gummi")
+        if v["reflection.strength"] > 0 or v["coat.strength"] > 0:
+            out.add("cards")
+        if v["specular.strength"] > 0:
+            out.add("specular")
+    return frozenset(out)
+
+
+def terms_of_keys(keys) -> frozenset[str]:
+    """The optional terms that fitting ``keys`` (preset keys) can switch on."""
+    prefix = {"scatter.": "scatter", "diffuse.softening": "scatter", "gummi.": "gummi", "reflection.": "cards",
+              "coat.": "cards", "specular.": "specular"}
+    return frozenset(t for k in keys for pre, t in prefix.items() if k.startswith(pre))
+
+
 def build_static(packet, scene: Scene, photo, presets: dict[str, Preset], settings: RenderSettings | str = "final",
-                 scale: float = 1.0, max_distance: dict[str, float] | None = None) -> StaticPhoto:
+                 scale: float = 1.0, max_distance: dict[str, float] | None = None,
+                 terms: frozenset[str] | None = None) -> StaticPhoto:
     """Everything about ``photo`` that material parameters do not change (see StaticPhoto).
 
     ``presets`` maps slot -> Preset (non-fitted settings such as texture scales and primvar
     bindings are baked here). ``max_distance`` (slot -> packet units) sizes the scatter grid
-    margin when a fit may grow the distance; default 2x the preset's distance.
+    margin when a fit may grow the distance; default 2x the preset's distance. ``terms``: the
+    optional terms to build (default :func:`used_terms` of the presets; a fit adds the terms
+    its keys can switch on); the others get empty static data and shade to exactly 0.
     """
     st = RenderSettings.named(settings)
     units = packet.units if packet is not None else scene.units
     slots, pre = _slot_presets(scene, presets, units)
+    terms = used_terms(pre) if terms is None else frozenset(terms)
     H = max(1, int(round(photo.height * scale)))
     W = max(1, int(round(photo.width * scale)))
     g = gbuffer(scene, photo.camera, H, W, st.ss)
@@ -355,11 +393,12 @@ def build_static(packet, scene: Scene, photo, presets: dict[str, Preset], settin
     lights = list(photo.lights)
     e_light = direct_light(lights, pos, nrm, geo, scene, st)
     e_diffuse = np.sum(e_light, axis=0).astype(np.float32) if lights else np.zeros((len(pos), 3), np.float32)
-    spec_l, spec_e = specular_lights(lights, e_light, pos)
-    gummi_e, gummi_t = gummi_fields(lights, pos, nrm, scene, st)
+    spec_l, spec_e = specular_lights(lights if "specular" in terms else [], e_light, pos)
+    gummi_e, gummi_t = gummi_fields(lights if "gummi" in terms else [], pos, nrm, scene, st)
     _warn_open_translucent(scene, slots, pre)
-    cards = _cards.cards_for_photo(photo)
-    groups = scatter_groups(packet, scene, slots, obj_slot, slot, pos, lights, pre, pobjs, st, max_distance)
+    cards = _cards.cards_for_photo(photo) if "cards" in terms else []
+    groups = scatter_groups(packet, scene, slots, obj_slot, slot, pos, lights, pre, pobjs, st, max_distance) \
+        if "scatter" in terms else ()
 
     f32 = lambda a: jnp.asarray(a, jnp.float32)  # noqa: E731
     return StaticPhoto(
@@ -367,7 +406,8 @@ def build_static(packet, scene: Scene, photo, presets: dict[str, Preset], settin
         view=f32(g["view"]), e_diffuse=f32(e_diffuse), tex_cell=f32(tex["tex_cell"]), tex_noise=f32(tex["tex_noise"]),
         tex_brown=f32(tex["tex_brown"]), fleck=f32(tex["fleck"]), pv_scatter=f32(tex["pv_scatter"]),
         jitter=f32(jitter), gummi_e=f32(gummi_e), gummi_t=f32(gummi_t), spec_l=f32(spec_l), spec_e=f32(spec_e),
-        cards=cards, groups=groups, height=H, width=W, ss=st.ss, slot_names=tuple(slots))
+        cards=cards, groups=groups, height=H, width=W, ss=st.ss, slot_names=tuple(slots),
+        terms=tuple(t for t in OPTIONAL_TERMS if t in terms))
 
 
 def coverage(st: StaticPhoto) -> np.ndarray:

@@ -70,12 +70,14 @@ def load_presets_for(packet: Packet, presets_dir: Path | None, bind: dict[str, P
 
 
 def static_key(photo, presets: dict[str, Preset], quality, scale: float) -> tuple:
-    """What static data depends on: the photo and the presets' non-fitted settings."""
+    """What static data depends on: the photo, the presets' non-fitted settings and the optional
+    terms they switch on (shading.used_terms)."""
     from ..io.preset import PARAMS
+    from ..shading.static import used_terms
 
     stat = tuple(sorted((s, tuple((p.key, p_.values[p.key]) for p in PARAMS if not p.fit), tuple(sorted(p_.primvars.items())))
                         for s, p_ in presets.items()))
-    return (photo.name, str(photo.file), stat, str(quality), float(scale))
+    return (photo.name, str(photo.file), stat, str(quality), float(scale), tuple(sorted(used_terms(presets))))
 
 
 def check_scale(photo, scale) -> None:
@@ -123,7 +125,8 @@ def render(packet, photo: str, presets: dict[str, Preset], *, quality="final", s
         raise LookdevError("render produced non-finite pixels (please report this packet)", file=pk.file, key=ph.key)
     settings = {"packet": pk.name, "photo": ph.name, "quality": str(quality), "scale": scale,
                 "presets": {s: (str(p.file) if p.file else p.name) for s, p in presets.items()},
-                "settings": shading.RenderSettings.named(quality).as_dict(), "lookdev": __version__}
+                "settings": shading.RenderSettings.named(quality).as_dict(), "built": list(st.terms),
+                "lookdev": __version__}
     return RenderResult(img, shading.coverage(st), settings, time.perf_counter() - t0)
 
 

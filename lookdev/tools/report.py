@@ -421,6 +421,10 @@ def preset_section(outdir: Path, preset, turntable: bool, frames: int = TURNTABL
     info: dict[str, Any] = {"name": preset.name, "description": preset.description,
                             "file": str(preset.file) if preset.file else None, "sha256": digest,
                             "fit": None, "turntable": None, "notes": []}
+    from ..interchange.mtlx import report_export
+
+    # the preset as a MaterialX document for the shot's renderer (None without the extra)
+    info["export"] = report_export(preset, outdir)
     fj = _fit_json_for(preset)
     if fj is not None:
         # one copy per fit OUTDIR, however many of its slot presets the batch uses

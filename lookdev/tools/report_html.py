@@ -149,6 +149,8 @@ def _preset_section(k: int, pr: dict) -> str:
     if pr.get("description"):
         out.append(f'<p class="description">{esc(pr["description"])}</p>')
     out.append(f'<p class="meta">{esc(pr.get("file"))}</p>')
+    if pr.get("export"):
+        out.append(f'<p><a href="{src(pr["export"])}">MaterialX document</a> (lookdev node + OpenPBR Surface)</p>')
     fit = pr.get("fit")
     if fit:
         out.append(f'<p>Fit history from <span class="meta">{esc(fit.get("fit_json"))}</span></p>')

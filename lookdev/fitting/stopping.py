@@ -1,0 +1,81 @@
+"""Stop a least-squares solve when it stops paying: the best loss over a window of steps.
+
+A wrapper in optimistix's style (like ``optx.BestSoFarLeastSquares``): a solver is
+configuration, so the stopping rule is a solver around the solver.
+"""
+from __future__ import annotations
+
+from typing import Any
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import optimistix as optx
+from jaxtyping import Array, PyTree
+
+
+def _auxmented(fn, y, args):
+    out, aux = fn(y, args)
+    return out, (out, aux)
+
+
+class _WindowState(eqx.Module):
+    best: Array          # () best loss so far
+    history: Array       # (window + 1,) best loss after each of the last window + 1 steps, oldest first
+    count: Array         # () i32 steps taken
+    state: Any           # the wrapped solver's state
+
+
+class WindowStopLeastSquares(optx.AbstractLeastSquaresSolver):
+    """Wraps a least-squares solver; also stops when the best loss of the last ``window``
+    steps improved on the one before them by less than ``rtol`` of itself.
+
+    Levenberg-Marquardt's own test (optimistix's Cauchy termination on both the step and the
+    loss) rarely fires on a rendered residual: steps keep moving weakly constrained keys while
+    the loss is flat. The window counts rejected steps too, so a run of rejections while the
+    damping grows does not stop the solve before ``window`` steps have passed.
+    """
+
+    solver: optx.AbstractLeastSquaresSolver
+    window: int = eqx.field(static=True, default=6)
+    loss_rtol: float = eqx.field(static=True, default=1e-3)
+
+    @property
+    def rtol(self):
+        return self.solver.rtol
+
+    @property
+    def atol(self):
+        return self.solver.atol
+
+    @property
+    def norm(self):
+        return self.solver.norm
+
+    def init(self, fn, y, args, options, f_struct, aux_struct, tags):
+        inner = self.solver.init(eqx.Partial(_auxmented, fn), y, args, options, f_struct, (f_struct, aux_struct), tags)
+        inf = jnp.array(jnp.inf, jnp.float32)
+        return _WindowState(best=inf, history=jnp.full((self.window + 1,), jnp.inf, jnp.float32),
+                            count=jnp.array(0, jnp.int32), state=inner)
+
+    def step(self, fn, y, args, options, state, tags):
+        new_y, inner, (f, aux) = self.solver.step(eqx.Partial(_auxmented, fn), y, args, options, state.state, tags)
+        loss = 0.5 * sum(jnp.sum(jnp.square(x)) for x in _leaves(f))
+        best = jnp.where(jnp.isfinite(loss), jnp.minimum(state.best, loss), state.best)
+        history = jnp.concatenate([state.history[1:], best[None]])
+        return new_y, _WindowState(best=best, history=history, count=state.count + 1, state=inner), aux
+
+    def terminate(self, fn, y, args, options, state, tags):
+        done, result = self.solver.terminate(eqx.Partial(_auxmented, fn), y, args, options, state.state, tags)
+        oldest, best = state.history[0], state.best
+        flat = (state.count > self.window) & jnp.isfinite(oldest) & (oldest - best <= self.loss_rtol * best)
+        return done | flat, optx.RESULTS.where(done, result, optx.RESULTS.successful)
+
+    def postprocess(self, fn, y, aux, args, options, state, tags, result):
+        y, aux2, stats = self.solver.postprocess(eqx.Partial(_auxmented, fn), y, (None, aux), args, options,
+                                                 state.state, tags, result)
+        return y, aux2[1], stats
+
+
+def _leaves(tree: PyTree):
+    return jax.tree_util.tree_leaves(tree)

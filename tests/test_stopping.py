@@ -1,0 +1,56 @@
+"""The early stop: a least-squares solve ends once its best loss stops improving over a window,
+at the loss the full run reaches, and never while it is still improving."""
+import jax
+import jax.numpy as jnp
+import optimistix as optx
+import pytest
+
+from lookdev.fitting.stopping import WindowStopLeastSquares
+
+T = jnp.linspace(0.0, 4.0, 200)
+TRUE = jnp.array([2.0, 1.3, 0.3])
+OBS = TRUE[0] * jnp.exp(-TRUE[1] * T) + TRUE[2] + 0.01 * jax.random.normal(jax.random.PRNGKey(0), T.shape)
+
+
+def _residual(z, args):
+    r = z[0] * jnp.exp(-z[1] * T) + z[2] - OBS
+    return r, {"loss": jnp.sum(r ** 2)}
+
+
+def _solve(solver, max_steps=80):
+    # rtol = atol = 0: the inner solver never stops by itself, so only the window can stop it
+    return optx.least_squares(_residual, solver, jnp.array([1.0, 0.2, 0.0]), has_aux=True,
+                              max_steps=max_steps, throw=False)
+
+
+INNER = optx.BestSoFarLeastSquares(optx.LevenbergMarquardt(rtol=0.0, atol=0.0))
+
+
+def test_stops_early_at_the_full_runs_loss():
+    full = _solve(INNER)
+    early = _solve(WindowStopLeastSquares(INNER, window=6, loss_rtol=1e-3))
+    assert full.result == optx.RESULTS.nonlinear_max_steps_reached and int(full.stats["num_steps"]) == 80
+    assert early.result == optx.RESULTS.successful
+    assert int(early.stats["num_steps"]) < 30
+    assert float(early.aux["loss"]) == pytest.approx(float(full.aux["loss"]), rel=1e-3)
+    assert jnp.allclose(early.value, TRUE, atol=0.05)
+
+
+def test_never_stops_before_the_window_has_passed():
+    # any improvement is "too small": it must still take window + 1 steps
+    s = _solve(WindowStopLeastSquares(INNER, window=6, loss_rtol=1e9))
+    assert int(s.stats["num_steps"]) == 7 and s.result == optx.RESULTS.successful
+
+
+def test_a_zero_tolerance_waits_for_no_improvement_at_all():
+    loose = _solve(WindowStopLeastSquares(INNER, window=6, loss_rtol=1e-3))
+    strict = _solve(WindowStopLeastSquares(INNER, window=6, loss_rtol=0.0))
+    assert int(strict.stats["num_steps"]) > int(loose.stats["num_steps"])
+    assert float(strict.aux["loss"]) <= float(loose.aux["loss"])
+
+
+def test_the_fit_runs_every_step_without_the_window():
+    from lookdev.fitting.solve import _make_solver
+
+    assert isinstance(_make_solver("lm"), WindowStopLeastSquares)
+    assert not isinstance(_make_solver("lm", stop_rtol=0.0), WindowStopLeastSquares)
