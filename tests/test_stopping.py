@@ -54,3 +54,25 @@ def test_the_fit_runs_every_step_without_the_window():
 
     assert isinstance(_make_solver("lm"), WindowStopLeastSquares)
     assert not isinstance(_make_solver("lm", stop_rtol=0.0), WindowStopLeastSquares)
+
+
+@pytest.mark.parametrize("name", ["lm", "gauss-newton", "bfgs"])
+def test_the_host_step_loop_is_optimistix_own_solve(name, monkeypatch):
+    """The fit drives optimistix's init / step / terminate / postprocess from the host (so its
+    compiled programs hold no callback and persist across processes): it must land on exactly
+    the point optx.least_squares reaches, in as many steps, tracing its step once."""
+    import numpy as np
+
+    from lookdev.fitting import solve as S
+    from lookdev.fitting.residual import TRACES
+
+    monkeypatch.setattr(S, "_residual", _residual)   # the test problem above in place of a packet's
+    solver = S._make_solver(name, stop_rtol=0.0)
+    z0 = jnp.array([1.0, 0.2, 0.0])
+    ref = optx.least_squares(_residual, solver, z0, has_aux=True, max_steps=30, throw=False)
+    before = TRACES["solve"]
+    run = S._run_level(name, np.asarray(z0), None, 30, None)
+    assert TRACES["solve"] - before == 1
+    assert run.steps == int(ref.stats["num_steps"]) and run.result == S.result_name(ref.result)
+    np.testing.assert_array_equal(run.z, np.asarray(ref.value))
+    assert run.loss == pytest.approx(float(ref.aux["loss"]), rel=1e-6)

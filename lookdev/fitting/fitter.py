@@ -27,13 +27,14 @@ Method
   dominate. Each photo is weighted by ``1 / sqrt(3 K)`` (K its pixels) so every photo
   counts the same and the loss is a mean, independent of the resolution.
 * **Static work once.** ``shading.build_static`` (G-buffers, shadows, thickness, grids)
-  runs once per photo and level; each step only re-shades. Each level is ONE
-  ``optx.least_squares`` call (``throw=False``) inside a module-level ``eqx.filter_jit``:
-  the residual is traced and compiled once per level however many steps run, and a second
-  fit of the same problem structure reuses the compiled code (``TRACES`` counts traces,
-  ``FitResult.compiles`` per level). The final level's program also returns the Jacobian
-  and the before/after images, so nothing else compiles the shading graph again. Live
-  progress comes from the solver's ``verbose`` hook through ``jax.debug.callback``.
+  runs once per photo and level; each step only re-shades. Each level is a host loop over
+  ONE jitted optimistix step (``init`` / ``step`` / ``terminate`` / ``postprocess``, as
+  ``optx.least_squares`` runs them): the residual is traced and compiled once per level
+  however many steps run, and a second fit of the same problem structure reuses the compiled
+  code (``TRACES`` counts traces, ``FitResult.compiles`` per level). The compiled programs
+  hold no host callback, so JAX's persistent cache keeps them for the next process; the loop
+  prints live progress itself. The final level's Jacobian and before/after images are one
+  more jitted program.
 * **Which unknowns.** Every selected key of every slot that some fit-photo pixel (inside the
   mask, fully covered) shows; other slots (a board outside the masks) keep their start values
   and are listed in ``fit.json`` ``not_fitted``.

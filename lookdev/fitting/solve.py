@@ -1,9 +1,8 @@
-"""One optimistix solve per coarse-to-fine level, jitted once per problem structure."""
+"""One optimistix solve per coarse-to-fine level: a host loop over one jitted solver step."""
 from __future__ import annotations
 
 import dataclasses
 import math
-import threading
 import time
 from typing import Callable
 
@@ -25,20 +24,11 @@ RTOL, ATOL = 1e-3, 1e-6
 STOP_WINDOW, STOP_RTOL = 6, 1e-3
 
 
-def _verbose(**kw) -> None:
-    """optimistix ``verbose`` hook (traced inside the solve): forwards the losses to the host."""
-    acc = kw["loss_last_accepted_step"][1]
-    this = kw["loss_this_step"][1]
-    jax.debug.callback(_on_step_host, acc, this)
-
-
 class StepMonitor:
     """The losses of one solve, step by step, and its live progress callback.
 
     Each solve makes its own monitor, so two fits in one process never share a log. The
-    compiled solve is shared (its verbose hook is one module-level function, or jax would
-    compile the solver once per fit), so the hook reaches the monitor of the solve now
-    running through ``_ACTIVE``; ``_SOLVE_LOCK`` keeps one solve at a time in the process.
+    steps are driven from the host (:func:`_run_level`), which records each one here.
     """
 
     def __init__(self, on_step: Callable[[int, float, float], None] | None = None):
@@ -60,18 +50,6 @@ class StepMonitor:
         return out
 
 
-_ACTIVE: list[StepMonitor | None] = [None]
-
-
-_SOLVE_LOCK = threading.Lock()
-
-
-def _on_step_host(acc, this) -> None:
-    m = _ACTIVE[0]
-    if m is not None:
-        m.record(acc, this)
-
-
 def _make_solver(name: str, stop_rtol: float = STOP_RTOL):
     """The solver ``name`` as optimistix configuration; least-squares solvers stop early by
     :class:`~lookdev.fitting.stopping.WindowStopLeastSquares` unless ``stop_rtol`` is 0."""
@@ -83,14 +61,14 @@ def _make_solver(name: str, stop_rtol: float = STOP_RTOL):
     def windowed(s):
         return WindowStopLeastSquares(s, window=STOP_WINDOW, loss_rtol=float(stop_rtol)) if stop_rtol > 0 else s
 
-    # module-level verbose hook + equal fields: equal solvers, so jax's jit cache is reused
+    # equal fields: equal solvers, so jax's jit cache is reused across fits
     if name == "lm":
-        return windowed(optx.BestSoFarLeastSquares(optx.LevenbergMarquardt(rtol=RTOL, atol=ATOL, verbose=_verbose)))
+        return windowed(optx.BestSoFarLeastSquares(optx.LevenbergMarquardt(rtol=RTOL, atol=ATOL)))
     if name == "gauss-newton":
         return windowed(optx.BestSoFarLeastSquares(optx.GaussNewton(
-            rtol=RTOL, atol=ATOL, verbose=_verbose, linear_solver=lx.AutoLinearSolver(well_posed=False))))
+            rtol=RTOL, atol=ATOL, linear_solver=lx.AutoLinearSolver(well_posed=False))))
     if name == "bfgs":
-        return optx.BestSoFarMinimiser(optx.BFGS(rtol=RTOL, atol=ATOL, verbose=_verbose))
+        return optx.BestSoFarMinimiser(optx.BFGS(rtol=RTOL, atol=ATOL))
     raise LookdevError(f"unknown solver {name!r} ({' | '.join(SOLVERS)})", key="--solver")
 
 
@@ -104,24 +82,73 @@ def result_name(result) -> str:
     return str(result)
 
 
-def _solve_impl(solver, z0, args, max_steps, final=None):
-    """One least-squares solve. ``final = (z_start, statics, exp_index)`` (the last level) also
-    returns, from the same compiled program, the data Jacobian and residual at the solution and
-    the before/after images of ``statics``: a separate jit of each would trace and compile the
-    shading graph again (measured 12 s of a 57 s fit at 160 px)."""
+# The solve runs as a host loop over one jitted solver step (optimistix's init / step /
+# terminate / postprocess, as optx.least_squares runs them inside a while loop). A compiled
+# program holding a host callback (progress from inside the loop) gets a new key in JAX's
+# persistent compile cache in every process, so it would never be reused; these programs have
+# none, and the loop reports each step's loss itself.
+_OPTIONS: dict = {}
+_TAGS: frozenset = frozenset()
+
+
+def _loss_fn(z, args):
+    """(0.5 sum r^2, aux): the least-squares objective for a minimiser (BFGS)."""
+    r, aux = _residual(z, args)
+    return 0.5 * jnp.sum(r * r), aux
+
+
+def _fn_for(solver):
     import optimistix as optx
 
+    return _loss_fn if isinstance(solver, optx.AbstractMinimiser) else _residual
+
+
+def _init_impl(solver, z0, args):
+    fn = _fn_for(solver)
+    f_struct, aux_struct = jax.eval_shape(fn, z0, args)
+    return solver.init(fn, z0, args, _OPTIONS, f_struct, aux_struct, _TAGS), jax.tree_util.tree_map(
+        lambda s: jnp.zeros(s.shape, s.dtype), aux_struct)
+
+
+def _step_impl(solver, z, args, state_arrays, state_rest):
+    """One solver step and its termination test: (z, the state's arrays, aux of the point
+    evaluated, done, result).
+
+    The state goes in and out as its arrays only; its other leaves (closure-converted
+    functions, which compare by identity) stay those of ``init``. Returning them would hand
+    the next call new objects and compile the step a second time.
+    """
     TRACES["solve"] += 1
-    sol = optx.least_squares(_residual, solver, z0, args, has_aux=True, max_steps=max_steps, throw=False)
-    out = (sol.value, sol.result, sol.stats["num_steps"], sol.aux)
-    if final is None:
-        return out
-    z_start, statics, exp_index = final
-    J, r = _jacobian_impl(sol.value, args)
-    return out + (J, r, _images(z_start, args, statics, exp_index), _images(sol.value, args, statics, exp_index))
+    fn = _fn_for(solver)
+    state = eqx.combine(state_arrays, state_rest.v)
+    z, state, aux = solver.step(fn, z, args, _OPTIONS, state, _TAGS)
+    done, result = solver.terminate(fn, z, args, _OPTIONS, state, _TAGS)
+    return z, eqx.filter(state, eqx.is_array), aux, done, result
 
 
-_solve = eqx.filter_jit(_solve_impl)
+class _Hold:
+    """Identity-hashed holder of a state's non-array leaves (one per solve)."""
+
+    def __init__(self, v):
+        self.v = v
+
+
+def _finish_impl(solver, z, args, state, aux, result):
+    """The solver's answer (best point so far and its aux)."""
+    z, aux, _ = solver.postprocess(_fn_for(solver), z, aux, args, _OPTIONS, state, _TAGS, result)
+    return z, aux
+
+
+def _final_impl(z, args, z_start, statics, exp_index):
+    """The data Jacobian and residual at z and the before / after images of ``statics``."""
+    J, r = _jacobian_impl(z, args)
+    return J, r, _images(z_start, args, statics, exp_index), _images(z, args, statics, exp_index)
+
+
+_init = eqx.filter_jit(_init_impl)
+_step = eqx.filter_jit(_step_impl)
+_finish = eqx.filter_jit(_finish_impl)
+_final = eqx.filter_jit(_final_impl)
 
 
 def _jacobian_impl(z, args):
@@ -148,22 +175,38 @@ class _LevelRun:
 def _run_level(solver_name: str, z0: np.ndarray, args: _Args, max_steps: int,
                on_step: Callable[[int, float, float], None] | None, final=None,
                stop_rtol: float = STOP_RTOL) -> _LevelRun:
-    """One optimistix solve (jitted once per problem structure; steps run inside it)."""
+    """One optimistix solve: a host loop over the jitted step (compiled once per problem
+    structure), then, for the final level, the Jacobian and before / after images."""
+    import optimistix as optx
+
     t0 = time.perf_counter()
     solver = _make_solver(solver_name, stop_rtol)
     before = TRACES["solve"]
     monitor = StepMonitor(on_step)
-    with _SOLVE_LOCK:
-        _ACTIVE[0] = monitor
-        try:
-            out = _solve(solver, jnp.asarray(z0, jnp.float32), args, int(max_steps), final)
-            z, res, steps, aux = out[:4]
-            z = np.asarray(z, np.float32)
-            extra = None if final is None else tuple(jax.tree_util.tree_map(np.asarray, out[4:]))
-        finally:
-            _ACTIVE[0] = None
+    z = jnp.asarray(z0, jnp.float32)
+    state, aux = _init(solver, z, args)
+    state, rest = eqx.partition(state, eqx.is_array)
+    rest = _Hold(rest)
+    # init leaves some scalars weakly typed, the step returns them strong: one type, one compile
+    state = jax.tree_util.tree_map(lambda x: jax.lax.convert_element_type(x, x.dtype), state)
+    steps, result, best = 0, optx.RESULTS.nonlinear_max_steps_reached, math.inf
+    while steps < int(max_steps):
+        z, state, aux, done, res = _step(solver, z, args, state, rest)
+        steps += 1
+        this = float(aux["loss"])
+        best = min(best, this) if math.isfinite(this) else best
+        monitor.record(best, this)
+        if bool(done):
+            result = res
+            break
+    z, aux = _finish(solver, z, args, eqx.combine(state, rest.v), aux, result)
+    z = np.asarray(z, np.float32)
+    extra = None
+    if final is not None:
+        z_start, statics, exp_index = final
+        extra = tuple(jax.tree_util.tree_map(np.asarray, _final(jnp.asarray(z), args, z_start, statics, exp_index)))
     losses = monitor.best_losses()
-    name = result_name(res)
+    name = result_name(result)
     if not np.all(np.isfinite(z)):   # cannot happen with BestSoFar, but never hand NaN on
         z, name, extra = np.asarray(z0, np.float32), "nonfinite", None
     return _LevelRun(z, int(steps), name, losses, float(aux["loss"]), TRACES["solve"] - before,
