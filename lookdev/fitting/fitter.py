@@ -132,14 +132,16 @@ BUILD_THREADS = 2   # photos' static data built side by side (numpy and XLA rele
 
 def build_levels(pk, scene, photos, presets, settings, scale, max_distance, exp_index, keys=()) -> list[PhotoLevel]:
     """Static data, the photo and its masks at one level, for each of ``photos`` (two threads):
-    the optional terms the presets use, and those fitting ``keys`` can switch on."""
+    the optional terms and scatter lobes the presets use, and those fitting ``keys`` can switch on."""
     from .. import shading
     from ..io.packet import load_mask, load_photo
 
     terms = shading.used_terms(presets) | shading.terms_of_keys(keys)
+    lobes = max(shading.used_lobes(presets), shading.lobes_of_keys(keys))
 
     def one(ph):
-        st = shading.build_static(pk, scene, ph, presets, settings, scale, max_distance=max_distance, terms=terms)
+        st = shading.build_static(pk, scene, ph, presets, settings, scale, max_distance=max_distance, terms=terms,
+                                  lobes=lobes)
         shape = (st.height, st.width)
         img = resize_area(load_photo(pk, ph), shape)
         m = resize_area(load_mask(pk, ph).astype(np.float32), shape)

@@ -23,7 +23,8 @@ from .unknowns import Z_EXP, from_z
 CAUCHY = 0.04       # robust scale, sRGB units (~10 8-bit levels)
 
 
-BLUR_KEYS = ("scatter.distance", "scatter.pre_tint", "diffuse.softening_distance")
+BLUR_KEYS = ("scatter.distance", "scatter.pre_tint", "diffuse.softening_distance", "scatter2.distance",
+             "scatter2.pre_tint", "scatter3.distance", "scatter3.pre_tint")
 
 
 PRIOR = 3e-3   # weak pull toward the start in z: pins directions the photos do not see

@@ -15,6 +15,12 @@ Sections this project adds to the core (all optional; see README "Preset extensi
 * ``[browning]`` amount, color, scale — texture-driven browning (cooked variants).
 * ``[surface]`` dimple, dimple_scale — dimpled, pitted normal perturbation (rotten variants).
 * ``[jitter]`` hue, value — per-object colour offset seeded by the object name.
+* ``[scatter2]``, ``[scatter3]`` distance, pre_tint, post_tint, amount — extra uniform-tint
+  scatter lobes (issue #13, extension 1), each blurred by the same IIR on the same grid and
+  summed with ``[scatter]`` before the smooth max (``scatter.blend`` stays the one blend): the
+  sum of Gaussians of d'Eon & Luebke 2007 ("Advanced Techniques for Realistic Real-Time Skin
+  Rendering", GPU Gems 3 ch. 14). Same units, ranges and defaults as ``[scatter]``'s keys; an
+  absent section is off (amount 0) and is not even computed (``shading.static.used_lobes``).
 * ``[primvars]`` scatter = "NAME", softening_mask = "NAME" — per-vertex PLY properties that
   weight the scatter amount, and mask flecks out of diffuse softening.
 * ``[provenance]`` free-form table (source, parent, direction, t, packet, fitted errors, date).
@@ -95,7 +101,15 @@ PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec("surface.dimple_scale", 1, 0.0, INF, 1.0, 1.0, length=1, core=False, fit=False, lo_open=True),
     ParamSpec("jitter.hue", 1, 0.0, 0.5, 0.0, 0.0, core=False, fit=False),
     ParamSpec("jitter.value", 1, 0.0, 1.0, 0.0, 0.0, core=False, fit=False),
+    # extra scatter lobes: fittable (``--params scatter2``), never in the default fitted set
+    *(ParamSpec(f"{sec}.{name}", size, lo, hi, default, off, length=length, core=False)
+      for sec in ("scatter2", "scatter3")
+      for name, size, lo, hi, default, off, length in (
+          ("distance", 1, 0.0, INF, 1.0, 1.0, 1), ("pre_tint", 3, 0.0, 16.0, _W, _W, 0),
+          ("post_tint", 3, 0.0, 16.0, _W, _W, 0), ("amount", 1, 0.0, 100.0, 1.0, 0.0, 0))),
 )
+#: the scatter lobes' sections in lobe order; lobe 1 is the seed's ``[scatter]`` (it owns ``blend``)
+LOBE_SECTIONS = ("scatter", "scatter2", "scatter3")
 SPECS = {p.key: p for p in PARAMS}
 SECTIONS = tuple(dict.fromkeys(p.section for p in PARAMS))
 TEXT_KEYS = {"primvars": ("scatter", "softening_mask")}

@@ -8,6 +8,8 @@ sections 3-4, lighting chapter sections 3-4), each term one call of its module's
     E_soft   = normalised short blur of whole-surface irradiance, no tint      (scatter.scatter)
     diffuse  = albedo / pi * mix(E, E_soft, softening * (1 - fleck mask))      (scatter.softened_diffuse)
     scatter  = amount * post_tint * blur(pre_tint * E_surface; distance) / pi  (scatter.scatter_radiance)
+               summed over the lobes [scatter], [scatter2], [scatter3] a preset switches on
+               (static.used_lobes; d'Eon & Luebke 2007, GPU Gems 3 ch. 14: a few Gaussians)
     base     = smooth_max(diffuse, scatter; blend)                             (blend.smooth_max)
     gummi    = gummi.amount * albedo / pi * sum_l w_l E0_l clamp(exp(-falloff t_l), 0, 1) (1 - n.l_l)/2
                                                                                (gummi.gummi_radiance)
@@ -24,7 +26,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
-from ..io.preset import PARAMS, Preset, to_params
+from ..io.preset import LOBE_SECTIONS, PARAMS, Preset, to_params
 from . import blend as _blend
 from . import cards as _cards
 from . import gummi as _gummi
@@ -57,7 +59,11 @@ def shade_terms(params: dict[str, jax.Array], st: StaticPhoto) -> dict[str, jax.
                          st.jitter, gp("jitter.hue"), gp("jitter.value"))
     blurred, soft = _blurs(params, st)
     diffuse = _scatter.softened_diffuse(albedo, st.e_diffuse, soft, gp("diffuse.softening"), st.fleck)
-    scatter = _scatter.scatter_radiance(gp("scatter.amount") * st.pv_scatter, blurred)
+    scatter = _scatter.scatter_radiance(gp("scatter.amount") * st.pv_scatter, blurred[0])
+    # extra lobes add before the smooth max (one blend for the sum); with st.lobes == 1 this loop
+    # is empty and the program is the seed's one-lobe model, op for op
+    for sec, b in zip(LOBE_SECTIONS[1:st.lobes], blurred[1:]):
+        scatter = scatter + _scatter.scatter_radiance(gp(f"{sec}.amount") * st.pv_scatter, b)
     base = _blend.smooth_max(diffuse, scatter, gp("scatter.blend")[:, None])
     gummi = jnp.zeros((P, 3), jnp.float32)
     if st.gummi_t.shape[1] > 0:   # a diffuse light of transmitted colour
@@ -75,26 +81,33 @@ def shade_terms(params: dict[str, jax.Array], st: StaticPhoto) -> dict[str, jax.
             "coated": coated, "cards": cards, "specular": spec}
 
 
-def _blurs(params: dict[str, jax.Array], st: StaticPhoto) -> tuple[jax.Array, jax.Array]:
-    """(P,3) blurred scatter irradiance (post_tint applied, before amount/pi) and (P,3) softened
-    irradiance (points outside every grid keep their direct irradiance), one grid at a time."""
+def _blurs(params: dict[str, jax.Array], st: StaticPhoto) -> tuple[tuple[jax.Array, ...], jax.Array]:
+    """Per scatter lobe (``st.lobes`` of them, ``LOBE_SECTIONS`` order) the (P,3) float32 blurred
+    scatter irradiance (its post_tint applied, before amount/pi), and the (P,3) softened
+    irradiance (points outside every grid keep their direct irradiance), one grid at a time.
+
+    Every lobe is the same IIR blur (``scatter.scatter``) on the group's one grid, with its own
+    pre_tint, distance and post_tint: a sum of Gaussians (d'Eon & Luebke 2007, GPU Gems 3 ch. 14)
+    of the seed's uniform-tint lobe (course notes ch. 2 section 3).
+    """
     sl = st.slot
     P = st.pos.shape[0]
-    scat = jnp.zeros((P, 3), jnp.float32)
+    secs = LOBE_SECTIONS[:st.lobes]
+    scat = [jnp.zeros((P, 3), jnp.float32) for _ in secs]
     soft = st.e_diffuse
     for grp in st.groups:
-        pre = params["scatter.pre_tint"][grp.sample_slot] * grp.sample_amount[:, None]
-        e_in = grp.e_scatter * pre
+        e_in = [grp.e_scatter * (params[f"{sec}.pre_tint"][grp.sample_slot] * grp.sample_amount[:, None]) for sec in secs]
         for si in grp.slots:
-            # distances in voxels: the geometry's layout has voxel = 1 (see build_static)
-            s_term = _scatter.scatter(grp.geom, e_in, params["scatter.distance"][si] / grp.voxel, jnp.ones(3),
-                                      params["scatter.post_tint"][si])
+            mine = (sl[grp.pix] == si)[:, None]
+            for li, sec in enumerate(secs):
+                # distances in voxels: the geometry's layout has voxel = 1 (see build_static)
+                s_term = _scatter.scatter(grp.geom, e_in[li], params[f"{sec}.distance"][si] / grp.voxel, jnp.ones(3),
+                                          params[f"{sec}.post_tint"][si])
+                scat[li] = scat[li].at[grp.pix].set(jnp.where(mine, s_term, scat[li][grp.pix]))
             so_term = _scatter.scatter(grp.geom, grp.e_soft, params["diffuse.softening_distance"][si] / grp.voxel,
                                        jnp.ones(3), jnp.ones(3))
-            mine = (sl[grp.pix] == si)[:, None]
-            scat = scat.at[grp.pix].set(jnp.where(mine, s_term, scat[grp.pix]))
             soft = soft.at[grp.pix].set(jnp.where(mine, so_term, soft[grp.pix]))
-    return scat, soft
+    return tuple(scat), soft
 
 
 def shade_points(params: dict[str, jax.Array], st: StaticPhoto) -> jax.Array:

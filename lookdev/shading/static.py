@@ -30,7 +30,7 @@ from ..geometry import raster as _raster
 from ..geometry.lights import irradiance as _irradiance
 from ..geometry.scene import Scene, face_normals, merged, surface_samples
 from ..io.errors import LookdevError, warn
-from ..io.preset import Preset
+from ..io.preset import LOBE_SECTIONS, Preset
 from . import cards as _cards
 from . import gummi as _gummi
 from . import scatter as _scatter
@@ -67,7 +67,9 @@ class StaticPhoto(eqx.Module):
       gummi_t (P,G) thickness travelled inside closed objects from the light;
       spec_l (P,S,3) unit directions to point-like lights; spec_e (P,S,3) their irradiance;
       card arrays (see cards.py) passed through ``cards``;
-      terms: the optional terms built (build_static's ``terms``); the others are empty.
+      terms: the optional terms built (build_static's ``terms``); the others are empty;
+      lobes: how many scatter lobes ``shade`` computes (1 to 3, ``LOBE_SECTIONS`` order; static,
+      so a photo whose presets have no ``[scatter2]`` never traces the extra blurs: ``used_lobes``).
     """
 
     pix: jax.Array
@@ -94,6 +96,7 @@ class StaticPhoto(eqx.Module):
     ss: int = eqx.field(static=True)
     slot_names: tuple[str, ...] = eqx.field(static=True)
     terms: tuple[str, ...] = eqx.field(static=True, default=OPTIONAL_TERMS)   # optional terms built
+    lobes: int = eqx.field(static=True, default=1)   # scatter lobes shaded (see used_lobes)
 
 
 # --------------------------------------------------------------------------- G-buffer
@@ -275,11 +278,12 @@ def _warn_open_translucent(scene: Scene, slots: list[str], pre: dict[str, Preset
 
 def scatter_groups(packet, scene: Scene, slots: list[str], obj_slot: np.ndarray, slot: np.ndarray, pos, lights: list,
                    pre: dict[str, Preset], packet_objects: list, st: RenderSettings,
-                   max_distance: dict[str, float] | None) -> tuple[ScatterGroup, ...]:
+                   max_distance: dict[str, float] | None, lobes: int = 1) -> tuple[ScatterGroup, ...]:
     """One ScatterGroup per scatter grid: one per slot unless the packet's scatter_groups share
     one. Whole-surface samples of the group's closed objects, their irradiance (all lights for
     softening; times each light's scatter weight for scatter), texture weights of the scatter
-    amount, and the splat stencils (scatter.prepare) sized for ``max_distance``."""
+    amount, and the splat stencils (scatter.prepare) sized for ``max_distance`` (default twice
+    the largest distance of the first ``lobes`` scatter lobes a slot's preset has)."""
     spec: list[tuple[int, ...]] = []
     grouped = set()
     for grp in (packet.scatter_groups if packet is not None else ()):
@@ -315,7 +319,10 @@ def scatter_groups(packet, scene: Scene, slots: list[str], obj_slot: np.ndarray,
         md = 0.0
         for si in gs:
             v = pre[slots[si]].values
-            want = (max_distance or {}).get(slots[si], 2.0 * v["scatter.distance"])
+            # the margin of the largest lobe this slot switches on (lobe 1 always, as before)
+            lobe_d = max([v["scatter.distance"]] + [v[f"{sec}.distance"] for sec in LOBE_SECTIONS[1:lobes]
+                                                     if sec in pre[slots[si]].sections])
+            want = (max_distance or {}).get(slots[si], 2.0 * lobe_d)
             md = max(md, want, v["diffuse.softening_distance"] * 2)
         md = max(md, 1e-3 * float(np.linalg.norm(np.ptp(pts, axis=0))))
         geom = _scatter.prepare(pts, ars, pos[pix_sel], md, resolution=st.grid)
@@ -344,7 +351,7 @@ def used_terms(presets: dict[str, Preset]) -> frozenset[str]:
     out = set()
     for p in presets.values():
         v = p.values
-        if v["scatter.amount"] > 0 or v["diffuse.softening"] > 0:
+        if v["diffuse.softening"] > 0 or any(v[f"{sec}.amount"] > 0 for sec in LOBE_SECTIONS):
             out.add("scatter")
         if v["gummi.amount"] > 0:
             out.add("gummi")
@@ -357,14 +364,40 @@ def used_terms(presets: dict[str, Preset]) -> frozenset[str]:
 
 def terms_of_keys(keys) -> frozenset[str]:
     """The optional terms that fitting ``keys`` (preset keys) can switch on."""
-    prefix = {"scatter.": "scatter", "diffuse.softening": "scatter", "gummi.": "gummi", "reflection.": "cards",
-              "coat.": "cards", "specular.": "specular"}
+    prefix = {"scatter.": "scatter", "scatter2.": "scatter", "scatter3.": "scatter", "diffuse.softening": "scatter",
+              "gummi.": "gummi", "reflection.": "cards", "coat.": "cards", "specular.": "specular"}
     return frozenset(t for k in keys for pre, t in prefix.items() if k.startswith(pre))
+
+
+def used_lobes(presets: dict[str, Preset]) -> int:
+    """How many scatter lobes (1 to 3) ``shade`` must compute for ``presets``: one past the last
+    lobe section (``[scatter2]``, ``[scatter3]``) any preset has, else 1 (the seed's one lobe).
+
+    Static like ``used_terms``: presets without extra lobes trace exactly the one-lobe program,
+    so they render bit-identically to the renderer before lobes existed. A lobe below the
+    count that a preset lacks has amount 0 there (its ``off``) and adds exactly 0.
+    """
+    n = 1
+    for p in presets.values():
+        for i, sec in enumerate(LOBE_SECTIONS[1:], start=2):
+            if sec in p.sections:
+                n = max(n, i)
+    return n
+
+
+def lobes_of_keys(keys) -> int:
+    """The lobe count fitting ``keys`` needs (``scatter3.*`` -> 3, ``scatter2.*`` -> 2, else 1)."""
+    n = 1
+    for k in keys:
+        sec = k.split(".")[0]
+        if sec in LOBE_SECTIONS:
+            n = max(n, LOBE_SECTIONS.index(sec) + 1)
+    return n
 
 
 def build_static(packet, scene: Scene, photo, presets: dict[str, Preset], settings: RenderSettings | str = "final",
                  scale: float = 1.0, max_distance: dict[str, float] | None = None,
-                 terms: frozenset[str] | None = None) -> StaticPhoto:
+                 terms: frozenset[str] | None = None, lobes: int | None = None) -> StaticPhoto:
     """Everything about ``photo`` that material parameters do not change (see StaticPhoto).
 
     ``presets`` maps slot -> Preset (non-fitted settings such as texture scales and primvar
@@ -372,11 +405,15 @@ def build_static(packet, scene: Scene, photo, presets: dict[str, Preset], settin
     margin when a fit may grow the distance; default 2x the preset's distance. ``terms``: the
     optional terms to build (default :func:`used_terms` of the presets; a fit adds the terms
     its keys can switch on); the others get empty static data and shade to exactly 0.
+    ``lobes``: scatter lobes to shade, 1 to 3 (default :func:`used_lobes` of the presets).
     """
     st = RenderSettings.named(settings)
     units = packet.units if packet is not None else scene.units
     slots, pre = _slot_presets(scene, presets, units)
     terms = used_terms(pre) if terms is None else frozenset(terms)
+    lobes = used_lobes(pre) if lobes is None else int(lobes)
+    if not 1 <= lobes <= len(LOBE_SECTIONS):
+        raise LookdevError(f"lobes must be 1 to {len(LOBE_SECTIONS)}, got {lobes}", key="lobes")
     H = max(1, int(round(photo.height * scale)))
     W = max(1, int(round(photo.width * scale)))
     g = gbuffer(scene, photo.camera, H, W, st.ss)
@@ -397,7 +434,7 @@ def build_static(packet, scene: Scene, photo, presets: dict[str, Preset], settin
     gummi_e, gummi_t = gummi_fields(lights if "gummi" in terms else [], pos, nrm, scene, st)
     _warn_open_translucent(scene, slots, pre)
     cards = _cards.cards_for_photo(photo) if "cards" in terms else []
-    groups = scatter_groups(packet, scene, slots, obj_slot, slot, pos, lights, pre, pobjs, st, max_distance) \
+    groups = scatter_groups(packet, scene, slots, obj_slot, slot, pos, lights, pre, pobjs, st, max_distance, lobes) \
         if "scatter" in terms else ()
 
     f32 = lambda a: jnp.asarray(a, jnp.float32)  # noqa: E731
@@ -407,7 +444,7 @@ def build_static(packet, scene: Scene, photo, presets: dict[str, Preset], settin
         tex_brown=f32(tex["tex_brown"]), fleck=f32(tex["fleck"]), pv_scatter=f32(tex["pv_scatter"]),
         jitter=f32(jitter), gummi_e=f32(gummi_e), gummi_t=f32(gummi_t), spec_l=f32(spec_l), spec_e=f32(spec_e),
         cards=cards, groups=groups, height=H, width=W, ss=st.ss, slot_names=tuple(slots),
-        terms=tuple(t for t in OPTIONAL_TERMS if t in terms))
+        terms=tuple(t for t in OPTIONAL_TERMS if t in terms), lobes=lobes)
 
 
 def coverage(st: StaticPhoto) -> np.ndarray:

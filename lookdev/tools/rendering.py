@@ -71,13 +71,14 @@ def load_presets_for(packet: Packet, presets_dir: Path | None, bind: dict[str, P
 
 def static_key(photo, presets: dict[str, Preset], quality, scale: float) -> tuple:
     """What static data depends on: the photo, the presets' non-fitted settings and the optional
-    terms they switch on (shading.used_terms)."""
+    terms and scatter lobes they switch on (shading.used_terms, used_lobes)."""
     from ..io.preset import PARAMS
-    from ..shading.static import used_terms
+    from ..shading.static import used_lobes, used_terms
 
     stat = tuple(sorted((s, tuple((p.key, p_.values[p.key]) for p in PARAMS if not p.fit), tuple(sorted(p_.primvars.items())))
                         for s, p_ in presets.items()))
-    return (photo.name, str(photo.file), stat, str(quality), float(scale), tuple(sorted(used_terms(presets))))
+    return (photo.name, str(photo.file), stat, str(quality), float(scale), tuple(sorted(used_terms(presets))),
+            used_lobes(presets))
 
 
 def check_scale(photo, scale) -> None:
