@@ -16,7 +16,7 @@ from lookdev.shading import scatter
 from lookdev import shading
 from lookdev.shading import textures
 from lookdev.io.packet import load_packet
-from lookdev.io.preset import default_preset, with_values
+from lookdev.io.preset import LOBE_SECTIONS, default_preset, with_values
 from lookdev.tools.rendering import RenderCache
 from lookdev.extras.synth import SynthObject, SynthPhoto, write_packet
 
@@ -27,8 +27,10 @@ LIGHTS = [{"kind": "rect", "position": [30.0, 30.0, 40.0], "look_at": [0.0, 0.0,
            "size": [40.0, 40.0], "color": [1.0, 1.0, 1.0], "intensity": 2.0, "gummi": 0.7},
           {"kind": "distant", "direction": [0.2, 0.0, 1.0], "color": [1.0, 0.9, 0.8], "intensity": 3.0},
           {"kind": "dome", "color": [1.0, 1.0, 1.0], "intensity": 0.05}]
-# every term on; a coat stronger than 1 pins which clip the coat uses
-VALUES = {"coat.strength": 1.6, "coat.softness": 0.3, "coat.ior": 1.47, "jitter.hue": 0.2, "jitter.value": 0.3,
+# every term on; a coat stronger than 1 pins which clip the coat uses; a second scatter lobe
+VALUES = {"scatter2.distance": 5.0, "scatter2.pre_tint": [1.0, 0.5, 0.3], "scatter2.post_tint": [0.9, 0.8, 0.7],
+          "scatter2.amount": 0.4,
+          "coat.strength": 1.6, "coat.softness": 0.3, "coat.ior": 1.47, "jitter.hue": 0.2, "jitter.value": 0.3,
           "texture.cellular_color": 0.4, "texture.cellular_scale": 4.0, "texture.noise_color": 0.3,
           "texture.noise_scale": 3.0, "browning.amount": 0.6, "browning.color": [0.4, 0.2, 0.05], "browning.scale": 5.0}
 
@@ -71,15 +73,21 @@ def test_each_term_of_shade_is_a_direct_call_of_its_function(scene):
     close(t["albedo"][:1], textures.jitter("ball", v["jitter.hue"], v["jitter.value"], np.asarray(raw)[:1]))
 
     (grp,) = st.groups
-    pre = np.asarray(v["scatter.pre_tint"]) * np.asarray(grp.sample_amount)[:, None]
-    blurred = np.zeros((P, 3), np.float32)
-    blurred[np.asarray(grp.pix)] = scatter.scatter(grp.geom, grp.e_scatter * pre, v["scatter.distance"] / grp.voxel,
-                                                   np.ones(3), v["scatter.post_tint"])
+    # the scatter term: one lobe per [scatter], [scatter2] (each scatter.scatter on the same grid),
+    # summed before the smooth max
+    assert st.lobes == 2
+    scat = np.zeros((P, 3), np.float32)
+    for sec in LOBE_SECTIONS[:st.lobes]:
+        pre = np.asarray(v[f"{sec}.pre_tint"]) * np.asarray(grp.sample_amount)[:, None]
+        blurred = np.zeros((P, 3), np.float32)
+        blurred[np.asarray(grp.pix)] = scatter.scatter(grp.geom, grp.e_scatter * pre, v[f"{sec}.distance"] / grp.voxel,
+                                                       np.ones(3), v[f"{sec}.post_tint"])
+        scat += np.asarray(scatter.scatter_radiance(pp(f"{sec}.amount") * st.pv_scatter, blurred))
     soft = np.asarray(st.e_diffuse).copy()
     soft[np.asarray(grp.pix)] = scatter.scatter(grp.geom, grp.e_soft, v["diffuse.softening_distance"] / grp.voxel,
                                                 np.ones(3), np.ones(3))
     close(t["diffuse"], scatter.softened_diffuse(albedo, st.e_diffuse, soft, pp("diffuse.softening"), st.fleck))
-    close(t["scatter"], scatter.scatter_radiance(pp("scatter.amount") * st.pv_scatter, blurred))
+    close(t["scatter"], scat)
     close(t["base"], blend.smooth_max(t["diffuse"], t["scatter"], v["scatter.blend"]))
 
     close(t["gummi"], gummi.gummi_radiance(albedo, pp("gummi.amount"), st.gummi_e, pp("gummi.falloff"), st.gummi_t))
