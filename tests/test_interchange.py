@@ -131,7 +131,8 @@ def test_openpbr_values_follow_the_documented_table(tmp_path):
 
 
 def test_scatter_lobes_combine():
-    """One lobe today; combine_lobes takes a list so extra lobes need no new mapping."""
+    """Library presets have one lobe; combine_lobes adds colours, takes the longest radius and
+    keeps each channel's colour-weighted mean distance in subsurface_radius_scale."""
     p = load_preset(ROOT / "materials" / "grape-green.toml")
     assert len(list(mtlx.scatter_lobes(p))) == 1
     assert list(mtlx.scatter_lobes(preset_from_dict({"format": "lookdev-material/1", "name": "x",
@@ -139,8 +140,38 @@ def test_scatter_lobes_combine():
     lobes = [mtlx.Lobe(2.0, (0.2, 0.2, 0.2), 1.0), mtlx.Lobe(6.0, (0.3, 0.1, 0.0), 1.0)]
     c = mtlx.combine_lobes(lobes, (0.1, 0.1, 0.1), "mm")
     assert c["subsurface_radius"][1] == 6.0
-    assert c["subsurface_radius_scale"][1] == pytest.approx((4 / 6,) * 3)
+    # per channel: (0.2 * 2 + c * 6) / ((0.2 + c) * 6)
+    assert c["subsurface_radius_scale"][1] == pytest.approx((2.2 / 3.0, 1.0 / 1.8, 0.4 / 1.2))
     assert c["subsurface_color"][1] == pytest.approx((0.5, 0.3, 0.2))
+    # pure R, G, B lobes (the Incredibles model): each channel its own lobe's distance
+    rgb = [mtlx.Lobe(8.0, (0.5, 0, 0), 1.0), mtlx.Lobe(4.0, (0, 0.5, 0), 1.0), mtlx.Lobe(2.0, (0, 0, 0.5), 1.0)]
+    assert mtlx.combine_lobes(rgb, (0.1,) * 3, "mm")["subsurface_radius_scale"][1] == pytest.approx((1.0, 0.5, 0.25))
+
+
+TWO_LOBES = {"format": "lookdev-material/1", "name": "two-lobes", "units": "cm", "description": "two lobes",
+             "diffuse": {"color": [0.5, 0.4, 0.3]},
+             "scatter": {"distance": 0.1, "pre_tint": [1.0, 0.9, 0.8], "post_tint": [1.0, 1.0, 1.0], "amount": 0.5,
+                         "blend": 0.2},
+             "scatter2": {"distance": 1.2, "pre_tint": [1.0, 0.3, 0.1], "post_tint": [0.9, 0.8, 0.7], "amount": 0.25}}
+
+
+def test_two_lobe_preset_round_trips_and_combines(tmp_path):
+    """[scatter2] travels losslessly through the lookdev node (lengths in the preset's unit), and
+    the OpenPBR approximation combines both lobes (radius = the longer lobe, colours summed)."""
+    p = preset_from_dict(TWO_LOBES)
+    out = mtlx.write_mtlx(p, tmp_path / "two.mtlx", units="mm")
+    doc = _fresh(out)
+    ok, msg = doc.validate()
+    assert ok, msg
+    ld = [n for n in doc.getNodes() if n.getCategory() == "lookdev_food_surface"][0]
+    assert ld.getInput("scatter2_distance").getUnit() == "centimeter" and ld.getInput("scatter3_distance") is None
+    (back,) = mtlx.import_mtlx(out)
+    assert _toml(back) == _toml(p) and back.sections == p.sections and "scatter3" not in back.sections
+    assert len(list(mtlx.scatter_lobes(p))) == 2
+    ins, _ = _openpbr(out)
+    assert _floats(ins["subsurface_radius"])[0] == pytest.approx(12.0, rel=1e-6)   # 1.2 cm in mm
+    col = [0.5 * a + 0.25 * b * c for a, b, c in zip((1.0, 0.9, 0.8), (1.0, 0.3, 0.1), (0.9, 0.8, 0.7))]
+    assert _floats(ins["subsurface_color"]) == pytest.approx(col, rel=1e-5)
 
 
 def test_usd_every_preset_opens_and_passes_the_checker(tmp_path):

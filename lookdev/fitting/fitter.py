@@ -36,7 +36,8 @@ Method
   progress comes from the solver's ``verbose`` hook through ``jax.debug.callback``.
 * **Which unknowns.** Every selected key of every slot that some fit-photo pixel (inside the
   mask, fully covered) shows; other slots (a board outside the masks) keep their start values
-  and are listed in ``fit.json`` ``not_fitted``.
+  and are listed in ``fit.json`` ``not_fitted``. Extra scatter lobes (``[scatter2]``,
+  ``[scatter3]``) are unknowns only when ``params`` names them (never by default).
 * **Cheap Jacobians.** The data residual has a custom JVP that materialises J in two
   groups (variables feeding a scatter/softening blur, and the rest, whose tangents skip the
   blurs) and returns ``J @ t``; the solver's batched forward mode then costs a matmul.

@@ -41,6 +41,9 @@ def select_params(spec: str | Sequence[str] | None) -> tuple[str, ...]:
     """Dotted keys to fit from ``--params`` (comma list; a section name means all its fit keys).
 
     None -> :data:`DEFAULT_KEYS`. Unknown or non-fittable keys raise LookdevError naming --params.
+    The extra scatter lobes (``scatter2``, ``scatter3``) are fittable but never in the default
+    set: they are fitted only when named here, so a default fit keeps the same unknowns whatever
+    the start preset (a start preset's ``[scatter2]`` is then rendered at its given values).
     """
     if spec is None:
         return DEFAULT_KEYS

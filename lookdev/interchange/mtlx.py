@@ -30,7 +30,7 @@ import tomli_w
 from lookdev.io.atomic import atomic_write_text
 from lookdev.io.errors import LookdevError, warn
 from lookdev.io.units import UNITS
-from lookdev.io.preset import FORMAT, PARAMS, SPECS, TEXT_KEYS, Preset, load_preset, preset_from_dict
+from lookdev.io.preset import FORMAT, LOBE_SECTIONS, PARAMS, SPECS, TEXT_KEYS, Preset, load_preset, preset_from_dict
 
 from . import require
 
@@ -131,12 +131,14 @@ class Lobe:
 
 
 def scatter_lobes(preset: Preset) -> Iterator[Lobe]:
-    """The preset's scatter lobes. Today a preset has one (``[scatter]``); extra lobes, when the
-    format grows them, are yielded here and :func:`openpbr_inputs` combines them unchanged."""
-    if "scatter" in preset.sections and preset.get("scatter.amount") > 0:
-        a = preset.get("scatter.amount")
-        col = tuple(a * p * q for p, q in zip(preset.get("scatter.pre_tint"), preset.get("scatter.post_tint")))
-        yield Lobe(preset.get("scatter.distance"), col, a)
+    """The preset's scatter lobes, in ``LOBE_SECTIONS`` order: ``[scatter]`` and the optional
+    ``[scatter2]``, ``[scatter3]`` (issue #13; d'Eon & Luebke 2007's sum of Gaussians), each
+    present with amount > 0; :func:`openpbr_inputs` combines them with :func:`combine_lobes`."""
+    for sec in LOBE_SECTIONS:
+        if sec in preset.sections and preset.get(f"{sec}.amount") > 0:
+            a = preset.get(f"{sec}.amount")
+            col = tuple(a * p * q for p, q in zip(preset.get(f"{sec}.pre_tint"), preset.get(f"{sec}.post_tint")))
+            yield Lobe(preset.get(f"{sec}.distance"), col, a)
 
 
 def _lum(c) -> float:
@@ -187,8 +189,9 @@ def combine_lobes(lobes: list[Lobe], diffuse: tuple, units: str, f: float = 1.0)
     """OpenPBR subsurface inputs for a list of lobes (lengths times ``f``, tagged ``units``).
 
     OpenPBR has one subsurface lobe: colours add, the radius is the longest lobe and
-    ``subsurface_radius_scale`` keeps each channel's amount-weighted mean distance relative
-    to it (one lobe: 1, 1, 1). lookdev takes a smooth max of diffuse and scatter where
+    ``subsurface_radius_scale`` keeps each channel's mean distance, weighted by the lobes'
+    colour in that channel, relative to it (one lobe: 1, 1, 1; pure R, G, B lobes, the
+    Incredibles per-channel model: each channel its own lobe's distance). lookdev takes a smooth max of diffuse and scatter where
     OpenPBR mixes by weight, so the weight is 1 when scatter is the brighter lobe
     (Rec.709 luminance), else the luminance ratio.
     """
@@ -196,10 +199,10 @@ def combine_lobes(lobes: list[Lobe], diffuse: tuple, units: str, f: float = 1.0)
         return {"subsurface_weight": ("float", 0.0, None)}
     col = _clip(tuple(sum(lb.color[i] for lb in lobes) for i in range(3)))
     radius = max(lb.distance for lb in lobes)
-    w = sum(lb.amount for lb in lobes)
-    # per-channel lobes do not exist yet, so every channel gets the same mean distance
-    scale = tuple(sum(lb.amount * lb.distance for lb in lobes) / (w * radius) if radius > 0 else 1.0
-                  for _ in range(3))
+    # a channel no lobe colours keeps 1 (nothing scatters there, any radius reads the same)
+    w = [sum(lb.color[i] for lb in lobes) for i in range(3)]
+    scale = tuple(sum(lb.color[i] * lb.distance for lb in lobes) / (w[i] * radius) if radius > 0 and w[i] > 0 else 1.0
+                  for i in range(3))
     d, s = _lum(diffuse), _lum(col)
     weight = 1.0 if s >= d else s / d
     return {"subsurface_weight": ("float", weight, None), "subsurface_color": ("color3", col, None),
