@@ -96,3 +96,23 @@ def test_contact_sheet_labels(tmp_path):
     assert label_band.std() > 0.01  # text was drawn
     with pytest.raises(LookdevError):
         contact_sheet([[]], [[]], tmp_path / "e.png")
+
+
+def test_a_two_lobe_preset_is_drawn_beside_its_one_lobe_look(tmp_path):
+    """Issue #13: the gallery puts a preset with [scatter2] next to the same preset with one lobe."""
+    from lookdev.io.preset import to_dict
+    from lookdev.shading import used_lobes
+    from lookdev.tools.gallery import gallery_entries, one_lobe
+
+    two = preset_from_dict({**to_dict(_preset()), "name": "two",
+                            "scatter2": {"distance": 12.0, "pre_tint": [1.0, 0.3, 0.1], "amount": 0.6}})
+    entries = gallery_entries([_preset(), two])
+    assert [lb for _, lb in entries] == ["probe", "two", "two 1 lobe"]
+    single = entries[2][0]
+    assert used_lobes({"f": single}) == 1 and single.values == one_lobe(two).values
+    assert single.values == {**two.values, **{k: v for k, v in _preset().values.items() if k.startswith("scatter2.")}}
+    with Rig(FAST) as rig:
+        a, b = rig.render(two, 24)[0], rig.render(single, 24)[0]
+    assert np.abs(a - b).max() > 1e-3    # the second lobe shows on the sheet
+    out = gallery([two], tmp_path / "lobes.png", size=24, quality=FAST)
+    assert read_image(out).shape[1] >= 48   # two tiles side by side

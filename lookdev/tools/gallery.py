@@ -299,17 +299,44 @@ def contact_sheet(tiles: Sequence[Sequence[np.ndarray]], labels: Sequence[Sequen
     return out
 
 
+def one_lobe(preset: Preset) -> Preset:
+    """``preset`` with its extra scatter lobes (``[scatter2]``, ``[scatter3]``) switched off: the
+    seed's one-lobe look (course notes ch. 2 section 3) that the gallery draws beside it."""
+    import dataclasses
+
+    from ..io.preset import LOBE_SECTIONS, PARAMS
+
+    extra = set(LOBE_SECTIONS[1:])
+    vals = dict(preset.values)
+    vals.update({p.key: p.off for p in PARAMS if p.section in extra})
+    return dataclasses.replace(preset, values=vals, sections=preset.sections - extra)
+
+
+def gallery_entries(presets: Sequence[Preset]) -> list[tuple[Preset, str]]:
+    """The sheet's tiles in order, (preset, label): each preset, and right after a preset with
+    extra scatter lobes its one-lobe look (label "NAME 1 lobe"), so the lobes' effect reads side
+    by side (issue #13: every extension drawn next to the one-lobe look)."""
+    out = []
+    for p in presets:
+        out.append((p, p.name))
+        if one_lobe(p).sections != p.sections:
+            out.append((one_lobe(p), f"{p.name} 1 lobe"))
+    return out
+
+
 def gallery(presets: Sequence[Preset | str | Path], out: str | Path, size: int = 160, columns: int | None = None,
             quality: str = "draft") -> Path:
-    """Render every preset on the rig (its own shape and size) into a labelled contact sheet PNG."""
+    """Render every preset on the rig (its own shape and size) into a labelled contact sheet PNG;
+    a preset with extra scatter lobes is followed by its one-lobe look (:func:`gallery_entries`)."""
     ps = [p if isinstance(p, Preset) else load_preset(p) for p in presets]
     if not ps:
         raise LookdevError("no presets given (and none in materials/)", key="presets")
     if size < 16:
         raise LookdevError("--size must be >= 16", key="--size")
-    ncol = columns or int(np.ceil(np.sqrt(len(ps) * 1.5)))
+    entries = gallery_entries(ps)
+    ncol = columns or int(np.ceil(np.sqrt(len(entries) * 1.5)))
     with Rig(quality) as rig:
-        imgs = [rig.render(p, size)[0] for p in ps]
+        imgs = [rig.render(p, size)[0] for p, _ in entries]
     tiles = [imgs[i:i + ncol] for i in range(0, len(imgs), ncol)]
-    labels = [[p.name for p in ps[i:i + ncol]] for i in range(0, len(ps), ncol)]
+    labels = [[lb for _, lb in entries[i:i + ncol]] for i in range(0, len(entries), ncol)]
     return contact_sheet(tiles, labels, out)
