@@ -248,3 +248,18 @@ def test_two_lobe_recovery_and_fit_json(tmp_path):
     assert P.load_preset(tmp_path / "out" / "food.toml").values["scatter2.distance"] == pytest.approx(got["scatter2.distance"], rel=1e-5)
     for p in doc["photos"]:
         assert p["delta_e2000_mean_after"] < p["delta_e2000_mean_before"]
+
+
+def test_variants_cook_and_rot_every_lobe():
+    """raw -> cooked / fresh -> rotten apply [scatter]'s rules to [scatter2] too (a lobe left raw
+    would glow through the cooked food)."""
+    from lookdev.tools.variants import make_variant
+
+    p = lobed(scatter2=LOBE2)
+    rot = make_variant(p, "rotten", 1.0)
+    for sec in ("scatter", "scatter2"):
+        assert rot.values[f"{sec}.amount"] < p.values[f"{sec}.amount"], sec
+        assert rot.values[f"{sec}.distance"] != p.values[f"{sec}.distance"], sec
+    cooked = make_variant(p, "cooked", 1.0)
+    assert cooked.values["scatter2.pre_tint"] != p.values["scatter2.pre_tint"]
+    assert "scatter3" not in cooked.sections and "scatter3" not in rot.sections

@@ -261,7 +261,7 @@ def plan_fit(packet, start, bind=None, params=None, solver: str = "lm", max_step
     food = [o for o in scene.objects if o.closed] or list(scene.objects)
     V = np.concatenate([o.vertices for o in food])
     centre = 0.5 * (V.min(0) + V.max(0))
-    if any(k.split(".")[0] in ("scatter", "gummi") for k in keys) and not any(backlit(ph, centre) for ph in fit_photos):
+    if any(k.split(".")[0] in ("scatter", "scatter2", "scatter3", "gummi") for k in keys) and not any(backlit(ph, centre) for ph in fit_photos):
         # measured on potato-sphere: fitting two front-lit photos left the backlit holdout at
         # CIEDE2000 8.5 (scatter and Gummi came out unconstrained); with one backlit fit photo, 1.9
         warnings.append("no fit photo is backlit: scatter and Gummi (translucency) are barely constrained; "

@@ -28,7 +28,7 @@ import numpy as np
 from ..io.errors import LookdevError
 from ..io.units import UNITS
 from ..shading.textures import oklab_to_rgb, rgb_to_oklab
-from ..io.preset import Preset, load_preset, save_preset, with_values
+from ..io.preset import LOBE_SECTIONS, Preset, load_preset, save_preset, with_values
 
 DIRECTIONS = ("cooked", "rotten")
 
@@ -221,9 +221,10 @@ def cooked_values(p: Preset, t: float, r: CookedRules, target_lab: np.ndarray, t
     v = p.values
     pull = r.together_pull if together else r.palette_pull
     out = {"diffuse.color": _move_colour(v["diffuse.color"], target_lab, t * pull, t * r.lightness_pull)}
-    if _has(p, "scatter"):
-        for k in ("scatter.pre_tint", "scatter.post_tint"):
-            out[k] = _move_tint(v[k], target_lab, t * r.tint_pull)
+    for sec in LOBE_SECTIONS:   # every scatter lobe the preset has cooks alike
+        if _has(p, sec):
+            for k in (f"{sec}.pre_tint", f"{sec}.post_tint"):
+                out[k] = _move_tint(v[k], target_lab, t * r.tint_pull)
     out["diffuse.softening"] = v["diffuse.softening"] + t * max(0.0, r.softening_target - v["diffuse.softening"])
     out["diffuse.softening_distance"] = v["diffuse.softening_distance"] * _lerp(1.0, r.softening_distance_scale, t)
     out["browning.amount"] = _lerp(v["browning.amount"], max(v["browning.amount"], r.browning_amount), t)
@@ -266,11 +267,12 @@ def rotten_values(p: Preset, t: float, r: RottenRules, anchor_lab: np.ndarray) -
     if _has(p, "coat"):
         out["coat.strength"] = v["coat.strength"] * _lerp(1.0, r.coat_keep, t)
         out["coat.softness"] = _lerp(v["coat.softness"], max(v["coat.softness"], r.waxy_softness), t)
-    if _has(p, "scatter"):
-        out["scatter.amount"] = v["scatter.amount"] * _lerp(1.0, r.scatter_keep, t)
-        out["scatter.distance"] = v["scatter.distance"] * _lerp(1.0, r.scatter_distance_keep, t)
-        for k in ("scatter.pre_tint", "scatter.post_tint"):
-            out[k] = _move_tint(v[k], tgt, t * r.tint_pull)
+    for sec in LOBE_SECTIONS:   # every scatter lobe the preset has rots alike
+        if _has(p, sec):
+            out[f"{sec}.amount"] = v[f"{sec}.amount"] * _lerp(1.0, r.scatter_keep, t)
+            out[f"{sec}.distance"] = v[f"{sec}.distance"] * _lerp(1.0, r.scatter_distance_keep, t)
+            for k in (f"{sec}.pre_tint", f"{sec}.post_tint"):
+                out[k] = _move_tint(v[k], tgt, t * r.tint_pull)
     if _has(p, "gummi"):
         out["gummi.amount"] = v["gummi.amount"] * _lerp(1.0, r.gummi_keep, t)
         out["gummi.falloff"] = tuple(x * _lerp(1.0, r.gummi_falloff_scale, t) for x in v["gummi.falloff"])
