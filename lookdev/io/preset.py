@@ -55,7 +55,7 @@ class ParamSpec:
     off: float | tuple      # value when the whole section is absent (component switched off)
     length: int = 0     # length dimension: 1 a length, -1 per length (falloff), 0 none
     core: bool = True
-    fit: bool = True    # can a photo inform it (default --params set)
+    fit: bool = True    # can a photo inform it (--params may name it; the default set is unknowns.DEFAULT_KEYS)
     lo_open: bool = False
 
     @property
