@@ -182,12 +182,12 @@ def test_gradients_of_lobe_two(ball):
 def test_library_presets_render_with_the_one_lobe_program(ball):
     """Every materials/*.toml: one lobe is built, the extra lobes' keys are never read (wild
     values change no bit), and forcing the lobe code on with its lobes off adds exactly 0."""
-    files = sorted(glob.glob(str(ROOT / "materials" / "*.toml")))
-    assert len(files) >= 16
+    files = [f for f in sorted(glob.glob(str(ROOT / "materials" / "*.toml")))
+             if not {"scatter2", "scatter3"} & P.load_preset(f).sections]
+    assert len(files) >= 16   # the sixteen one-lobe library presets (a later lobed one is skipped here)
     pk, sc = ball
     for f in files:
         p = P.load_preset(f)
-        assert not {"scatter2", "scatter3"} & p.sections, f
         st = shading.build_static(pk, sc, pk.photos[0], {"food": p}, TINY)
         assert st.lobes == 1, f
         prm = shading.preset_params({"food": p}, st, pk.units)
