@@ -37,7 +37,8 @@ Method
   more jitted program.
 * **Which unknowns.** Every selected key of every slot that some fit-photo pixel (inside the
   mask, fully covered) shows; other slots (a board outside the masks) keep their start values
-  and are listed in ``fit.json`` ``not_fitted``.
+  and are listed in ``fit.json`` ``not_fitted``. Extra scatter lobes (``[scatter2]``,
+  ``[scatter3]``) are unknowns only when ``params`` names them (never by default).
 * **Cheap Jacobians.** The data residual has a custom JVP that materialises J in two
   groups (variables feeding a scatter/softening blur, and the rest, whose tangents skip the
   blurs) and returns ``J @ t``; the solver's batched forward mode then costs a matmul.
@@ -133,14 +134,16 @@ BUILD_THREADS = 2   # photos' static data built side by side (numpy and XLA rele
 
 def build_levels(pk, scene, photos, presets, settings, scale, max_distance, exp_index, keys=()) -> list[PhotoLevel]:
     """Static data, the photo and its masks at one level, for each of ``photos`` (two threads):
-    the optional terms the presets use, and those fitting ``keys`` can switch on."""
+    the optional terms and scatter lobes the presets use, and those fitting ``keys`` can switch on."""
     from .. import shading
     from ..io.packet import load_mask, load_photo
 
     terms = shading.used_terms(presets) | shading.terms_of_keys(keys)
+    lobes = max(shading.used_lobes(presets), shading.lobes_of_keys(keys))
 
     def one(ph):
-        st = shading.build_static(pk, scene, ph, presets, settings, scale, max_distance=max_distance, terms=terms)
+        st = shading.build_static(pk, scene, ph, presets, settings, scale, max_distance=max_distance, terms=terms,
+                                  lobes=lobes)
         shape = (st.height, st.width)
         img = resize_area(load_photo(pk, ph), shape)
         m = resize_area(load_mask(pk, ph).astype(np.float32), shape)
@@ -259,7 +262,7 @@ def plan_fit(packet, start, bind=None, params=None, solver: str = "lm", max_step
     food = [o for o in scene.objects if o.closed] or list(scene.objects)
     V = np.concatenate([o.vertices for o in food])
     centre = 0.5 * (V.min(0) + V.max(0))
-    if any(k.split(".")[0] in ("scatter", "gummi") for k in keys) and not any(backlit(ph, centre) for ph in fit_photos):
+    if any(k.split(".")[0] in ("scatter", "scatter2", "scatter3", "gummi") for k in keys) and not any(backlit(ph, centre) for ph in fit_photos):
         # measured on potato-sphere: fitting two front-lit photos left the backlit holdout at
         # CIEDE2000 8.5 (scatter and Gummi came out unconstrained); with one backlit fit photo, 1.9
         warnings.append("no fit photo is backlit: scatter and Gummi (translucency) are barely constrained; "
