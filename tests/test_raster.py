@@ -262,7 +262,7 @@ def test_depth_peeling_second_layer_of_sphere():
     ids1, ids2 = np.asarray(r1.tri_id), np.asarray(r2.tri_id)
     n = np.asarray(m.face_normals)
     assert np.all(n[ids1[both], 2] > -0.05) and np.all(n[ids2[both], 2] < 0.05)
-    np.testing.assert_array_equal(np.asarray(raster.depth_map(V, F, view, proj, (H, W))), d1)
+    np.testing.assert_array_equal(np.asarray(raster.rasterize_depth(clip, F, (H, W))), d1)
     layers = raster.depth_peel(clip, F, (H, W), max_layers=4)
     assert layers.shape[0] == 2  # a closed convex mesh has two layers
     np.testing.assert_array_equal(np.asarray(layers[1]), d2)

@@ -51,7 +51,6 @@ __all__ = [
     "rasterize",
     "rasterize_depth",
     "depth_peel",
-    "depth_map",
     "barycentrics",
     "interpolate",
     "antialias",
@@ -496,18 +495,6 @@ def rasterize_depth(clip, faces, resolution, depth_floor=None, cull=None, depth_
     orthographic or perspective `proj`; compare with camera.project(points, view, proj, H, W).
     """
     return _raster(clip, faces, resolution, depth_floor, cull, depth_eps, False).depth
-
-
-def depth_map(vertices, faces, view, proj, resolution, cull=None, depth_floor=None):
-    """Shadow-map convenience: depth (H, W) float32 NDC z of world-space `vertices` (V, 3) seen
-    through `view` / `proj` (camera.view_matrix + camera.orthographic or camera.perspective),
-    +inf where empty. Look points up with camera.project(points, view, proj, H, W): a point is lit
-    where its projected depth <= the map's depth (+ a bias of your choice) at its pixel.
-    """
-    from lookdev.geometry.camera import to_clip
-
-    clip = to_clip(np.asarray(_concrete(vertices, "vertices"), np.float32), np.asarray(view), np.asarray(proj))
-    return rasterize_depth(clip, faces, resolution, depth_floor=depth_floor, cull=cull)
 
 
 def peel(render_fn, max_layers: int):
