@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import os
 import stat
+import sys
 from pathlib import Path
 
 ENV = "LOOKDEV_COMPILE_CACHE"
@@ -69,10 +70,15 @@ def enable(flag: str | None = None) -> Path | None:
     if why:
         warn(f"compile cache {path} {why}; compiling without it", key=ENV)
         return None
-    import jax
+    settings = {"jax_compilation_cache_dir": str(path),
+                # every program: the static build's many little kernels add up on a cold start
+                "jax_persistent_cache_min_compile_time_secs": 0.0,
+                "jax_persistent_cache_min_entry_size_bytes": 0}
+    if "jax" in sys.modules:
+        import jax
 
-    jax.config.update("jax_compilation_cache_dir", str(path))
-    # every program: the static build's many little kernels add up on a cold start
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
-    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+        for k, v in settings.items():
+            jax.config.update(k, v)
+    else:   # JAX reads these at import: commands that never compile do not pay for importing it
+        os.environ.update({k.upper(): str(v) for k, v in settings.items()})
     return path

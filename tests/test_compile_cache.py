@@ -68,3 +68,23 @@ def test_a_folder_others_may_write_is_refused(tmp_path):
     assert path == "None"
     assert "is writable by other users; compiling without it" in err
     assert not any(shared.iterdir())
+
+
+def test_enabled_before_jax_is_imported(tmp_path):
+    """The CLI enables the cache before anything imports JAX (so `packet check` never does): JAX
+    then takes the folder from the environment, and a second process still loads from it."""
+    code = ("from lookdev import compile_cache as cc\n"
+            "import sys\n"
+            "cc.enable()\n"
+            "assert 'jax' not in sys.modules\n"
+            "import jax, jax.numpy as jnp\n"
+            "hits = []\n"
+            "jax.monitoring.register_event_listener(lambda name, **kw: hits.append(name))\n"
+            "jax.jit(lambda x: jnp.sin(x) * 2 + jnp.cumsum(x))(jnp.arange(100.0)).block_until_ready()\n"
+            "print('HITS', hits.count('/jax/compilation_cache/cache_hits'))\n")
+    env = dict(os.environ, JAX_PLATFORMS="cpu", **{cc.ENV: str(tmp_path / "c")})
+    env.pop("JAX_COMPILATION_CACHE_DIR", None)
+    runs = [subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=300)
+            for _ in range(2)]
+    assert all(r.returncode == 0 for r in runs), runs[0].stderr[-2000:]
+    assert [r.stdout.split()[-1] for r in runs][0] == "0" and int(runs[1].stdout.split()[-1]) >= 1
