@@ -20,7 +20,8 @@ SOLVERS = ("lm", "gauss-newton", "bfgs")
 
 RTOL, ATOL = 1e-3, 1e-6
 # Early stop: the best loss of the last STOP_WINDOW steps improved by less than STOP_RTOL of
-# itself. Measured on the reference packets (README, Fit quality): no error grew by 0.01.
+# itself. Measured on the reference packets (README, Fit quality): it stopped the three chicken
+# fits at 31-33 steps, and no packet's error moved by more than 0.05.
 STOP_WINDOW, STOP_RTOL = 6, 1e-3
 
 
