@@ -91,8 +91,8 @@ def find_libllvm() -> str | None:
     return max(found)[1] if found else None
 
 
-def _probe_env() -> dict:
-    env = dict(os.environ)
+def _with_libllvm(env) -> dict:
+    """``env`` with DRJIT_LIBLLVM_PATH set to :func:`find_libllvm`'s library unless already set."""
     if "DRJIT_LIBLLVM_PATH" not in env:
         lib = find_libllvm()
         if lib:
@@ -111,7 +111,7 @@ def probe_variant(variant: str) -> tuple[bool, str]:
 
     try:
         r = subprocess.run([sys.executable, "-c", _PROBE_SCRIPT, variant], capture_output=True, text=True,
-                           env=_probe_env(), timeout=_PROBE_TIMEOUT_S)
+                           env=_with_libllvm(dict(os.environ)), timeout=_PROBE_TIMEOUT_S)
     except subprocess.TimeoutExpired:
         return False, f"probe render did not finish in {_PROBE_TIMEOUT_S} s"
     if r.returncode == 0 and "probe-ok" in r.stdout:
@@ -164,10 +164,8 @@ def _mi(variant: str | None = None):
     if variant is None and loaded is not None and loaded.variant() is not None:
         return loaded
     variant = choose_variant(variant)
-    if "DRJIT_LIBLLVM_PATH" not in os.environ and variant.startswith("llvm"):
-        lib = find_libllvm()
-        if lib:  # the same library the probe rendered with
-            os.environ["DRJIT_LIBLLVM_PATH"] = lib
+    if variant.startswith("llvm"):
+        _with_libllvm(os.environ)   # the same library the probe rendered with
     import mitsuba as mi
     if mi.variant() != variant:
         mi.set_variant(variant)

@@ -85,8 +85,8 @@ from ..io.images import resize_area, srgb_encode
 from ..io.preset import INF, PARAMS, SPECS, Preset, check_bound_slots, load_preset, with_values
 from ..io.units import factor as unit_factor
 from .outputs import FORMAT, FitResult, _mean, _mean_de, _status, _progress_line, _valid_name, _value_out, print_summary, write_outputs
-from .residual import BLUR_KEYS, CAUCHY, SCALE, TRACES, _Args, _images_jit, _PhotoData
-from .solve import SOLVERS, STOP_RTOL, STOP_WINDOW, _jacobian, _run_level
+from .residual import BLUR_KEYS, CAUCHY, SCALE, TRACES, _Args, _PhotoData
+from .solve import SOLVERS, STOP_RTOL, STOP_WINDOW, _final, _run_level
 from .uncertainty import _uncertainty
 from .unknowns import DEFAULT_KEYS, Z_EXP, Unknown, _flatten, _from_z_np, _offsets, _to_z, _unflatten, select_params
 
@@ -406,9 +406,7 @@ def final_images(sol: Solved, z_start: np.ndarray):
     if sol.runs[-1].final is not None:   # computed inside the final solve
         J, r, img_before, img_after = sol.runs[-1].final
     else:                                # the solve fell back to its start: evaluate there
-        J, r = _jacobian(jnp.asarray(sol.z), sol.args)
-        img_before = _images_jit(jnp.asarray(z_start), sol.args, statics, eidx)
-        img_after = _images_jit(jnp.asarray(sol.z), sol.args, statics, eidx)
+        J, r, img_before, img_after = _final(jnp.asarray(sol.z), sol.args, jnp.asarray(z_start), statics, eidx)
     J, r = np.asarray(J) / SCALE, np.asarray(r) / SCALE   # per-pixel mean units (thresholds)
     return J, r, [np.asarray(x) for x in img_before], [np.asarray(x) for x in img_after]
 

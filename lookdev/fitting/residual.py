@@ -110,7 +110,8 @@ def _data(za, zb, a: _Args):
 
 
 class _Hold:
-    """Identity-hashed holder of the static (non-array) half of _Args for custom_jvp."""
+    """Identity-hashed holder of non-array leaves (the static half of _Args for custom_jvp, a
+    solver state's functions for the step loop): jit sees one object, not their contents."""
 
     def __init__(self, v):
         self.v = v
@@ -171,5 +172,3 @@ def _images(z, a: _Args, statics: tuple, exp_index: tuple[int, ...]):
     params = _params(za, zb, a)
     return tuple(shading.shade(params, st) * _exposure(zb, a, e) for st, e in zip(statics, exp_index))
 
-
-_images_jit = eqx.filter_jit(_images)

@@ -12,7 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..io.errors import LookdevError
-from .residual import TRACES, _Args, _data_residual, _images, _residual
+from .residual import TRACES, _Args, _data_residual, _Hold, _images, _residual
 
 
 SOLVERS = ("lm", "gauss-newton", "bfgs")
@@ -127,13 +127,6 @@ def _step_impl(solver, z, args, state_arrays, state_rest):
     return z, eqx.filter(state, eqx.is_array), aux, done, result
 
 
-class _Hold:
-    """Identity-hashed holder of a state's non-array leaves (one per solve)."""
-
-    def __init__(self, v):
-        self.v = v
-
-
 def _finish_impl(solver, z, args, state, aux, result):
     """The solver's answer (best point so far and its aux)."""
     z, aux, _ = solver.postprocess(_fn_for(solver), z, aux, args, _OPTIONS, state, _TAGS, result)
@@ -157,8 +150,6 @@ def _jacobian_impl(z, args):
     TRACES["jacobian"] += 1
     return jax.jacfwd(lambda q: _data_residual(q, args))(z), _data_residual(z, args)
 
-
-_jacobian = eqx.filter_jit(_jacobian_impl)
 
 
 @dataclasses.dataclass
