@@ -16,6 +16,13 @@ distant    ``directional`` emitter, ``irradiance``, ``direction`` = from light t
 dome       ``constant`` emitter, ``radiance``.
 =========  ==========================================================================
 
+``[[photos.projectors]]`` become ``projector`` emitters (``projector_to_mitsuba``):
+``irradiance`` = a bitmap of color * slide (linear, raw, bilinear, clamped), ``scale`` =
+intensity, ``fov`` = fov_y_deg with ``fov_axis`` "y", to_world = look_at(position, look_at, up).
+Mitsuba's projector gives pi * scale * texel on the plane z = 1, lookdev.geometry.lights's
+projector_irradiance the same; Mitsuba's film and bitmap conventions put image row 0 at the top
+and column 0 on the left as seen from behind the projector, as lookdev does (no flip).
+
 Camera: ``perspective``, ``fov_axis='y'``, to_world = look_at(position, look_at, up),
 box reconstruction filter (pixel-area integration). The image orientation was checked
 empirically (tests/test_references.py::test_bridge_orientation renders an object placed
@@ -238,6 +245,27 @@ def light_to_mitsuba(light: dict, key: str = "light") -> dict:
     raise LookdevError(f"unknown light kind {kind!r}", key=key)
 
 
+def projector_to_mitsuba(packet_dir: Path, proj: dict, key: str = "projector") -> dict:
+    """One ``[[photos.projectors]]`` table -> a Mitsuba ``projector`` emitter dictionary.
+
+    The slide is read with lookdev's image reader and ``colorspace`` (default lin_rec709), then
+    multiplied by ``color`` and handed over as an in-memory linear bitmap (``raw``: no sRGB
+    decode), so both renderers see the same texels. The image must lie inside the packet."""
+    from lookdev.io.images import read_image, to_lin_rec709, to_rgb
+    from lookdev.io.validate import safe_path
+
+    mi = _mi()
+    packet_dir = Path(packet_dir)
+    path = safe_path(packet_dir, proj.get("image"), packet_dir / "packet.toml", f"{key}.image")
+    img = to_lin_rec709(to_rgb(read_image(path, key=f"{key}.image")), proj.get("colorspace", "lin_rec709"))
+    tex = np.ascontiguousarray(np.asarray(img, np.float32) * np.asarray(proj.get("color", [1.0, 1.0, 1.0]), np.float32))
+    return {"type": "projector",
+            "to_world": _look_at(mi, proj["position"], proj["look_at"], proj.get("up", [0, 1, 0])),
+            "fov": float(proj["fov_y_deg"]), "fov_axis": "y", "scale": float(proj.get("intensity", 1.0)),
+            "irradiance": {"type": "bitmap", "bitmap": mi.Bitmap(tex), "raw": True,
+                           "filter_type": "bilinear", "wrap_mode": "clamp"}}
+
+
 def photo_to_mitsuba_dict(
     packet_dir: Path,
     photo_name: str,
@@ -303,6 +331,8 @@ def photo_to_mitsuba_dict(
     if with_lights:
         for j, light in enumerate(photo.get("lights", [])):
             scene[f"light_{j}"] = light_to_mitsuba(light, key=f"photos.{photo_name}.lights[{j}]")
+        for j, proj in enumerate(photo.get("projectors", [])):
+            scene[f"projector_{j}"] = projector_to_mitsuba(packet_dir, proj, key=f"photos.{photo_name}.projectors[{j}]")
     return scene
 
 

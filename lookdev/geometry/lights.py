@@ -7,6 +7,8 @@ Light meanings follow the packet spec's lights table; the emitted value is color
     rect     face radiance L          E = L * (Lambert polygon form factor * pi), one-sided
     sphere   surface radiance L       E = L * exact sphere-to-tilted-patch illuminance
     dome     sky radiance L           E = pi L (unoccluded), times cosine-weighted visibility
+    projector (packet [[photos.projectors]], not a kind of [[photos.lights]]) slide texel T:
+             E = pi L T(u, v) max(0, n.(o - p)) / z^3 inside its frustum (projector_irradiance)
 Shadows come from lookdev.shadows (depth maps rendered with lookdev.raster, PCF filtered);
 area lights use shadow maps at several stratified points on the light (soft shadows), the
 dome uses orthographic maps from many directions (ambient occlusion). A Lambertian surface
@@ -22,14 +24,18 @@ Public API
     rect_corners(light) -> (4,3) ; rect_form_irradiance(points, normals, corners) -> (N,) E/L
     sphere_form_irradiance(points, normals, centre, radius) -> (N,) E/L
     dome_directions(k) -> (k,3) unit, near-uniform on the sphere (Fibonacci)
+    projector_irradiance(projector, points, normals) -> (N,3) f64 ; projector_uv(projector, points)
+    projector_image(projector) -> (h,w,3) f32 linear ; bilinear(img, u, v, xp=np) -> (N,C)
 """
 from __future__ import annotations
 
+import functools
 import hashlib
 from dataclasses import dataclass
 
 import numpy as np
 
+from . import camera as _camera
 from . import shadows as _sh
 from lookdev.io.errors import LookdevError
 from lookdev.geometry.scene import Scene, merged
@@ -199,11 +205,111 @@ def sphere_form_irradiance(points: np.ndarray, normals: np.ndarray, centre, radi
     return np.where(inside, np.pi, e)
 
 
+def bilinear(img, u, v, xp=np):
+    """Bilinear lookup of img (H,W,C) at texture coordinates u, v (N,) -> (N,C).
+
+    u runs left to right over the columns, v top to bottom over the rows; texel (i, j) has its
+    centre at ((j + 0.5) / W, (i + 0.5) / H) and lookups outside the centres clamp to the
+    edge texels (Mitsuba's bitmap texture with wrap_mode "clamp", filter "bilinear").
+    xp: numpy (static light, float64 in, float64 out) or jax.numpy (cards, traced)."""
+    H, W = img.shape[:2]
+    x = xp.clip(u * W - 0.5, 0.0, W - 1.0)
+    y = xp.clip(v * H - 0.5, 0.0, H - 1.0)
+    x0 = xp.floor(x).astype(xp.int32)
+    y0 = xp.floor(y).astype(xp.int32)
+    x1 = xp.minimum(x0 + 1, W - 1)
+    y1 = xp.minimum(y0 + 1, H - 1)
+    fx = (x - x0)[:, None]
+    fy = (y - y0)[:, None]
+    return ((img[y0, x0] * (1 - fx) + img[y0, x1] * fx) * (1 - fy)
+            + (img[y1, x0] * (1 - fx) + img[y1, x1] * fx) * fy)
+
+
+def projector_frame(light):
+    """(rot (3,3) f64 rows right, up, -forward: world -> projector axes; origin (3,); tan_x,
+    tan_y half-angle tangents). tan_y = tan(fov_y_deg / 2); tan_x = tan_y * w / h of the image,
+    so texels are square on the image plane (Mitsuba's perspective / projector frustum)."""
+    o = np.asarray(light.position, np.float64)
+    r, v, f, _ = _camera._basis(o, light.look_at, light.up, np, dtype=np.float64)
+    h, w = light.image_size
+    tan_y = float(np.tan(np.radians(0.5 * float(light.fov_y_deg))))
+    return np.stack([r, v, -f]), o, tan_y * w / h, tan_y
+
+
+def projector_uv(light, points: np.ndarray):
+    """Where world points (N,3) fall on the projector's slide: u (N,) left to right, v (N,) top
+    to bottom (both in [0, 1] on the image; image row 0 is the top of the slide as seen from
+    behind the projector, looking along look_at with ``up`` up), z (N,) depth along the
+    projector's axis (> 0 in front), inside (N,) bool (in front and within the frustum)."""
+    rot, o, tan_x, tan_y = projector_frame(light)
+    q = (np.asarray(points, np.float64).reshape(-1, 3) - o) @ rot.T
+    z = -q[:, 2]
+    front = z > 0
+    zs = np.where(front, z, 1.0)                                  # safe division behind the pinhole
+    u = 0.5 * (1.0 + q[:, 0] / (zs * tan_x))
+    v = 0.5 * (1.0 - q[:, 1] / (zs * tan_y))
+    inside = front & (u >= 0) & (u <= 1) & (v >= 0) & (v <= 1)
+    return u, v, z, inside
+
+
+@functools.lru_cache(maxsize=16)
+def _read_slide(path: str, colorspace: str, mtime_ns: int, size: int) -> np.ndarray:
+    # keyed by the file's mtime and size: an edited slide is read again, an unchanged one once
+    from lookdev.io.images import read_image, to_lin_rec709, to_rgb
+
+    img = to_lin_rec709(to_rgb(read_image(path, key="projectors.image")), colorspace)
+    img = np.asarray(img, np.float32)
+    if not np.all(np.isfinite(img)):
+        raise LookdevError("projector image has NaN or infinite texels", file=path, key="projectors.image")
+    img.setflags(write=False)
+    return img
+
+
+def projector_image(light) -> np.ndarray:
+    """The slide (h,w,3) f32 in linear Rec.709 (``colorspace`` decoded), values otherwise as stored."""
+    import os
+
+    st = os.stat(light.image)
+    return _read_slide(str(light.image), getattr(light, "colorspace", "lin_rec709"), st.st_mtime_ns, st.st_size)
+
+
+def projector_irradiance(light, points: np.ndarray, normals: np.ndarray) -> np.ndarray:
+    """Unoccluded irradiance (N,3) f64 of a slide projector (colour * intensity included).
+
+    A pinhole at o = position whose slide lies on the virtual image plane one packet unit in
+    front of it (z = 1 along the axis; fov_y_deg spans it vertically, the image aspect
+    horizontally). Its emitted value L = color * intensity * T(u, v), T the slide texel
+    (bilinear, linear RGB), is defined so that a surface ON that plane facing the pinhole gets
+    E = pi L: the irradiance a rect light of radiance L gives when it fills the hemisphere, so a
+    white Lambertian card there reads L (the issue's "rect light's radiance per texel"). As a
+    radiant intensity that is I = pi L / cos^3(theta) (theta off the axis; a texel's solid
+    angle shrinks as cos^3), hence at a point p, distance d = z / cos(theta), normal n:
+        E = I max(0, n.(o - p)/d) / d^2 = pi L max(0, n.(o - p)) / z^3
+    (z^-2 on a plane facing the projector: a constant slide lights such a plane evenly).
+    This is Mitsuba 3's ``projector`` emitter (src/emitters/projector.cpp, sample_direction:
+    pi * scale * irradiance / (z_local^2 cos)) with ``irradiance`` = color * T, ``scale`` =
+    intensity, ``fov`` = fov_y_deg with ``fov_axis`` "y" (lookdev.extras.mitsuba_bridge).
+    Outside the frustum and behind the pinhole E = 0.
+    """
+    p = np.asarray(points, np.float64).reshape(-1, 3)
+    n = np.asarray(normals, np.float64).reshape(-1, 3)
+    u, v, z, inside = projector_uv(light, p)
+    out = np.zeros((len(p), 3))
+    if np.any(inside):
+        pi_, zi = p[inside], z[inside]
+        cos_n = np.maximum(np.einsum("nc,nc->n", np.asarray(light.position, np.float64)[None] - pi_, n[inside]), 0.0)
+        tex = bilinear(projector_image(light).astype(np.float64), u[inside], v[inside])
+        out[inside] = np.pi * tex * (cos_n / zi ** 3)[:, None]
+    return out * emitted(light)[None]
+
+
 def unshadowed_irradiance(light, points: np.ndarray, normals: np.ndarray) -> np.ndarray:
     """Direct irradiance (N,3) f32 without occlusion (colour * intensity included)."""
     p = np.asarray(points, np.float64).reshape(-1, 3)
     n = np.asarray(normals, np.float64).reshape(-1, 3)
     kind = light.kind
+    if kind == "projector":                       # the slide colours it per point: (N,3) already
+        return projector_irradiance(light, p, n).astype(np.float32)
     if kind == "point":
         Lv = _vec(light, "position")[None] - p
         d2 = np.maximum(np.einsum("nc,nc->n", Lv, Lv), 1e-300)
@@ -336,7 +442,7 @@ def light_shadows(light, scene: Scene, quality=None) -> LightShadows:
         return m if focus is None else _sh.Focused(m, _sh.directional_shadow(direction, V, F, bounds, res,
                                                                               focus=focus), focus)
 
-    if kind == "point":
+    if kind in ("point", "projector"):        # a projector shadows like a point light at its pinhole
         ls = LightShadows(kind, None, [point(_vec(light, "position"))])
     elif kind == "distant":
         ls = LightShadows(kind, None, [ortho(_direction(light), q.shadow_res)])
@@ -383,7 +489,7 @@ def visibility(light, points: np.ndarray, normals: np.ndarray, scene: Scene, qua
     g = n if geo_normals is None else np.asarray(geo_normals, np.float64).reshape(-1, 3)
     ls = light_shadows(light, scene, q)
     pcf = q.pcf
-    if ls.kind in ("point", "distant"):
+    if ls.kind in ("point", "distant", "projector"):
         return ls.maps[0].visibility(p, g, pcf)
     if ls.kind == "dome":
         c = np.maximum(n @ ls.samples.T, 0.0)                  # (N,K) cosine weights

@@ -14,6 +14,11 @@ Optional keys this project adds (older tools ignore them, as the spec asks):
 * ``[[photos.cards]]`` — extra reflection cards (see ``lookdev.cards``): ``shape`` rect | disk |
   dome, ``position``, ``look_at``, ``up``, ``size``, ``color``, ``intensity``, optional ``image``
   (a path inside the packet) or ``pattern = "broken"``.
+* ``[[photos.projectors]]`` — slide-projector lights (lighting chapter section 3, the faked
+  caustic): ``position``, ``look_at``, ``up``, ``fov_y_deg`` (vertical; the horizontal follows
+  the image aspect), ``image`` (a path inside the packet), optional ``colorspace`` of the image
+  (default ``lin_rec709``), ``color``, ``intensity``, ``scatter``, ``gummi``. A separate array,
+  not a light ``kind``, so older tools warn and ignore it. Semantics: lookdev.geometry.lights.
 * ``scatter_groups = [["steak", "potato"]]`` — slots listed together share one scatter grid
   (the seed's rotten pile, where irradiance bleeding between foods is wanted).
 """
@@ -21,6 +26,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import ClassVar
 
 import numpy as np
 
@@ -80,6 +86,39 @@ class Card:
 
 
 @dataclass(frozen=True)
+class Projector:
+    """A slide projector (``[[photos.projectors]]``): a pinhole light at ``position`` aimed at
+    ``look_at`` that throws ``image`` (a path inside the packet, read in ``colorspace``) with
+    vertical field of view ``fov_y_deg``; the horizontal one follows the image's aspect.
+    ``color * intensity * texel`` is what a white Lambertian card one packet unit in front of
+    the pinhole, facing it, reads (lookdev.geometry.lights.projector_irradiance). ``scatter``,
+    ``gummi``: the per-light weights of ``Light``. It takes the Light slots the lights code
+    reads (``kind`` = "projector", ``size`` / ``direction`` None) and implies no card."""
+
+    kind: ClassVar[str] = "projector"
+    size: ClassVar[None] = None
+    direction: ClassVar[None] = None
+    card: ClassVar[bool] = False
+
+    position: tuple[float, float, float]
+    look_at: tuple[float, float, float]
+    up: tuple[float, float, float]
+    fov_y_deg: float
+    image: Path
+    color: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    intensity: float = 1.0
+    colorspace: str = "lin_rec709"
+    image_size: tuple[int, int] = (1, 1)   # (height, width) of ``image``
+    scatter: float = 1.0
+    gummi: float = 1.0
+    extras: dict = field(default_factory=dict, compare=False)
+
+    @property
+    def emitted(self) -> np.ndarray:
+        return np.asarray(self.color, np.float32) * np.float32(self.intensity)
+
+
+@dataclass(frozen=True)
 class Photo:
     name: str
     file: Path
@@ -95,6 +134,7 @@ class Photo:
     cards: tuple[Card, ...] = ()
     key: str = ""  # 'photos[i]', for messages
     extras: dict = field(default_factory=dict, compare=False)
+    projectors: tuple[Projector, ...] = ()   # [[photos.projectors]], lit like extra lights
 
 
 @dataclass(frozen=True)
@@ -214,6 +254,32 @@ def _parse_card(t: Table, root: Path) -> Card:
     return card
 
 
+def _parse_projector(t: Table, root: Path) -> Projector:
+    """One ``[[photos.projectors]]`` table; errors name the file and the key."""
+    pos = _vec3(t, "position")
+    look = _vec3(t, "look_at")
+    up = _vec3(t, "up", (0.0, 1.0, 0.0))
+    d = np.subtract(look, pos)
+    if np.linalg.norm(d) < 1e-9:
+        raise t.err("look_at", "projector look_at equals its position; it has no direction")
+    if np.linalg.norm(np.cross(d / np.linalg.norm(d), up)) < 1e-6 * max(np.linalg.norm(up), 1e-30):
+        raise t.err("up", "projector up is parallel to its direction (or zero); the image orientation is undefined")
+    # open interval: 0 throws nothing, 180 is a half-space a pinhole image plane cannot span
+    fov = t.float("fov_y_deg", lo=0.0, lo_open=True)
+    if fov >= 180.0:
+        raise t.err("fov_y_deg", f"must be in (0, 180) degrees, got {fov}")
+    image = safe_path(root, t.raw("image"), t.file, t.k("image"))
+    h, w, _ = image_size(image, key=t.k("image"))
+    proj = Projector(
+        position=pos, look_at=look, up=up, fov_y_deg=fov, image=image,
+        color=t.vec("color", 3, (1.0, 1.0, 1.0), lo=0.0), intensity=t.float("intensity", lo=0.0),
+        colorspace=t.str("colorspace", "lin_rec709", choices=COLORSPACES), image_size=(h, w),
+        scatter=t.float("scatter", 1.0, lo=0.0), gummi=t.float("gummi", 1.0, lo=0.0),
+        extras=t.extras({"position", "look_at", "up", "fov_y_deg", "image", "colorspace", "color", "intensity",
+                         "scatter", "gummi"}))
+    return proj
+
+
 def _parse_photo(t: Table, root: Path) -> Photo:
     name = t.str("name", pattern=NAME_RE)
     file = safe_path(root, t.raw("file"), t.file, t.k("file"))
@@ -225,8 +291,10 @@ def _parse_photo(t: Table, root: Path) -> Photo:
         mh, mw, _ = image_size(mask, key=t.k("mask"))
         if (mh, mw) != (h, w):
             raise t.err("mask", f"mask is {mw}x{mh} but the photo is {w}x{h}")
-    lights = tuple(_parse_light(lt) for lt in t.tables("lights"))
-    if not lights:
+    # a photo lit only by projectors may leave out [[photos.lights]]
+    lights = tuple(_parse_light(lt) for lt in (t.tables("lights", []) if t.has("projectors") else t.tables("lights")))
+    projectors = tuple(_parse_projector(pt, root) for pt in t.tables("projectors", []))
+    if not lights and not projectors:
         raise t.err("lights", "a photo needs at least one light")
     cards = tuple(_parse_card(ct, root) for ct in t.tables("cards", []))
     cam = _parse_camera(t.table("camera"))
@@ -240,11 +308,12 @@ def _parse_photo(t: Table, root: Path) -> Photo:
             if int(want) != have:
                 raise t.err(dim, f"declares {dim} {int(want)} but the image {t.data.get('file')!r} has {have}")
     known = {"name", "file", "colorspace", "mask", "role", "exposure", "exposure_uncertain", "camera", "lights", "cards",
-             "width", "height"}
+             "width", "height", "projectors"}
     photo = Photo(
         name=name, file=file, colorspace=t.str("colorspace", choices=COLORSPACES), role=t.str("role", choices=("fit", "holdout")),
         camera=cam, lights=lights, height=h, width=w, mask=mask, exposure=t.float("exposure", 0.0, lo=-30.0, hi=30.0),
         exposure_uncertain=t.bool("exposure_uncertain", False), cards=cards, key=t.key, extras=t.extras(known),
+        projectors=projectors,
     )
     return photo
 

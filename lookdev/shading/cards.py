@@ -36,6 +36,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ..geometry.lights import bilinear as _lights_bilinear
 from ..io.errors import LookdevError
 
 SHAPES = ("rect", "disk", "dome", "sphere")
@@ -119,17 +120,8 @@ def _ramp(d, width):
 
 
 def _bilinear(img, u, v):
-    H, W = img.shape[:2]
-    x = jnp.clip(u * W - 0.5, 0.0, W - 1.0)
-    y = jnp.clip(v * H - 0.5, 0.0, H - 1.0)
-    x0 = jnp.floor(x).astype(jnp.int32)
-    y0 = jnp.floor(y).astype(jnp.int32)
-    x1 = jnp.minimum(x0 + 1, W - 1)
-    y1 = jnp.minimum(y0 + 1, H - 1)
-    fx = (x - x0)[:, None]
-    fy = (y - y0)[:, None]
-    return ((img[y0, x0] * (1 - fx) + img[y0, x1] * fx) * (1 - fy)
-            + (img[y1, x0] * (1 - fx) + img[y1, x1] * fx) * fy)
+    # the one bilinear lookup (geometry.lights.bilinear; projector slides use it in numpy)
+    return _lights_bilinear(img, u, v, xp=jnp)
 
 
 def _plane_hit(card: Card, p, r):

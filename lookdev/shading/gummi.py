@@ -297,7 +297,7 @@ def _to_light(light, points):
 
 
 def thickness_map_for_light(light, scene, res: int = 192, layers: int = 8) -> ThicknessMap:
-    """Thickness map of a packet light (rect | sphere | point | distant) over the scene's
+    """Thickness map of a packet light (rect | sphere | point | distant | projector) over the scene's
     CLOSED objects (open meshes take no part: they have no inside). Orthographic, aimed from
     the light toward its look_at (rect) or the objects' centre, ``res`` x ``res`` texels."""
     objs = [o for o in scene.objects if o.closed]
@@ -314,10 +314,10 @@ def thickness_map_for_light(light, scene, res: int = 192, layers: int = 8) -> Th
     if light.kind == "distant":
         d = np.asarray(light.direction, np.float64)
         pos, look = centre - 2 * ext * d / np.linalg.norm(d), centre
-    elif light.kind in ("rect", "sphere", "point"):
+    elif light.kind in ("rect", "sphere", "point", "projector"):
         pos = np.asarray(light.position, np.float64)
         look = (np.asarray(light.look_at, np.float64)
-                if light.kind == "rect" and light.look_at is not None else centre)
+                if light.kind in ("rect", "projector") and light.look_at is not None else centre)
         if np.linalg.norm(look - pos) < 1e-9:
             look = centre
         if np.linalg.norm(look - pos) < 1e-6 * ext:

@@ -6,7 +6,7 @@ sections 3-4), assembled by ``build_static`` into a ``StaticPhoto`` for ``shade`
     gbuffer          covered supersamples: position, normal, view, object, face, barycentrics
     texture_fields   cellular / noise / browning fields and primvars in object space (textures)
     jitter_fields    per-object (hue, value) numbers (textures.jitter_numbers)
-    direct_light     shadowed irradiance per light (geometry.lights), the diffuse sum
+    direct_light     shadowed irradiance per light and projector (geometry.lights), the diffuse sum
     specular_lights  directions and irradiance of point-like lights (cards.specular)
     gummi_fields     thickness and unabsorbed light per Gummi light (gummi)
     scatter_groups   whole-surface irradiance and splat stencils per scatter grid (scatter)
@@ -228,7 +228,7 @@ def direct_light(lights: list, pos, nrm, geo, scene: Scene, st: RenderSettings) 
             for L in lights]
 
 
-SPECULAR_KINDS = ("point", "distant", "rect", "sphere")
+SPECULAR_KINDS = ("point", "distant", "rect", "sphere", "projector")
 
 
 def specular_lights(lights: list, e_light: list[np.ndarray], pos) -> tuple[np.ndarray, np.ndarray]:
@@ -427,7 +427,9 @@ def build_static(packet, scene: Scene, photo, presets: dict[str, Preset], settin
     tex = texture_fields(scene, g, pobjs, pre)
     jitter = jitter_fields(scene, g)
     nrm = dimpled(g, g["nrm"], slot, slots, pre)
-    lights = list(photo.lights)
+    # projectors ([[photos.projectors]]) are extra lights: diffuse, specular, Gummi and scatter
+    # take them with their own scatter / gummi weights; none are there, the list is photo.lights
+    lights = list(photo.lights) + list(getattr(photo, "projectors", ()))
     e_light = direct_light(lights, pos, nrm, geo, scene, st)
     e_diffuse = np.sum(e_light, axis=0).astype(np.float32) if lights else np.zeros((len(pos), 3), np.float32)
     spec_l, spec_e = specular_lights(lights if "specular" in terms else [], e_light, pos)

@@ -44,9 +44,18 @@ def packet_check(path: Path) -> bool:
     t = RichTable("photo", "role", "size", "colorspace", "exposure", "mask", "lights", title="photos")
     for ph in pk.photos:
         lights = ", ".join(f"{L.kind} {L.intensity:g}" for L in ph.lights)
+        if ph.projectors:
+            lights = ", ".join(filter(None, [lights, f"{len(ph.projectors)} projector(s)"]))
         t.add_row(ph.name, ph.role, f"{ph.width}x{ph.height}", ph.colorspace, f"{ph.exposure:+g}",
                   "yes" if ph.mask else "no", lights)
     con.print(t)
+    if any(ph.projectors for ph in pk.photos):   # [[photos.projectors]], one row each
+        t = RichTable("photo", "image", "texels", "fov_y", "intensity", "scatter", "gummi", title="projectors")
+        for ph in pk.photos:
+            for P in ph.projectors:
+                t.add_row(ph.name, str(Path(P.image).relative_to(pk.root)), f"{P.image_size[1]}x{P.image_size[0]}",
+                          f"{P.fov_y_deg:g}", f"{P.intensity:g}", f"{P.scatter:g}", f"{P.gummi:g}")
+        con.print(t)
     con.print(f"slots: {', '.join(pk.slots)}; fit photos: {len(pk.photos_with_role('fit'))}, "
               f"holdout photos: {len(pk.photos_with_role('holdout'))}")
     return True
