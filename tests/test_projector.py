@@ -122,13 +122,14 @@ def test_projector_matches_mitsuba(packet_dir):
     de = delta_e2000(ref, ours.image)
     lum = ref @ np.array([0.2126, 0.7152, 0.0722])
     lit = covered & (lum > 0.1 * np.percentile(lum[covered], 95))
-    shadow = covered & ~lit & (ours.image.sum(-1) >= 0)
-    mean_lit = float(de[lit].mean())
-    print(f"projector (mitsuba {ensure_variant()}): mean dE2000 lit {mean_lit:.3f} "
-          f"({lit.sum()} lit / {covered.sum()} px, {shadow.sum()} unlit)")
-    # the frustum and the ball's shadow leave a good share of the board unlit
+    mean_lit, mean_all = float(de[lit].mean()), float(de[covered].mean())
+    print(f"projector (mitsuba {ensure_variant()}): mean dE2000 lit {mean_lit:.3f} all {mean_all:.3f} "
+          f"({lit.sum()} lit / {covered.sum()} px)")
+    # the frustum's edges and the ball's shadow leave a good share of the board unlit
     assert lit.sum() > 400 and (covered & ~lit).sum() > 200
     assert mean_lit < 1.0, mean_lit
+    # all covered pixels, unlit ones too: the ball's shadow (without it: 1.4) and the frustum's edge
+    assert mean_all < 1.0, mean_all
 
 
 # ----------------------------------------------------------------------------- as extra lights
@@ -139,8 +140,8 @@ def test_absent_or_dark_projector_is_bit_identical(packet_dir):
     pk = load_packet(packet_dir)
     assert pk.photo("plain").projectors == ()
     cache = RenderCache()
-    plain = render(pk, "plain", _presets(), quality="draft", cache=cache).image
-    dark = render(pk, "dark", _presets(), quality="draft", cache=cache).image
+    plain = render(pk, "plain", _presets(), quality="final", cache=cache).image   # final: the compile the Mitsuba test made
+    dark = render(pk, "dark", _presets(), quality="final", cache=cache).image
     assert plain.max() > 0.05
     assert np.array_equal(plain, dark)
 
