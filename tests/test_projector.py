@@ -187,7 +187,9 @@ def _packet_with(tmp_path, **proj):
     ({"image": "slides/missing.exr"}, "photos[0].projectors[0].image", "does not exist"),
     ({"image": "../outside.exr"}, "photos[0].projectors[0].image", "leaves the packet"),
     ({"image": None}, "photos[0].projectors[0].image", "missing"),
-    ({"fov_y_deg": 0.0}, "photos[0].projectors[0].fov_y_deg", "> 0"),
+    ({"fov_y_deg": 0.0}, "photos[0].projectors[0].fov_y_deg", "(0, 180)"),
+    ({"fov_y_deg": "wide"}, "photos[0].projectors[0].fov_y_deg", "must be a number"),
+    ({"up": [0.0, 0.0, 0.0]}, "photos[0].projectors[0].up", "parallel"),
     ({"fov_y_deg": 180.0}, "photos[0].projectors[0].fov_y_deg", "(0, 180)"),
     ({"look_at": PROJ["position"]}, "photos[0].projectors[0].look_at", "equals its position"),
     ({"intensity": -1.0}, "photos[0].projectors[0].intensity", ">= 0"),
@@ -215,3 +217,13 @@ def test_cli_packet_check_lists_projectors_and_fails_in_one_line(tmp_path):
         assert main(["packet", "check", str(bad)]) == 2
     lines = err.getvalue().strip().splitlines()
     assert len(lines) == 1 and "packet.toml: photos[0].projectors[0].fov_y_deg: must be in (0, 180)" in lines[0]
+
+
+def test_unknown_projector_key_is_kept_with_a_warning(tmp_path):
+    """The spec's rule for unknown keys holds inside [[photos.projectors]] too: a warning, no error."""
+    from lookdev.io.errors import LookdevWarning
+
+    folder = _packet_with(tmp_path, beam="narrow")
+    with pytest.warns(LookdevWarning, match=r"photos\[0\]\.projectors\[0\]\.beam"):
+        pk = load_packet(folder)
+    assert pk.photos[0].projectors[0].extras == {"beam": "narrow"}

@@ -265,8 +265,8 @@ def _parse_projector(t: Table, root: Path) -> Projector:
     if np.linalg.norm(np.cross(d / np.linalg.norm(d), up)) < 1e-6 * max(np.linalg.norm(up), 1e-30):
         raise t.err("up", "projector up is parallel to its direction (or zero); the image orientation is undefined")
     # open interval: 0 throws nothing, 180 is a half-space a pinhole image plane cannot span
-    fov = t.float("fov_y_deg", lo=0.0, lo_open=True)
-    if fov >= 180.0:
+    fov = t.float("fov_y_deg")
+    if not 0.0 < fov < 180.0:
         raise t.err("fov_y_deg", f"must be in (0, 180) degrees, got {fov}")
     image = safe_path(root, t.raw("image"), t.file, t.k("image"))
     h, w, _ = image_size(image, key=t.k("image"))
