@@ -55,7 +55,7 @@ def cmd_render(a) -> int:
     from .tools.rendering import render_to_files
 
     res = render_to_files(a.packet, a.photo, presets_dir=a.presets, bind=_binds(a.bind), exr=a.output,
-                          png=a.png, quality=a.quality, scale=a.resolution)
+                          png=a.png, quality=a.quality, scale=a.resolution, background=a.background)
     print(f"wrote {res['exr']}" + (f" and {res['png']}" if res.get("png") else ""))
     return 0
 
@@ -178,7 +178,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub.required = True
 
     r = sub.add_parser("render", help="render one photo of a packet with bound presets",
-                       description="Render one photo of a packet to a scene-linear EXR (and an sRGB PNG).")
+                       description="Render one photo of a packet to a scene-linear RGBA EXR (premultiplied; and an sRGB PNG).")
     r.add_argument("packet", type=Path, help="packet folder (holds packet.toml)")
     r.add_argument("--photo", required=True, help="photo name in the packet")
     r.add_argument("--presets", type=Path, help="folder with SLOT.toml for each material slot")
@@ -187,6 +187,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--png", type=Path, help="also write an sRGB preview PNG")
     r.add_argument("--quality", choices=("draft", "final"), default="final")
     r.add_argument("--resolution", type=_POSITIVE, default=1.0, help="scale of the photo resolution (default 1)")
+    r.add_argument("--background", choices=("dome", "transparent"), default="dome",
+                   help="behind the food: the photo's dome radiance (default; black without a dome) or transparent "
+                        "(zero colour); the EXR's A is the coverage either way")
     r.set_defaults(fn=cmd_render)
 
     for group, arg, nargs, fn, what, desc in (

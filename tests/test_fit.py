@@ -47,7 +47,7 @@ def make_packet(folder, presets: dict, objects, size=32):
               synth.SynthPhoto("hold", CAM1, KEY, size=(size, size), role="holdout")]
     synth.write_packet(folder, "recovery", objects, photos)
     for ph in photos:
-        ph.image = render(folder, ph.name, presets, quality=Q).image
+        ph.image = render(folder, ph.name, presets, quality=Q).picture()   # what the camera sees
     synth.write_packet(folder, "recovery", objects, photos)
     return folder
 

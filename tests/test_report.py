@@ -80,7 +80,7 @@ def batch(tmp_path_factory):
     pk = load_packet(good)
     pr = load_presets_for(pk, presets, {})
     for ph in pk.photos:  # the photo is the renderer's own image: ΔE 0
-        write_exr(ph.file, render(pk, ph.name, pr, quality=Q).image)
+        write_exr(ph.file, render(pk, ph.name, pr, quality=Q).picture())
     write_packet(root / "packets/bad", "bad", "veg", [("front", "fit", grey)], description=XSS_DESC,
                  object_name=XSS_OBJECT, files={"front": XSS_FILE})
     out = root / "base"

@@ -1,7 +1,10 @@
 """The fit's residual (pure JAX): robust differences of sRGB-encoded renders and photos.
 
 Over all ``fit`` photos jointly, at every pixel inside the photo's mask AND fully covered by
-the render. Each channel difference ``d`` goes through a sqrt-Cauchy transform so the squared
+the render. The render compared is the premultiplied ``shade`` composited over the photo's
+background (``shading.background``: the dome's radiance), as the camera saw it; at fully
+covered pixels that adds exactly 0, and the before / after images (``_images``) are the same
+composite, so the fit's ΔE over the whole mask compares like with like at edge pixels. Each channel difference ``d`` goes through a sqrt-Cauchy transform so the squared
 residual is the Cauchy loss ``c^2 log(1 + (d/c)^2)``, c = 0.04; each photo is weighted by
 ``1 / sqrt(3 K)`` (K its pixels). A custom JVP materialises the Jacobian in two groups (the
 variables that feed a blur, and the rest), and a weak prior ``3e-3 (z - z_start)`` pins the
@@ -17,6 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..io.images import srgb_encode
+from ..shading.background import composite
 from .unknowns import Z_EXP, from_z
 
 
@@ -102,7 +106,8 @@ def _data(za, zb, a: _Args):
     params = _params(za, zb, a)
     rs = []
     for ph in a.photos:
-        img = shading.shade(params, ph.static).reshape(-1, 3)
+        # like the photo: the render over what the camera sees behind it (edge pixels mix both)
+        img = composite(shading.shade(params, ph.static), ph.static.behind).reshape(-1, 3)
         pred = img[ph.idx] * _exposure(zb, a, ph.exp_index)
         d = srgb_encode(pred, clip=False) - ph.target
         rs.append((robust(d) * ph.weight).reshape(-1))
@@ -170,5 +175,6 @@ def _images(z, a: _Args, statics: tuple, exp_index: tuple[int, ...]):
     ia, ib = np.array(a.group_a, np.int32), np.array(a.group_b, np.int32)
     za, zb = z[ia], z[ib]
     params = _params(za, zb, a)
-    return tuple(shading.shade(params, st) * _exposure(zb, a, e) for st, e in zip(statics, exp_index))
+    return tuple(composite(shading.shade(params, st), st.behind) * _exposure(zb, a, e)
+                 for st, e in zip(statics, exp_index))
 

@@ -149,13 +149,26 @@ def to_lin_rec709(rgb: np.ndarray, colorspace: str) -> np.ndarray:
     raise ValueError(f"unknown colorspace {colorspace!r}")
 
 
-def write_exr(path: str | Path, rgb: np.ndarray, metadata: dict[str, str] | None = None, half: bool = False) -> Path:
-    """Write (H, W, 3) float32 linear RGB as an OpenEXR file, atomically, with string metadata."""
+def write_exr(path: str | Path, rgb: np.ndarray, metadata: dict[str, str] | None = None, half: bool = False,
+              alpha: np.ndarray | None = None) -> Path:
+    """Write (H, W, 3) float32 linear RGB as an OpenEXR file, atomically, with string metadata.
+
+    ``alpha`` (H, W) in [0, 1] adds an A channel (channels R, G, B, A; OpenImageIO's
+    ``alpha_channel`` = 3). EXR colour is associated (premultiplied) with its alpha, as
+    compositors (Nuke, OIIO) expect: pass RGB already multiplied by alpha.
+    """
     oiio = _oiio()
-    rgb = np.ascontiguousarray(np.asarray(rgb, dtype=np.float32))
+    rgb = np.asarray(rgb, dtype=np.float32)
+    if alpha is not None:
+        rgb = np.concatenate([rgb[..., :3], np.asarray(alpha, np.float32)[..., None]], axis=-1)
+    rgb = np.ascontiguousarray(rgb)
     h, w, c = rgb.shape
     spec = oiio.ImageSpec(w, h, c, "half" if half else "float")
-    spec.channelnames = ("R", "G", "B")[:c] if c <= 3 else tuple(f"C{i}" for i in range(c))
+    if alpha is not None:
+        spec.channelnames = ("R", "G", "B", "A")
+        spec.alpha_channel = 3
+    else:
+        spec.channelnames = ("R", "G", "B")[:c] if c <= 3 else tuple(f"C{i}" for i in range(c))
     spec.attribute("compression", "zip")
     for k, v in (metadata or {}).items():
         spec.attribute(f"lookdev:{k}", str(v))

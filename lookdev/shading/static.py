@@ -70,6 +70,8 @@ class StaticPhoto(eqx.Module):
       terms: the optional terms built (build_static's ``terms``); the others are empty;
       lobes: how many scatter lobes ``shade`` computes (1 to 3, ``LOBE_SECTIONS`` order; static,
       so a photo whose presets have no ``[scatter2]`` never traces the extra blurs: ``used_lobes``).
+      behind (H,W,3) or None: the background's share of each pixel, ``background.behind``; the fit
+      and the render composite ``shade`` over it (``background.composite``), ``shade`` never does.
     """
 
     pix: jax.Array
@@ -97,6 +99,7 @@ class StaticPhoto(eqx.Module):
     slot_names: tuple[str, ...] = eqx.field(static=True)
     terms: tuple[str, ...] = eqx.field(static=True, default=OPTIONAL_TERMS)   # optional terms built
     lobes: int = eqx.field(static=True, default=1)   # scatter lobes shaded (see used_lobes)
+    behind: Any = None   # (H,W,3) f32 (1 - coverage) * dome radiance, None without a dome (background.py)
 
 
 # --------------------------------------------------------------------------- G-buffer
@@ -444,10 +447,18 @@ def build_static(packet, scene: Scene, photo, presets: dict[str, Preset], settin
         tex_brown=f32(tex["tex_brown"]), fleck=f32(tex["fleck"]), pv_scatter=f32(tex["pv_scatter"]),
         jitter=f32(jitter), gummi_e=f32(gummi_e), gummi_t=f32(gummi_t), spec_l=f32(spec_l), spec_e=f32(spec_e),
         cards=cards, groups=groups, height=H, width=W, ss=st.ss, slot_names=tuple(slots),
-        terms=tuple(t for t in OPTIONAL_TERMS if t in terms), lobes=lobes)
+        terms=tuple(t for t in OPTIONAL_TERMS if t in terms), lobes=lobes, behind=_behind(g["coverage"], photo))
+
+
+def _behind(cov: np.ndarray, photo):
+    from .background import behind, dome_radiance
+
+    b = behind(cov, dome_radiance(photo))
+    return None if b is None else jnp.asarray(b, jnp.float32)
 
 
 def coverage(st: StaticPhoto) -> np.ndarray:
-    """(H, W) float32 fraction of each pixel covered by food."""
+    """(H, W) float32 antialiased fraction of each pixel covered by any geometry the camera sees
+    (food and open meshes such as boards alike): covered supersamples / ss^2."""
     c = np.bincount(np.asarray(st.pix), minlength=st.height * st.width) / float(st.ss * st.ss)
     return c.reshape(st.height, st.width).astype(np.float32)

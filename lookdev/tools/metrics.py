@@ -3,7 +3,9 @@
 Definitions (the report's ``settings.metrics`` repeats them):
 
 * Both images are (H, W, 3) float32 scene-linear Rec.709, compared **as they are**: the
-  photo with its packet ``exposure`` applied (``packet.load_photo``), the render unscaled.
+  photo with its packet ``exposure`` applied (``packet.load_photo``), the render unscaled and
+  composited over the photo's background (``RenderResult.picture()``: + (1 - coverage) times
+  the dome radiance), so partly covered edge pixels mix food and sky as the photo does.
   No exposure or white-balance normalisation is fitted here.
 * Lab: linear Rec.709 -> XYZ (colour-science, ITU-R BT.709 primaries, D65) -> CIE Lab with
   the D65 white point, where linear RGB (1, 1, 1) is the reference white (Y = 1, L* = 100).
@@ -26,7 +28,9 @@ import numpy as np
 from ..io.errors import LookdevError
 from ..io.images import srgb_encode
 
-METRICS_VERSION = 1  # bump when a definition above changes: it is part of the report cache key
+# bump when a definition above changes: it is part of the report cache key
+# (2: renders are composited over the photo's dome, shading.background)
+METRICS_VERSION = 2
 D65 = np.array([0.3127, 0.3290])
 HEAT_MAX = 10.0  # ΔE at the top of the heat-map colour scale
 

@@ -21,10 +21,23 @@ from ..io.preset import Preset, check_bound_slots, load_preset
 
 @dataclasses.dataclass
 class RenderResult:
-    image: np.ndarray        # (H, W, 3) float32 scene-linear Rec.709
-    coverage: np.ndarray     # (H, W) float32 fraction of pixel covered by food
+    """image (H, W, 3) float32 scene-linear Rec.709, premultiplied: colour times coverage, 0 where
+    nothing is; coverage (H, W) float32 antialiased fraction of each pixel covered by any geometry
+    (food and boards); background (3,) float32 radiance behind it (the photo's dome, 0 without one).
+    ``picture()`` is what the camera sees: image + (1 - coverage) * background."""
+
+    image: np.ndarray
+    coverage: np.ndarray
     settings: dict
     seconds: float
+    background: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(3, np.float32))
+
+    def picture(self, background: str = "dome") -> np.ndarray:
+        """(H, W, 3) float32 over the photo's environment ("dome") or over nothing ("transparent")."""
+        from ..shading.background import behind, composite
+
+        bg = self.background if background == "dome" else np.zeros(3, np.float32)
+        return np.asarray(composite(self.image, behind(self.coverage, bg)), np.float32)
 
 
 class RenderCache:
@@ -105,9 +118,11 @@ def render(packet, photo: str, presets: dict[str, Preset], *, quality="final", s
     """Render one photo of a packet with bound presets.
 
     Returns RenderResult.image (H, W, 3) float32 scene-linear Rec.709 at the photo's
-    resolution times ``scale``, background 0.
+    resolution times ``scale``, premultiplied (background 0), its coverage and the radiance
+    behind it (``RenderResult.picture()`` composites the two).
     """
     from .. import shading
+    from ..shading.background import dome_radiance
 
     t0 = time.perf_counter()
     pk = _as_packet(packet)
@@ -128,14 +143,25 @@ def render(packet, photo: str, presets: dict[str, Preset], *, quality="final", s
                 "presets": {s: (str(p.file) if p.file else p.name) for s, p in presets.items()},
                 "settings": shading.RenderSettings.named(quality).as_dict(), "built": list(st.terms),
                 "lookdev": __version__}
-    return RenderResult(img, shading.coverage(st), settings, time.perf_counter() - t0)
+    return RenderResult(img, shading.coverage(st), settings, time.perf_counter() - t0, dome_radiance(ph))
 
 
 def render_to_files(packet, photo: str, presets_dir: Path | None = None, bind: dict[str, Path] | None = None,
-                    exr: Path | None = None, png: Path | None = None, quality="final", scale: float = 1.0) -> dict:
-    """``lookdev render``: writes a scene-linear EXR (render settings in its metadata) and optional PNG."""
-    from ..io.images import write_exr, write_png
+                    exr: Path | None = None, png: Path | None = None, quality="final", scale: float = 1.0,
+                    background: str = "dome") -> dict:
+    """``lookdev render``: writes a scene-linear RGBA EXR (render settings in its metadata) and optional PNG.
 
+    EXR channels R, G, B, A: A = coverage (any geometry), RGB premultiplied by it, as compositors
+    expect. ``background="dome"`` (default, what the camera sees): RGB also holds the photo's dome
+    radiance times (1 - A), i.e. the sky is premultiplied emission with alpha 0, and an "over"
+    onto a new plate adds it; ``"transparent"``: RGB = 0 where A = 0. The PNG preview is that RGB.
+    Metadata ``lookdev:background`` and ``lookdev:background_rgb`` record which.
+    """
+    from ..io.images import write_exr, write_png
+    from ..shading.background import BACKGROUNDS, background_for
+
+    if background not in BACKGROUNDS:
+        raise LookdevError(f"must be one of {', '.join(BACKGROUNDS)}, got {background!r}", key="--background")
     pk = _as_packet(packet)
     ph = pk.photo(photo)
     presets = load_presets_for(pk, presets_dir, bind)
@@ -144,10 +170,14 @@ def render_to_files(packet, photo: str, presets_dir: Path | None = None, bind: d
         if out is not None and (Path(out).resolve() in inputs or Path(out).resolve() == ph.file.resolve()):
             raise LookdevError("refusing to overwrite an input file", file=out)
     res = render(pk, ph.name, presets, quality=quality, scale=scale)
+    bg = background_for(ph, background)
+    res.settings.update(background=background, background_rgb=[float(x) for x in bg])
+    rgb = res.picture(background)
     out = {}
     if exr is not None:
-        meta = {"settings": json.dumps(res.settings), "colorspace": "lin_rec709"}
-        out["exr"] = write_exr(exr, res.image, metadata=meta)
+        meta = {"settings": json.dumps(res.settings), "colorspace": "lin_rec709", "background": background,
+                "background_rgb": json.dumps([float(x) for x in bg])}
+        out["exr"] = write_exr(exr, rgb, metadata=meta, alpha=res.coverage)
     if png is not None:
-        out["png"] = write_png(png, res.image)
+        out["png"] = write_png(png, rgb)
     return out

@@ -259,7 +259,9 @@ def _evaluate(job: Job, render_fn, on_photo, out: dict, t0: float) -> dict:
         t1 = time.perf_counter()
         try:
             res = render_fn(pk, ph.name, presets, quality=job.quality, scale=job.scale, **extra)
-            img = np.asarray(res.image, np.float32)
+            # what the camera saw: the premultiplied render over the photo's background (its dome), so a
+            # partly covered mask pixel compares like with like; a render_fn without picture() gives image
+            img = np.asarray(res.picture() if hasattr(res, "picture") else res.image, np.float32)
             photo, mask = _resize_to(load_photo(pk, ph), load_mask(pk, ph), img.shape[:2])
             cmp = compare(photo, img, mask)
             row.update(cmp.scalars())
@@ -564,7 +566,8 @@ def run_report(packets: list[Path], presets_dir: Path | None, output: Path, *, b
 
 
 METRIC_NOTES = {
-    "compare": "photo (packet exposure applied) and render compared as linear Rec.709, no normalisation",
+    "compare": "photo (packet exposure applied) and render compared as linear Rec.709, no normalisation; the "
+               "render is composited over the photo's background: image + (1 - coverage) * dome radiance",
     "lab": "linear Rec.709 -> XYZ -> CIE Lab, D65; RGB (1,1,1) is the white (L*=100); negatives clamped to 0",
     "delta_e": "colour.delta_E(method='CIE 2000') per pixel, statistics over the mask",
     "ssim": "skimage structural_similarity on sRGB-encoded [0,1] images, 7x7 window, mean of the map over "

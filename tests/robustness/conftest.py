@@ -86,7 +86,7 @@ def _build_base(root: Path) -> dict:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         for ph in ("key", "side"):  # photos = lookdev's own draft render (a reachable target)
-            img = render(pk, ph, pre, quality="draft").image
+            img = render(pk, ph, pre, quality="draft").picture()
             write_exr(pk / "photos" / f"{ph}.exr", img)
     return {"packet": pk, "presets": presets, "preset": presets / "food.toml"}
 
