@@ -176,4 +176,4 @@ def exr_finite(path: Path) -> np.ndarray:
 
     img = read_image(path)
     assert np.all(np.isfinite(img)), f"{path} has non-finite pixels"
-    return img
+    return img[..., :3]   # RGB (the render's EXR is RGBA, A = coverage)

@@ -9,7 +9,9 @@ from .conftest import assert_check_fail, assert_error, edit_packet, exr_finite, 
 
 
 def render(packet, presets, out, photo="key"):
-    return run_cli(["render", packet, "--photo", photo, "--presets", presets, "-o", out, "--quality", "draft"])
+    # transparent: RGB is the food alone (the dome behind it would make every max() > 0)
+    return run_cli(["render", packet, "--photo", photo, "--presets", presets, "-o", out, "--quality", "draft",
+                    "--background", "transparent"])
 
 
 def _ply(path, vertices, faces):
