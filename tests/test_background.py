@@ -18,7 +18,7 @@ import trimesh
 
 from lookdev.cli import main as cli_main
 from lookdev.extras.synth import SynthObject, SynthPhoto, sphere_packet, write_packet
-from lookdev.io.images import read_image, write_exr, write_png
+from lookdev.io.images import read_image
 from lookdev.io.packet import load_packet
 from lookdev.io.preset import preset_from_dict, save_preset
 from lookdev.tools.metrics import delta_e2000
@@ -50,7 +50,7 @@ def _exr(path):
 @pytest.fixture(scope="module")
 def small(tmp_path_factory):
     root = tmp_path_factory.mktemp("rgba")
-    pk = sphere_packet(root / "pk", size=(32, 32),   # a distant light and a dome of 0.1
+    pk = sphere_packet(root / "pk", size=(32, 32),   # a distant light and a blue dome
                        lights=[KEY, {"kind": "dome", "color": [0.2, 0.4, 0.8], "intensity": 0.5}])
     save_preset(_lambert("food"), root / "food.toml")
     out = {}
@@ -155,7 +155,7 @@ def test_coverage_is_any_geometry_like_mitsuba(scene):
     _, _, cov, ours = scene
     edge = (cov > 0.02) & (cov < 0.98)
     assert edge.sum() > 60
-    # the board counts: it alone covers the pixels below the food
+    # the open board is a third of the picture: left out of the coverage, err.mean() would be ~0.3
     assert (ours.coverage == 1).sum() > 0.3 * H * W
     err = np.abs(ours.coverage - cov)
     assert float(err.mean()) < 0.01 and float(err[edge].mean()) < 0.12, (err.mean(), err[edge].mean())
