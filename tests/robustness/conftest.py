@@ -86,7 +86,7 @@ def _build_base(root: Path) -> dict:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         for ph in ("key", "side"):  # photos = lookdev's own draft render (a reachable target)
-            img = render(pk, ph, pre, quality="draft").image
+            img = render(pk, ph, pre, quality="draft").picture()
             write_exr(pk / "photos" / f"{ph}.exr", img)
     return {"packet": pk, "presets": presets, "preset": presets / "food.toml"}
 
@@ -176,4 +176,4 @@ def exr_finite(path: Path) -> np.ndarray:
 
     img = read_image(path)
     assert np.all(np.isfinite(img)), f"{path} has non-finite pixels"
-    return img
+    return img[..., :3]   # RGB (the render's EXR is RGBA, A = coverage)
