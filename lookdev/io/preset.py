@@ -21,8 +21,13 @@ Sections this project adds to the core (all optional; see README "Preset extensi
   sum of Gaussians of d'Eon & Luebke 2007 ("Advanced Techniques for Realistic Real-Time Skin
   Rendering", GPU Gems 3 ch. 14). Same units, ranges and defaults as ``[scatter]``'s keys; an
   absent section is off (amount 0) and is not even computed (``shading.static.used_lobes``).
-* ``[primvars]`` scatter = "NAME", softening_mask = "NAME" — per-vertex PLY properties that
-  weight the scatter amount, and mask flecks out of diffuse softening.
+* ``[crumb]`` amount, color, density, depth, layer_scale, layer_weight, layer_threshold, wall,
+  crust, crust_depth, compress, shadow, plane_point, plane_normal — bread's airy crumb (issue
+  #18; course notes ch. 2 section 4.4): a Voronoi hypertexture marched under the torn face
+  (``shading.crumb``). Absent = off, not computed (``shading.static.used_terms``).
+* ``[primvars]`` scatter = "NAME", softening_mask = "NAME", torn_face = "NAME" — per-vertex PLY
+  properties that weight the scatter amount, mask flecks out of diffuse softening, and mark the
+  crumb's torn face (in [0, 1]).
 * ``[provenance]`` free-form table (source, parent, direction, t, packet, fitted errors, date).
 
 A missing core section switches its component off (amount/strength 0), as the spec says.
@@ -107,12 +112,28 @@ PARAMS: tuple[ParamSpec, ...] = (
       for name, size, lo, hi, default, off, length in (
           ("distance", 1, 0.0, INF, 1.0, 1.0, 1), ("pre_tint", 3, 0.0, 16.0, _W, _W, 0),
           ("post_tint", 3, 0.0, 16.0, _W, _W, 0), ("amount", 1, 0.0, 100.0, 1.0, 0.0, 0))),
+    # bread's airy crumb (issue #18, course notes ch. 2 section 4.4; shading/crumb.py): absent = off
+    ParamSpec("crumb.amount", 1, 0.0, 1.0, 1.0, 0.0, core=False, fit=False),
+    ParamSpec("crumb.color", 3, 0.0, 1.0, (0.80, 0.68, 0.48), (0.80, 0.68, 0.48), core=False, fit=False),
+    ParamSpec("crumb.density", 1, 0.0, INF, 4.0, 4.0, length=-1, core=False, fit=False),
+    ParamSpec("crumb.depth", 1, 0.0, INF, 6.0, 6.0, length=1, core=False, fit=False, lo_open=True),
+    ParamSpec("crumb.layer_scale", 3, 0.0, INF, (5.0, 2.5, 1.2), (5.0, 2.5, 1.2), length=1, core=False, fit=False,
+              lo_open=True),
+    ParamSpec("crumb.layer_weight", 3, 0.0, 1.0, (1.0, 0.9, 0.7), (1.0, 0.9, 0.7), core=False, fit=False),
+    ParamSpec("crumb.layer_threshold", 3, 0.0, 2.0, (0.35, 0.3, 0.3), (0.35, 0.3, 0.3), core=False, fit=False),
+    ParamSpec("crumb.wall", 1, 0.0, 1.0, 0.08, 0.08, core=False, fit=False, lo_open=True),
+    ParamSpec("crumb.crust", 1, 0.0, INF, 1.5, 1.5, length=1, core=False, fit=False, lo_open=True),
+    ParamSpec("crumb.crust_depth", 1, 0.0, INF, 10.0, 10.0, length=1, core=False, fit=False, lo_open=True),
+    ParamSpec("crumb.compress", 1, 0.0, 0.95, 0.6, 0.6, core=False, fit=False),
+    ParamSpec("crumb.shadow", 1, 0.0, INF, 3.0, 3.0, length=1, core=False, fit=False, lo_open=True),
+    ParamSpec("crumb.plane_point", 3, -INF, INF, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), length=1, core=False, fit=False),
+    ParamSpec("crumb.plane_normal", 3, -1.0, 1.0, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), core=False, fit=False),
 )
 #: the scatter lobes' sections in lobe order; lobe 1 is the seed's ``[scatter]`` (it owns ``blend``)
 LOBE_SECTIONS = ("scatter", "scatter2", "scatter3")
 SPECS = {p.key: p for p in PARAMS}
 SECTIONS = tuple(dict.fromkeys(p.section for p in PARAMS))
-TEXT_KEYS = {"primvars": ("scatter", "softening_mask")}
+TEXT_KEYS = {"primvars": ("scatter", "softening_mask", "torn_face")}
 FREE_SECTIONS = ("provenance",)
 TOP_KEYS = ("format", "name", "description", "units")
 

@@ -11,9 +11,11 @@ sections 3-4, lighting chapter sections 3-4), each term one call of its module's
                summed over the lobes [scatter], [scatter2], [scatter3] a preset switches on
                (static.used_lobes; d'Eon & Luebke 2007, GPU Gems 3 ch. 14: a few Gaussians)
     base     = smooth_max(diffuse, scatter; blend)                             (blend.smooth_max)
+    crumb    = base with the marched crumb mixed in on the torn face, where a preset has [crumb]
+               (course notes ch. 2 section 4.4)                                (crumb.crumb_radiance)
     gummi    = gummi.amount * albedo / pi * sum_l w_l E0_l clamp(exp(-falloff t_l), 0, 1) (1 - n.l_l)/2
                                                                                (gummi.gummi_radiance)
-    coated   = (base + gummi) * (1 - clip(coat.strength, 0, 1) F_coat) + coat cards   (cards.coat)
+    coated   = (crumb + gummi) * (1 - clip(coat.strength, 0, 1) F_coat) + coat cards  (cards.coat)
     cards    = reflection.strength * F(ior) * card radiance                   (cards.card_reflection)
     specular = specular.strength * GGX lobe of point-like lights               (cards.specular)
     L        = coated + cards + specular
@@ -29,6 +31,7 @@ import jax.numpy as jnp
 from ..io.preset import LOBE_SECTIONS, PARAMS, Preset, to_params
 from . import blend as _blend
 from . import cards as _cards
+from . import crumb as _crumb
 from . import gummi as _gummi
 from . import scatter as _scatter
 from . import textures as _tex
@@ -40,14 +43,14 @@ def stack_params(params_by_slot: dict[str, dict], slot_names: tuple[str, ...]) -
     return {p.key: jnp.stack([jnp.asarray(params_by_slot[s][p.key], jnp.float32) for s in slot_names]) for p in PARAMS}
 
 
-TERMS = ("albedo", "diffuse", "scatter", "base", "gummi", "coated", "cards", "specular")
+TERMS = ("albedo", "diffuse", "scatter", "base", "crumb", "gummi", "coated", "cards", "specular")
 
 
 def shade_terms(params: dict[str, jax.Array], st: StaticPhoto) -> dict[str, jax.Array]:
     """Every term of the model at the shaded points, each (P,3) float32, keyed by ``TERMS``.
 
     Each term is one call of the function that owns it (textures.albedo, scatter.softened_diffuse,
-    scatter.scatter_radiance, blend.smooth_max, gummi.gummi_radiance, cards.coat,
+    scatter.scatter_radiance, blend.smooth_max, crumb.crumb_radiance, gummi.gummi_radiance, cards.coat,
     cards.card_reflection, cards.specular); ``shade_points`` is ``coated + cards + specular``.
     tests/test_terms.py checks each against a direct call, so no copy can drift.
     """
@@ -57,7 +60,7 @@ def shade_terms(params: dict[str, jax.Array], st: StaticPhoto) -> dict[str, jax.
     albedo = _tex.albedo(gp("diffuse.color"), st.tex_cell, gp("texture.cellular_color"), st.tex_noise,
                          gp("texture.noise_color"), st.tex_brown, gp("browning.amount"), gp("browning.color"),
                          st.jitter, gp("jitter.hue"), gp("jitter.value"))
-    blurred, soft = _blurs(params, st)
+    blurred, soft, e_march = _blurs(params, st)
     diffuse = _scatter.softened_diffuse(albedo, st.e_diffuse, soft, gp("diffuse.softening"), st.fleck)
     scatter = _scatter.scatter_radiance(gp("scatter.amount") * st.pv_scatter, blurred[0])
     # extra lobes add before the smooth max (one blend for the sum); with st.lobes == 1 this loop
@@ -65,11 +68,19 @@ def shade_terms(params: dict[str, jax.Array], st: StaticPhoto) -> dict[str, jax.
     for sec, b in zip(LOBE_SECTIONS[1:st.lobes], blurred[1:]):
         scatter = scatter + _scatter.scatter_radiance(gp(f"{sec}.amount") * st.pv_scatter, b)
     base = _blend.smooth_max(diffuse, scatter, gp("scatter.blend")[:, None])
+    crumb = base
+    if st.crumb is not None:   # only where a preset has [crumb] (static.used_terms): else base, untouched
+        cs = sl[st.crumb.pix]
+        gc = lambda k: params[k][cs]  # noqa: E731  per torn-face point
+        crumb = _crumb.crumb_radiance(base, albedo, gc("crumb.amount"), gc("crumb.color"), gc("crumb.density"),
+                                      gc("crumb.layer_scale"), gc("crumb.layer_weight"), gc("crumb.layer_threshold"),
+                                      gc("crumb.wall"), gc("crumb.crust"), gc("crumb.crust_depth"),
+                                      gc("crumb.compress"), gc("crumb.shadow"), st.crumb, e_march)
     gummi = jnp.zeros((P, 3), jnp.float32)
     if st.gummi_t.shape[1] > 0:   # a diffuse light of transmitted colour
         gummi = _gummi.gummi_radiance(albedo, gp("gummi.amount"), st.gummi_e, gp("gummi.falloff"), st.gummi_t)
     # the oily coat over base + Gummi: its base keeps (1 - F) however strong the coat
-    coated = _cards.coat(st.cards, st.pos, st.nrm, st.view, base + gummi, gp("coat.strength"), gp("coat.softness"),
+    coated = _cards.coat(st.cards, st.pos, st.nrm, st.view, crumb + gummi, gp("coat.strength"), gp("coat.softness"),
                          gp("coat.ior"))
     cards = _cards.card_reflection(st.cards, st.pos, st.nrm, st.view, gp("reflection.strength"),
                                    gp("reflection.softness"), gp("reflection.ior"))
@@ -77,11 +88,11 @@ def shade_terms(params: dict[str, jax.Array], st: StaticPhoto) -> dict[str, jax.
     if st.spec_l.shape[1] > 0:
         spec = _cards.specular(st.nrm, st.view, st.spec_l, st.spec_e, gp("specular.strength"), gp("specular.roughness"),
                                gp("reflection.ior"))
-    return {"albedo": albedo, "diffuse": diffuse, "scatter": scatter, "base": base, "gummi": gummi,
+    return {"albedo": albedo, "diffuse": diffuse, "scatter": scatter, "base": base, "crumb": crumb, "gummi": gummi,
             "coated": coated, "cards": cards, "specular": spec}
 
 
-def _blurs(params: dict[str, jax.Array], st: StaticPhoto) -> tuple[tuple[jax.Array, ...], jax.Array]:
+def _blurs(params: dict[str, jax.Array], st: StaticPhoto) -> tuple[tuple[jax.Array, ...], jax.Array, jax.Array | None]:
     """Per scatter lobe (``st.lobes`` of them, ``LOBE_SECTIONS`` order) the (P,3) float32 blurred
     scatter irradiance (its post_tint applied, before amount/pi), and the (P,3) softened
     irradiance (points outside every grid keep their direct irradiance), one grid at a time.
@@ -89,25 +100,42 @@ def _blurs(params: dict[str, jax.Array], st: StaticPhoto) -> tuple[tuple[jax.Arr
     Every lobe is the same IIR blur (``scatter.scatter``) on the group's one grid, with its own
     pre_tint, distance and post_tint: a sum of Gaussians (d'Eon & Luebke 2007, GPU Gems 3 ch. 14)
     of the seed's uniform-tint lobe (course notes ch. 2 section 3).
+
+    Third: with a crumb (``st.crumb``), the (Pc,STEPS,3) irradiance at its march points, lobe 1's
+    blurred grid read there (``scatter.scatter_and_read``, the same grid as the shaded points),
+    the entry point's direct irradiance where no grid covers the slot; else None.
     """
     sl = st.slot
     P = st.pos.shape[0]
     secs = LOBE_SECTIONS[:st.lobes]
     scat = [jnp.zeros((P, 3), jnp.float32) for _ in secs]
     soft = st.e_diffuse
+    e_march = None
+    if st.crumb is not None:
+        Pc, K = st.crumb.s.shape
+        e_march = jnp.repeat(st.e_diffuse[st.crumb.pix], K, axis=0)   # (Pc*K, 3) fallback
+        m_slot = jnp.repeat(sl[st.crumb.pix], K)
     for grp in st.groups:
         e_in = [grp.e_scatter * (params[f"{sec}.pre_tint"][grp.sample_slot] * grp.sample_amount[:, None]) for sec in secs]
         for si in grp.slots:
             mine = (sl[grp.pix] == si)[:, None]
             for li, sec in enumerate(secs):
                 # distances in voxels: the geometry's layout has voxel = 1 (see build_static)
-                s_term = _scatter.scatter(grp.geom, e_in[li], params[f"{sec}.distance"][si] / grp.voxel, jnp.ones(3),
-                                          params[f"{sec}.post_tint"][si])
+                if li == 0 and grp.march is not None:   # the crumb reads lobe 1's grid inside the loaf too
+                    m_idx, m_w, rows = grp.march
+                    s_term, m_term = _scatter.scatter_and_read(grp.geom, e_in[li], params[f"{sec}.distance"][si] / grp.voxel,
+                                                               jnp.ones(3), params[f"{sec}.post_tint"][si], m_idx, m_w)
+                    e_march = e_march.at[rows].set(jnp.where((m_slot[rows] == si)[:, None], m_term, e_march[rows]))
+                else:
+                    s_term = _scatter.scatter(grp.geom, e_in[li], params[f"{sec}.distance"][si] / grp.voxel,
+                                              jnp.ones(3), params[f"{sec}.post_tint"][si])
                 scat[li] = scat[li].at[grp.pix].set(jnp.where(mine, s_term, scat[li][grp.pix]))
             so_term = _scatter.scatter(grp.geom, grp.e_soft, params["diffuse.softening_distance"][si] / grp.voxel,
                                        jnp.ones(3), jnp.ones(3))
             soft = soft.at[grp.pix].set(jnp.where(mine, so_term, soft[grp.pix]))
-    return tuple(scat), soft
+    if e_march is not None:
+        e_march = e_march.reshape(st.crumb.s.shape + (3,))
+    return tuple(scat), soft, e_march
 
 
 def shade_points(params: dict[str, jax.Array], st: StaticPhoto) -> jax.Array:

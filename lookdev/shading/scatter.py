@@ -385,6 +385,30 @@ def prepare(surface_points, area, pixel_points, max_distance, resolution: int = 
                            jnp.asarray(idx_p), jnp.asarray(w_p))
 
 
+def blurred_grid(layout: GridLayout, idx_surface, w_surface, irradiance, area, distance, pre_tint):
+    """The blurred (nx,ny,nz,4) float32 grid of ``scatter_term``: channels 0-2 the splatted
+    E * pre_tint * area, channel 3 the splatted area (occupancy), both through the same IIR
+    Gaussian (arguments as in ``scatter_term``)."""
+    E = jnp.asarray(irradiance, jnp.float32) * jnp.asarray(pre_tint, jnp.float32)
+    area = jnp.asarray(area, jnp.float32)
+    # Scale-free: only relative area matters, so normalise to keep eps meaningful.
+    area = area / jnp.maximum(jnp.mean(area), 1e-30)
+    vals = jnp.concatenate([E, jnp.ones_like(E[:, :1])], axis=1)  # numerator + occupancy
+    grid = splat(layout, idx_surface, w_surface, vals, area)
+    var = _iir_variance_for(distance, layout.voxel)
+    return iir_gaussian_var(grid, var)
+
+
+def read_normalised(layout: GridLayout, grid, idx, w, post_tint):
+    """Normalised read of a ``blurred_grid`` at the stencils (idx (N,8), w (N,8)): num / occupancy
+    * post_tint, (N,3) float32, 0 where a point has no surface weight nearby."""
+    s = sample(layout, grid, idx=idx, w=w)
+    num, den = s[:, :3], s[:, 3:]
+    ok = den > 1e-6
+    out = jnp.where(ok, num / jnp.where(ok, den, 1.0), 0.0)
+    return out * jnp.asarray(post_tint, jnp.float32)
+
+
 @functools.partial(jax.jit, static_argnums=0)
 def scatter_term(layout: GridLayout, idx_surface, w_surface, irradiance, area, idx_pix,
                  w_pix, distance, pre_tint, post_tint):
@@ -399,25 +423,28 @@ def scatter_term(layout: GridLayout, idx_surface, w_surface, irradiance, area, i
     0 where a shaded point has no surface weight nearby. Differentiable in irradiance,
     distance and the tints.
     """
-    E = jnp.asarray(irradiance, jnp.float32) * jnp.asarray(pre_tint, jnp.float32)
-    area = jnp.asarray(area, jnp.float32)
-    # Scale-free: only relative area matters, so normalise to keep eps meaningful.
-    area = area / jnp.maximum(jnp.mean(area), 1e-30)
-    vals = jnp.concatenate([E, jnp.ones_like(E[:, :1])], axis=1)  # numerator + occupancy
-    grid = splat(layout, idx_surface, w_surface, vals, area)
-    var = _iir_variance_for(distance, layout.voxel)
-    grid = iir_gaussian_var(grid, var)
-    s = sample(layout, grid, idx=idx_pix, w=w_pix)
-    num, den = s[:, :3], s[:, 3:]
-    ok = den > 1e-6
-    out = jnp.where(ok, num / jnp.where(ok, den, 1.0), 0.0)
-    return out * jnp.asarray(post_tint, jnp.float32)
+    grid = blurred_grid(layout, idx_surface, w_surface, irradiance, area, distance, pre_tint)
+    return read_normalised(layout, grid, idx_pix, w_pix, post_tint)
 
 
 def scatter(geom: ScatterGeometry, irradiance, distance, pre_tint, post_tint):
     """``scatter_term`` with a prepared ScatterGeometry. Returns (P,3)."""
     return scatter_term(geom.layout, geom.idx_surface, geom.w_surface, irradiance, geom.area,
                         geom.idx_pix, geom.w_pix, distance, pre_tint, post_tint)
+
+
+@functools.partial(jax.jit, static_argnums=0)
+def _scatter_and_read(layout, idx_surface, w_surface, irradiance, area, idx_pix, w_pix, idx_x, w_x, distance,
+                      pre_tint, post_tint):
+    grid = blurred_grid(layout, idx_surface, w_surface, irradiance, area, distance, pre_tint)
+    return read_normalised(layout, grid, idx_pix, w_pix, post_tint), read_normalised(layout, grid, idx_x, w_x, post_tint)
+
+
+def scatter_and_read(geom: ScatterGeometry, irradiance, distance, pre_tint, post_tint, idx_x, w_x):
+    """``scatter`` at the shaded points and, from the same blurred grid, at extra stencils
+    (idx_x (M,8), w_x (M,8); the crumb's march points inside the material). ((P,3), (M,3))."""
+    return _scatter_and_read(geom.layout, geom.idx_surface, geom.w_surface, irradiance, geom.area, geom.idx_pix,
+                             geom.w_pix, idx_x, w_x, distance, pre_tint, post_tint)
 
 
 def softened_diffuse(albedo, e_direct, e_soft, softening, fleck):

@@ -32,6 +32,7 @@ from ..geometry.scene import Scene, face_normals, merged, surface_samples
 from ..io.errors import LookdevError, warn
 from ..io.preset import LOBE_SECTIONS, Preset
 from . import cards as _cards
+from . import crumb as _crumb
 from . import gummi as _gummi
 from . import scatter as _scatter
 from . import textures as _tex
@@ -39,6 +40,7 @@ from .settings import RenderSettings
 
 
 OPTIONAL_TERMS = ("scatter", "gummi", "cards", "specular")   # terms whose static data is built on demand
+CRUMB = "crumb"   # bread's crumb (issue #18): built on demand too, only where a preset has [crumb]
 
 
 class ScatterGroup(eqx.Module):
@@ -52,6 +54,9 @@ class ScatterGroup(eqx.Module):
     pix: jax.Array           # (Pg,) i32 index into the static's shaded points
     voxel: jax.Array         # () f32 voxel edge (packet units); a leaf, so a new grid size does not retrace
     slots: tuple[int, ...] = eqx.field(static=True)
+    # crumb march points read from this grid: (idx (M,8) i32, w (M,8) f32, rows (M,) i32 into the
+    # flattened (Pc*STEPS) march points); None when no [crumb] preset uses the grid
+    march: Any = None
 
 
 class StaticPhoto(eqx.Module):
@@ -97,6 +102,7 @@ class StaticPhoto(eqx.Module):
     slot_names: tuple[str, ...] = eqx.field(static=True)
     terms: tuple[str, ...] = eqx.field(static=True, default=OPTIONAL_TERMS)   # optional terms built
     lobes: int = eqx.field(static=True, default=1)   # scatter lobes shaded (see used_lobes)
+    crumb: Any = None   # crumb.CrumbData of the torn-face points, None without [crumb] (crumb_fields)
 
 
 # --------------------------------------------------------------------------- G-buffer
@@ -267,6 +273,86 @@ def gummi_fields(lights: list, pos, nrm, scene: Scene, st: RenderSettings) -> tu
     return gummi_e, gummi_t
 
 
+CRUMB_SAMPLES = 20000   # surface samples per crumb object for the crust / inside distances (~1 per mm^2 on a roll)
+
+
+def _object_dirs(packet_obj, dirs: np.ndarray) -> np.ndarray:
+    """World directions (N,3) into the object's space (inverse transform's linear part), unit."""
+    if packet_obj is None:
+        return np.asarray(dirs, np.float32)
+    m = np.linalg.inv(np.asarray(packet_obj.transform, np.float64))[:3, :3]
+    d = np.asarray(dirs, np.float64) @ m.T
+    return (d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-30)).astype(np.float32)
+
+
+def _torn_weight(o, po, pre_o: Preset, points, geo, face=None, bary=None, g=None, scene=None) -> np.ndarray:
+    """Torn-face weight (N,) in [0, 1] of one object's points: the preset's [primvars] torn_face
+    (per-vertex, interpolated), else its [crumb] plane (crumb.plane_weight, object space), else 0."""
+    name = pre_o.primvars.get("torn_face")
+    if name:
+        if name not in o.primvars:
+            warn(f"primvar {name!r} not found on mesh (available: {', '.join(o.primvars) or 'none'}); no torn face",
+                 file=o.mesh_file, key="primvars.torn_face")
+            return np.zeros(len(points), np.float32)
+        vals = np.asarray(o.primvars[name], np.float32)
+        f = o.faces[face]
+        return np.clip(vals[f[:, 0]] * (1 - bary[:, 0] - bary[:, 1]) + vals[f[:, 1]] * bary[:, 0]
+                       + vals[f[:, 2]] * bary[:, 1], 0, 1).astype(np.float32)
+    nrm = np.asarray(pre_o.values["crumb.plane_normal"], np.float64)
+    if np.linalg.norm(nrm) == 0:
+        return np.zeros(len(points), np.float32)
+    tol = 2e-3 * float(np.linalg.norm(np.ptp(o.vertices, axis=0)))
+    return _crumb.plane_weight(_object_space(o, po, points), _object_dirs(po, geo),
+                               pre_o.values["crumb.plane_point"], nrm, tol)
+
+
+def crumb_fields(scene: Scene, g: dict, packet_objects: list, pre: dict[str, Preset], slot: np.ndarray,
+                 slots: list[str], st: RenderSettings):
+    """The crumb's static data (crumb.CrumbData) and its march points (world (Pc*STEPS,3), slot
+    (Pc*STEPS,) i32) for the scatter grids, or (None, None) where no visible torn face has a
+    [crumb] preset. Per closed object whose preset has [crumb]: the torn-face weight of its shaded
+    points (``_torn_weight``), STEPS march points along each view ray ``crumb.depth`` deep
+    (crumb.march_points), and at each the depth below the crust (nearest crust sample, the
+    torn face excluded) with the crust's normal, and whether it is inside the mesh (nearest
+    sample of the whole surface): crumb.nearest_surface. Parameter-free geometry, numpy."""
+    rows = []
+    for oi, o in enumerate(scene.objects):
+        p_o = pre[o.slot]
+        if "crumb" not in p_o.sections or p_o.values["crumb.amount"] <= 0 or not o.closed:
+            continue
+        sel = np.nonzero(g["obj"] == oi)[0]
+        if not len(sel):
+            continue
+        # g's face indices are into the merged mesh; this object's faces start after the others'
+        f0 = sum(len(x.faces) for x in scene.objects[:oi])
+        w = _torn_weight(o, packet_objects[oi], p_o, g["pos"][sel], g["geo"][sel], g["face"][sel] - f0, g["bary"][sel])
+        keep = w > 1e-3
+        if not np.any(keep):
+            continue
+        sel, w = sel[keep], w[keep]
+        sp, sn, _, sf, sb, sg = surface_samples(o, n=CRUMB_SAMPLES, seed=1000 + oi, return_faces=True)
+        crust = _torn_weight(o, packet_objects[oi], p_o, sp, sg, sf, sb) < 0.5
+        depth = float(p_o.values["crumb.depth"])
+        x = _crumb.march_points(g["pos"][sel], g["view"][sel], depth)
+        flat = x.reshape(-1, 3)
+        s, n, _ = _crumb.nearest_surface(flat, sp[crust], sn[crust])
+        _, _, outside = _crumb.nearest_surface(flat, sp, sn)
+        po = packet_objects[oi]
+        rows.append(dict(pix=sel.astype(np.int32), weight=w, x_world=x,
+                         x=_object_space(o, po, flat).reshape(x.shape), n=_object_dirs(po, n).reshape(x.shape),
+                         s=np.minimum(s, 1e6).reshape(x.shape[:2]),
+                         inside=(~outside).astype(np.float32).reshape(x.shape[:2]),
+                         dt=np.full(len(sel), depth / _crumb.STEPS, np.float32)))
+    if not rows:
+        return None, None
+    cat = {k: np.concatenate([r[k] for r in rows]) for k in rows[0]}
+    f32 = lambda a: jnp.asarray(a, jnp.float32)  # noqa: E731
+    cr = _crumb.CrumbData(pix=jnp.asarray(cat["pix"]), weight=f32(cat["weight"]), x=f32(cat["x"]), n=f32(cat["n"]),
+                          s=f32(cat["s"]), inside=f32(cat["inside"]), dt=f32(cat["dt"]))
+    m_slot = np.repeat(slot[cat["pix"]], _crumb.STEPS).astype(np.int32)
+    return cr, (cat["x_world"].reshape(-1, 3), m_slot)
+
+
 def _warn_open_translucent(scene: Scene, slots: list[str], pre: dict[str, Preset]) -> None:
     for s in slots:
         if pre[s].values["gummi.amount"] > 0 or pre[s].values["scatter.amount"] > 0:
@@ -278,12 +364,15 @@ def _warn_open_translucent(scene: Scene, slots: list[str], pre: dict[str, Preset
 
 def scatter_groups(packet, scene: Scene, slots: list[str], obj_slot: np.ndarray, slot: np.ndarray, pos, lights: list,
                    pre: dict[str, Preset], packet_objects: list, st: RenderSettings,
-                   max_distance: dict[str, float] | None, lobes: int = 1) -> tuple[ScatterGroup, ...]:
+                   max_distance: dict[str, float] | None, lobes: int = 1,
+                   march: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[ScatterGroup, ...]:
     """One ScatterGroup per scatter grid: one per slot unless the packet's scatter_groups share
     one. Whole-surface samples of the group's closed objects, their irradiance (all lights for
     softening; times each light's scatter weight for scatter), texture weights of the scatter
     amount, and the splat stencils (scatter.prepare) sized for ``max_distance`` (default twice
-    the largest distance of the first ``lobes`` scatter lobes a slot's preset has)."""
+    the largest distance of the first ``lobes`` scatter lobes a slot's preset has). ``march``:
+    (points (M,3) world, slot (M,) i32) of the crumb's march points, given read stencils in the
+    grid of their slot (crumb_fields)."""
     spec: list[tuple[int, ...]] = []
     grouped = set()
     for grp in (packet.scatter_groups if packet is not None else ()):
@@ -326,6 +415,11 @@ def scatter_groups(packet, scene: Scene, slots: list[str], obj_slot: np.ndarray,
             md = max(md, want, v["diffuse.softening_distance"] * 2)
         md = max(md, 1e-3 * float(np.linalg.norm(np.ptp(pts, axis=0))))
         geom = _scatter.prepare(pts, ars, pos[pix_sel], md, resolution=st.grid)
+        mst = None
+        if march is not None and np.any(np.isin(march[1], gs)):
+            rows = np.nonzero(np.isin(march[1], gs))[0]
+            m_idx, m_w = _scatter.splat_weights(geom.layout, march[0][rows])
+            mst = (jnp.asarray(m_idx), jnp.asarray(m_w), jnp.asarray(rows.astype(np.int32)))
         # The layout is static (hashed) in the jitted pytree; its origin and voxel only matter when
         # the splat weights are built (done above), so keep only its shape there and pass the voxel
         # as an array (distances are divided by it in shade): one compile per grid shape.
@@ -336,12 +430,13 @@ def scatter_groups(packet, scene: Scene, slots: list[str], obj_slot: np.ndarray,
                                    sample_slot=jnp.asarray(np.concatenate(sslot)),
                                    sample_amount=jnp.asarray(np.concatenate(samt).astype(np.float32)),
                                    pix=jnp.asarray(pix_sel), voxel=jnp.asarray(voxel, jnp.float32),
-                                   slots=tuple(int(x) for x in gs)))
+                                   slots=tuple(int(x) for x in gs), march=mst))
     return tuple(groups)
 
 
 def used_terms(presets: dict[str, Preset]) -> frozenset[str]:
-    """The optional terms whose static data the presets need (of ``OPTIONAL_TERMS``).
+    """The optional terms whose static data the presets need (of ``OPTIONAL_TERMS``, and
+    ``CRUMB`` where a preset has a ``[crumb]`` section with amount > 0).
 
     A term whose strength is 0 in every preset contributes exactly 0 (scatter and softening:
     amount / softening 0; Gummi: amount 0; cards and coat: strength 0; specular: strength 0),
@@ -359,13 +454,15 @@ def used_terms(presets: dict[str, Preset]) -> frozenset[str]:
             out.add("cards")
         if v["specular.strength"] > 0:
             out.add("specular")
+        if "crumb" in p.sections and v["crumb.amount"] > 0:
+            out.add(CRUMB)
     return frozenset(out)
 
 
 def terms_of_keys(keys) -> frozenset[str]:
     """The optional terms that fitting ``keys`` (preset keys) can switch on."""
     prefix = {"scatter.": "scatter", "scatter2.": "scatter", "scatter3.": "scatter", "diffuse.softening": "scatter",
-              "gummi.": "gummi", "reflection.": "cards", "coat.": "cards", "specular.": "specular"}
+              "gummi.": "gummi", "reflection.": "cards", "coat.": "cards", "specular.": "specular", "crumb.": CRUMB}
     return frozenset(t for k in keys for pre, t in prefix.items() if k.startswith(pre))
 
 
@@ -434,8 +531,9 @@ def build_static(packet, scene: Scene, photo, presets: dict[str, Preset], settin
     gummi_e, gummi_t = gummi_fields(lights if "gummi" in terms else [], pos, nrm, scene, st)
     _warn_open_translucent(scene, slots, pre)
     cards = _cards.cards_for_photo(photo) if "cards" in terms else []
-    groups = scatter_groups(packet, scene, slots, obj_slot, slot, pos, lights, pre, pobjs, st, max_distance, lobes) \
-        if "scatter" in terms else ()
+    crumb, march = crumb_fields(scene, g, pobjs, pre, slot, slots, st) if CRUMB in terms else (None, None)
+    groups = scatter_groups(packet, scene, slots, obj_slot, slot, pos, lights, pre, pobjs, st, max_distance, lobes,
+                            march) if "scatter" in terms else ()
 
     f32 = lambda a: jnp.asarray(a, jnp.float32)  # noqa: E731
     return StaticPhoto(
@@ -444,7 +542,7 @@ def build_static(packet, scene: Scene, photo, presets: dict[str, Preset], settin
         tex_brown=f32(tex["tex_brown"]), fleck=f32(tex["fleck"]), pv_scatter=f32(tex["pv_scatter"]),
         jitter=f32(jitter), gummi_e=f32(gummi_e), gummi_t=f32(gummi_t), spec_l=f32(spec_l), spec_e=f32(spec_e),
         cards=cards, groups=groups, height=H, width=W, ss=st.ss, slot_names=tuple(slots),
-        terms=tuple(t for t in OPTIONAL_TERMS if t in terms), lobes=lobes)
+        terms=tuple(t for t in (*OPTIONAL_TERMS, CRUMB) if t in terms), lobes=lobes, crumb=crumb)
 
 
 def coverage(st: StaticPhoto) -> np.ndarray:

@@ -10,7 +10,8 @@ irradiance is the same whatever the food's real size; the food itself keeps its 
 (``[provenance] gallery_size`` in mm, default 50), so scatter distances read as they should.
 
 The shape comes from ``[provenance] gallery_shape``: sphere (default) | ellipsoid | rod |
-slab | puck | wedge. All shapes are closed meshes (translucency needs them).
+slab | puck | wedge | roll. All shapes are closed meshes (translucency needs them); ``roll`` is a
+torn bread roll, an ellipsoid cut by a plane (``roll_cut_plane``), its flat cut the crumb's torn face.
 
 Renders are scene-linear Rec.709 (H, W, 3) float32; sheets are written as sRGB PNG with a
 soft shoulder above 0.8 so wet highlights roll off instead of clipping flat.
@@ -27,7 +28,9 @@ from ..io.atomic import atomic_path
 from ..io.errors import LookdevError
 from ..io.preset import Preset, load_preset
 
-SHAPES = ("sphere", "ellipsoid", "rod", "slab", "puck", "wedge")
+SHAPES = ("sphere", "ellipsoid", "rod", "slab", "puck", "wedge", "roll")
+ROLL_CUT = 0.2        # the roll's cut: z = ROLL_CUT on the unit ellipsoid (1, 0.72, 0.72) (keeps ~64 %)
+ROLL_TURN = -40.0     # degrees about +Y: turns the cut face toward the camera's left, crust on the right
 BACKDROP = 0.07          # linear grey behind the food: a restrained set so the food pops (lighting §5)
 DEFAULT_SIZE_MM = 50.0
 
@@ -37,6 +40,20 @@ DEFAULT_SIZE_MM = 50.0
 def shape_mesh(kind: str = "sphere", size: float = 50.0, subdivisions: int = 4):
     """A closed, consistently wound trimesh of ``kind`` whose longest bounding-box side is ``size``,
     centred (bounding box) at the origin, +Y up."""
+    import trimesh
+
+    q, faces = _raw_shape(kind, subdivisions)
+    centre, scale = _fit_box(q, size)
+    return trimesh.Trimesh(vertices=(q - centre) * scale, faces=faces, process=False)
+
+
+def _fit_box(q, size):
+    """(centre, scale) that centre the points' bounding box and make its longest side ``size``."""
+    return 0.5 * (q.min(0) + q.max(0)), size / np.ptp(q, axis=0).max()
+
+
+def _raw_shape(kind: str, subdivisions: int):
+    """The shape's vertices (V,3) float64 before centring and scaling, and its faces (F,3)."""
     import trimesh
 
     if kind not in SHAPES:
@@ -60,14 +77,32 @@ def shape_mesh(kind: str = "sphere", size: float = 50.0, subdivisions: int = 4):
         q = boxy(p, [0.45, 0.45, 0.45]) * [1.0, h, 0.62]
         f = 0.6 + 0.4 * q[:, 0]  # taper the height to a thin edge at -x, keep the base flat
         q[:, 1] = (q[:, 1] + h) * f - h
-        a = np.radians(-35.0)    # turn the thick rind end toward the camera
-        c, s_ = np.cos(a), np.sin(a)
-        q = q @ np.array([[c, 0.0, -s_], [0.0, 1.0, 0.0], [s_, 0.0, c]])
+        q = turn_y(q, -35.0)     # turn the thick rind end toward the camera
+    elif kind == "roll":
+        # the cap beyond the plane z = ROLL_CUT projected onto it: the cap is a graph over the
+        # plane, so the projection keeps the winding and the mesh closed; the flat disc is the cut
+        q = p * [1.0, 0.72, 0.72]
+        q[:, 2] = np.minimum(q[:, 2], ROLL_CUT)
+        q = turn_y(q, ROLL_TURN)
     else:
         q = p
-    q = q - 0.5 * (q.min(0) + q.max(0))
-    q *= size / np.ptp(q, axis=0).max()
-    return trimesh.Trimesh(vertices=q, faces=np.asarray(m.faces), process=False)
+    return q, np.asarray(m.faces)
+
+
+def turn_y(q, deg: float):
+    """Points (N,3) float64 turned by ``deg`` degrees about +Y, as the shapes turn (wedge, roll)."""
+    a = np.radians(deg)
+    c, s_ = np.cos(a), np.sin(a)
+    return np.asarray(q, np.float64) @ np.array([[c, 0.0, -s_], [0.0, 1.0, 0.0], [s_, 0.0, c]])
+
+
+def roll_cut_plane(size: float = 50.0, subdivisions: int = 4) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    """(point, unit outward normal) of the ``roll`` shape's cut plane in its object space at
+    ``size`` (longest side, mm): what a ``[crumb]`` preset's plane_point / plane_normal are for the
+    gallery roll (materials/bread-crumb.toml)."""
+    centre, scale = _fit_box(_raw_shape("roll", subdivisions)[0], size)
+    pt, nrm = turn_y(np.array([[0.0, 0.0, ROLL_CUT], [0.0, 0.0, 1.0]]), ROLL_TURN)
+    return tuple(float(x) for x in (pt - centre) * scale), tuple(float(x) for x in nrm)
 
 
 # --------------------------------------------------------------------------- rig
