@@ -99,6 +99,17 @@ def crust_profile(s, crust, crust_depth, compress):
     return g, 1.0 - v * v * (3.0 - 2.0 * v)
 
 
+def solid_fraction(x, n, s, layer_scale, layer_weight, layer_threshold, wall, crust, crust_depth, compress):
+    """(solid (N,), crust mask (N,)) float32 of the crumb at points ``x`` (N,3) (object space) at
+    depth ``s`` (N,) below the crust, whose outward normal there is ``n`` (N,3): the density of
+    the compressed noise coordinate q = x - g(s) n (crust_profile), made solid inside the crust's
+    thickness (solid = mask + (1 - mask) density). Parameters per point as in ``density`` and
+    ``crust_profile``."""
+    g, crusty = crust_profile(s, crust, crust_depth, compress)
+    solid = density(x - g[:, None] * n, layer_scale, layer_weight, layer_threshold, wall)
+    return crusty + (1.0 - crusty) * solid, crusty
+
+
 def march(rho, dt, radiance, behind):
     """Front-to-back Beer-Lambert compositing (module docstring). rho (P,K) extinction per
     length (>= 0), dt (P,) step length, radiance (P,K,3) what a step's matter sends back,
@@ -123,12 +134,11 @@ def crumb_radiance(base, albedo, amount, color, rho0, layer_scale, layer_weight,
     base + amount * weight * (march - base) at cr.pix, base elsewhere.
     """
     Pc, K = cr.s.shape
-    g, crusty = crust_profile(cr.s, crust[:, None], crust_depth[:, None], compress[:, None])
-    q = (cr.x - g[..., None] * cr.n).reshape(-1, 3)
     rep = lambda a: jnp.repeat(a, K, axis=0)  # noqa: E731  per point -> per march point
-    solid = density(q, rep(layer_scale), rep(layer_weight), rep(layer_threshold), rep(wall)).reshape(Pc, K)
-    # the crust's thickness is solid (no bubbles) and keeps the crust's colour
-    solid = crusty + (1.0 - crusty) * solid
+    solid, crusty = solid_fraction(cr.x.reshape(-1, 3), cr.n.reshape(-1, 3), cr.s.reshape(-1), rep(layer_scale),
+                                   rep(layer_weight), rep(layer_threshold), rep(wall), rep(crust), rep(crust_depth),
+                                   rep(compress))
+    solid, crusty = solid.reshape(Pc, K), crusty.reshape(Pc, K)
     rho = rho0[:, None] * solid * cr.inside
     t = (jnp.arange(K, dtype=jnp.float32)[None] + 0.5) * cr.dt[:, None]          # depth along the ray
     alb = albedo[cr.pix]

@@ -102,8 +102,9 @@ def _blurs(params: dict[str, jax.Array], st: StaticPhoto) -> tuple[tuple[jax.Arr
     of the seed's uniform-tint lobe (course notes ch. 2 section 3).
 
     Third: with a crumb (``st.crumb``), the (Pc,STEPS,3) irradiance at its march points, lobe 1's
-    blurred grid read there (``scatter.scatter_and_read``, the same grid as the shaded points),
-    the entry point's direct irradiance where no grid covers the slot; else None.
+    blurred grid read there (``scatter.scatter_and_read``, the same grid as the shaded points)
+    with the lobe's pre/post tints divided out, the entry point's direct irradiance where no grid
+    covers the slot; else None.
     """
     sl = st.slot
     P = st.pos.shape[0]
@@ -125,6 +126,11 @@ def _blurs(params: dict[str, jax.Array], st: StaticPhoto) -> tuple[tuple[jax.Arr
                     m_idx, m_w, rows = grp.march
                     s_term, m_term = _scatter.scatter_and_read(grp.geom, e_in[li], params[f"{sec}.distance"][si] / grp.voxel,
                                                                jnp.ones(3), params[f"{sec}.post_tint"][si], m_idx, m_w)
+                    # the lobe's tints divided out again (exact: they are per slot), so the crumb's
+                    # own colour is crumb.color; amount / pi stay the crumb's (crumb_radiance)
+                    tint = params[f"{sec}.pre_tint"][si] * params[f"{sec}.post_tint"][si]
+                    ok = tint > 1e-6
+                    m_term = jnp.where(ok, m_term / jnp.where(ok, tint, 1.0), 0.0)
                     e_march = e_march.at[rows].set(jnp.where((m_slot[rows] == si)[:, None], m_term, e_march[rows]))
                 else:
                     s_term = _scatter.scatter(grp.geom, e_in[li], params[f"{sec}.distance"][si] / grp.voxel,

@@ -30,7 +30,7 @@ from ..io.preset import Preset, load_preset
 
 SHAPES = ("sphere", "ellipsoid", "rod", "slab", "puck", "wedge", "roll")
 ROLL_CUT = 0.2        # the roll's cut: z = ROLL_CUT on the unit ellipsoid (1, 0.72, 0.72) (keeps ~64 %)
-ROLL_TURN = -40.0     # degrees about +Y: turns the cut face toward the camera's left, crust on the right
+ROLL_TURN = -55.0     # degrees about +Y: turns the cut face toward the camera's left, crust on the right
 BACKDROP = 0.07          # linear grey behind the food: a restrained set so the food pops (lighting §5)
 DEFAULT_SIZE_MM = 50.0
 
