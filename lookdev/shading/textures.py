@@ -38,26 +38,22 @@ def _u01(h):
     return (h >> _U32(8)).astype(jnp.float32) * jnp.float32(1.0 / (1 << 24))
 
 
+_OFFSETS = np.array([[dx, dy, dz] for dx in (-1, 0, 1) for dy in (-1, 0, 1) for dz in (-1, 0, 1)], np.int32)
+
+
 def _feature_d2(points, frequency, seed: int, jitter: float):
-    """Squared distances (N,) from ``points`` (N,3) * frequency to the feature point of each of
-    the 27 cells around it (one jittered feature per unit cell, the integer hash above), yielded
-    one neighbour at a time: the one feature layout ``cellular`` and ``smooth_f1`` share."""
+    """Squared distances (N,27) float32 from ``points`` (N,3) * frequency to the feature point of
+    each of the 27 cells around it (one jittered feature per unit cell, the integer hash above),
+    all neighbours at once: the one feature layout ``cellular`` and ``smooth_f1`` share."""
     p = jnp.asarray(points, jnp.float32).reshape(-1, 3) * jnp.float32(frequency)
     cell = jnp.floor(p)
     frac = p - cell
-    ci = cell.astype(jnp.int32)
-    for dx in (-1, 0, 1):
-        for dy in (-1, 0, 1):
-            for dz in (-1, 0, 1):
-                ix, iy, iz = ci[:, 0] + dx, ci[:, 1] + dy, ci[:, 2] + dz
-                h = _hash_u32(ix, iy, iz, seed)
-                fx = _u01(h)
-                fy = _u01(_hash_u32(ix, iy, iz, seed + 1))
-                fz = _u01(_hash_u32(ix, iy, iz, seed + 2))
-                feat = jnp.stack([fx, fy, fz], 1)
-                feat = 0.5 + jnp.float32(jitter) * (feat - 0.5)
-                d = jnp.array([dx, dy, dz], jnp.float32)[None] + feat - frac
-                yield jnp.sum(d * d, 1)
+    ci = cell.astype(jnp.int32)[:, None, :] + jnp.asarray(_OFFSETS)[None]      # (N,27,3)
+    ix, iy, iz = ci[..., 0], ci[..., 1], ci[..., 2]
+    feat = jnp.stack([_u01(_hash_u32(ix, iy, iz, seed + k)) for k in range(3)], -1)
+    feat = 0.5 + jnp.float32(jitter) * (feat - 0.5)
+    d = jnp.asarray(_OFFSETS, jnp.float32)[None] + feat - frac[:, None, :]
+    return jnp.sum(d * d, -1)
 
 
 @functools.partial(jax.jit, static_argnames=("seed",))
@@ -66,12 +62,9 @@ def cellular(points, frequency=1.0, seed: int = 0, jitter: float = 1.0):
     point, in units of cells (cell size = 1/frequency). Returns (F1 (N,), F2 (N,)) float32,
     0 <= F1 <= F2; F1 <= sqrt(3) * jitter-ish (always < sqrt(3)); F1 = 0 exactly at a feature.
     """
-    n = jnp.asarray(points).reshape(-1, 3).shape[0]
-    best1 = jnp.full((n,), 1e9, jnp.float32)
-    best2 = jnp.full((n,), 1e9, jnp.float32)
-    for d2 in _feature_d2(points, frequency, seed, jitter):
-        best2 = jnp.minimum(best2, jnp.maximum(best1, d2))
-        best1 = jnp.minimum(best1, d2)
+    d2 = _feature_d2(points, frequency, seed, jitter)
+    two = -jax.lax.top_k(-d2, 2)[0]          # the two smallest squared distances, exact
+    best1, best2 = two[:, 0], two[:, 1]
     # sqrt guarded so the (unused) derivative at a feature point stays finite
     safe = lambda x: jnp.where(x > 0, jnp.sqrt(jnp.where(x > 0, x, 1.0)), 0.0)  # noqa: E731
     return safe(best1), safe(best2)
@@ -83,9 +76,9 @@ def smooth_f1(points, seed: int = 0, k: float = 0.02, jitter: float = 1.0):
     squared distances, ``-k log sum_i exp(-d_i^2 / k)`` (k in cell^2; Quilez, "smooth minimum").
     C-infinity in the position, so a hypertexture built on it passes ``check_grads`` through its
     scale; it differs from ``cellular``'s F1 by at most ~k log(27) / (2 F1) where two features are
-    almost equally near, and by < 1e-6 elsewhere. (N,) float32, >= 1e-3. Not jitted: it is traced
+    almost equally near, and by < 1e-5 elsewhere. (N,) float32, >= 1e-3. Not jitted: it is traced
     inside the caller's program (crumb.density)."""
-    d2 = jnp.stack(list(_feature_d2(points, 1.0, seed, jitter)), 1)   # (N, 27)
+    d2 = _feature_d2(points, 1.0, seed, jitter)   # (N, 27)
     m = -jnp.float32(k) * jax.nn.logsumexp(-d2 / jnp.float32(k), axis=1)
     # smooth, NaN-safe sqrt: the smooth minimum may dip a little below 0 between close features
     return jnp.sqrt(jnp.maximum(m, 0.0) + 1e-6)
