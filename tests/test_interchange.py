@@ -44,7 +44,7 @@ def _fresh(path: Path):
 
 
 def test_library_is_complete():
-    assert len(list((ROOT / "materials").glob("*.toml"))) == 16 and (ROOT / "materials" / "reference-slots").is_dir()
+    assert len(list((ROOT / "materials").glob("*.toml"))) == 17 and (ROOT / "materials" / "reference-slots").is_dir()
 
 
 @pytest.mark.parametrize("src", PRESETS, ids=lambda p: p.relative_to(ROOT / "materials").as_posix())

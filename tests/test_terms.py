@@ -89,6 +89,9 @@ def test_each_term_of_shade_is_a_direct_call_of_its_function(scene):
     close(t["diffuse"], scatter.softened_diffuse(albedo, st.e_diffuse, soft, pp("diffuse.softening"), st.fleck))
     close(t["scatter"], scat)
     close(t["base"], blend.smooth_max(t["diffuse"], t["scatter"], v["scatter.blend"]))
+    # no [crumb] here: the crumb term is the base itself (tests/test_crumb.py checks it with a crumb)
+    assert st.crumb is None
+    np.testing.assert_array_equal(t["crumb"], t["base"])
 
     close(t["gummi"], gummi.gummi_radiance(albedo, pp("gummi.amount"), st.gummi_e, pp("gummi.falloff"), st.gummi_t))
     assert t["gummi"].max() > 0
