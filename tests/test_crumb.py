@@ -6,6 +6,7 @@ measured smaller near the crust than in the interior, and the renderer: a torn r
 [crumb] term is crumb.crumb_radiance, whose density 0 renders bit-identically to no [crumb].
 """
 import dataclasses
+from pathlib import Path
 
 import equinox as eqx
 
@@ -18,11 +19,10 @@ from scipy import ndimage
 
 from lookdev import shading
 from lookdev.io.packet import load_packet
-from lookdev.io.preset import load_preset, with_values
+from lookdev.io.preset import load_preset
 from lookdev.shading import crumb, scatter
 from lookdev.tools.gallery import roll_cut_plane, rig_packet, scaled_preset, shape_mesh
 from lookdev.tools.rendering import RenderCache
-from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 TINY = shading.RenderSettings(ss=1, grid=20, surface_samples=1500, gummi_res=64, gummi_layers=4,
@@ -30,7 +30,7 @@ TINY = shading.RenderSettings(ss=1, grid=20, surface_samples=1500, gummi_res=64,
 K = crumb.STEPS
 
 
-def _synthetic(pc=4, P=6, seed=0, s_deep=50.0):
+def _synthetic(pc=4, seed=0, s_deep=50.0):
     """CrumbData of ``pc`` points inside a loaf (all inside, ``s_deep`` below the crust)."""
     r = np.random.default_rng(seed)
     x = r.uniform(-8, 8, (pc, K, 3)).astype(np.float32)
@@ -72,7 +72,7 @@ def test_march_without_density_is_what_lies_behind_and_uniform_density_is_beer_l
 
 
 def test_crumb_radiance_analytic_cases():
-    cr = _synthetic(pc=4, P=6)
+    cr = _synthetic(pc=4)
     r = np.random.default_rng(2)
     base = jnp.asarray(r.uniform(0.1, 1, (6, 3)), jnp.float32)
     albedo = jnp.asarray(r.uniform(0.1, 1, (6, 3)), jnp.float32)
@@ -93,7 +93,7 @@ def test_crumb_radiance_analytic_cases():
 
 
 def test_crumb_term_gradients_pass_check_grads():
-    cr = _synthetic(pc=2, P=3, s_deep=4.0)          # inside the compression profile and near the crust
+    cr = _synthetic(pc=2, s_deep=4.0)          # inside the compression profile and near the crust
     cr = dataclasses.replace(cr, s=cr.s * jnp.linspace(0.3, 2.0, K)[None])
     r = np.random.default_rng(3)
     base = jnp.asarray(r.uniform(0.1, 1, (3, 3)), jnp.float32)

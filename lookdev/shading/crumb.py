@@ -18,7 +18,8 @@ and "it still used scattering to create a soft look". Here, one function per con
                      K at the crust (bubbles flattened to 1 - compress of their size), 1 at
                      u = 1/3 and again (with zero shift, so no seam) from s = crust_depth on; a
                      slight stretch (down to 1 - (K-1)/3) between. crust mask = 1 - smoothstep(s /
-                     crust): no bubbles inside the crust's thickness, and the crust's own colour.
+                     crust): solid at the surface, bubbles fading in across the crust's thickness,
+                     and the crust's own colour there.
     march(...)       front-to-back Beer-Lambert compositing over STEPS fixed steps of length dt:
                        tau_k = rho_k dt, alpha_k = 1 - exp(-tau_k), T_k = exp(-sum_{j<k} tau_j)
                        C = sum_k T_k alpha_k L_k + T_STEPS * behind
