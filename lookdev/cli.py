@@ -156,6 +156,28 @@ def cmd_packet_from_usd(a) -> int:
     return 0
 
 
+def cmd_packet_calibrate(a) -> int:
+    """``lookdev packet calibrate``: the [calibration] table and the chart swatch (issue #17)."""
+    from .tools.calibrate import calibrate
+
+    corners = None
+    if a.corners:
+        try:
+            v = [float(x) for x in a.corners.replace(";", ",").split(",")]
+        except ValueError:
+            v = []
+        if len(v) != 8:
+            raise LookdevError("--corners takes 8 numbers: x1,y1,x2,y2,x3,y3,x4,y4 (pixels)", key="--corners")
+        corners = [v[i:i + 2] for i in range(0, 8, 2)]
+    r = calibrate(a.packet, a.chart, method=a.method, corners=corners)
+    c = r["calibration"]
+    print(f"chart in {c.chart_photo}: patch ΔE00 mean {c.delta_e2000_before[0]:.2f} -> {c.delta_e2000_after[0]:.2f} "
+          f"(max {c.delta_e2000_before[1]:.2f} -> {c.delta_e2000_after[1]:.2f}), {c.method}, exposure x{c.exposure_scale:.4g}"
+          + (" (exposure uncertain: no [[photos.chart]] position)" if c.exposure_uncertain else ""))
+    print(f"wrote [calibration] to {Path(a.packet) / 'packet.toml'} and {r['swatch']}")
+    return 0
+
+
 def cmd_references_build(a) -> int:
     import runpy
 
@@ -208,6 +230,18 @@ def build_parser() -> argparse.ArgumentParser:
             fu.add_argument("--name", help="packet name (default: from the stage file name)")
             fu.add_argument("--time", type=float, help="time code to sample (default: the default time)")
             fu.set_defaults(fn=cmd_packet_from_usd)
+            ca = tools.add_parser("calibrate", help="colour-calibrate a packet from a ColorChecker (pip install .[photos])",
+                                  description="Find the ColorChecker Classic in one photo, fit a colour correction and "
+                                              "the exposure, write [calibration] into packet.toml and a swatch PNG. "
+                                              "Photos are never modified; the calibration is applied on load.")
+            ca.add_argument("packet", type=Path, help="packet folder")
+            ca.add_argument("--chart", required=True, metavar="PHOTO", help="name of the photo showing the chart")
+            ca.add_argument("--method", choices=("finlayson2015", "cheung2004", "vandermonde"), default="finlayson2015",
+                            help="colour-correction method (colour-science): root-polynomial Finlayson 2015 "
+                                 "(default), Cheung 2004, Vandermonde")
+            ca.add_argument("--corners", metavar="X1,Y1,...,X4,Y4",
+                            help="the patch grid's four corner pixels instead of detection (any order round it)")
+            ca.set_defaults(fn=cmd_packet_calibrate)
 
     f = sub.add_parser("fit", help="fit presets to a photo packet",
                        description="Fit material presets to the fit photos of a packet with optimistix.")

@@ -16,7 +16,8 @@ from .errors import LookdevError
 # header must not make us allocate gigabytes).
 MAX_PIXELS = 64 * 1024 * 1024
 
-COLORSPACES = ("lin_rec709", "srgb", "acescg")
+# camera_raw (issue #17): a camera RAW file developed by ``io.raw`` (rawpy), already lin_rec709
+COLORSPACES = ("lin_rec709", "srgb", "acescg", "camera_raw")
 
 
 def _oiio():
@@ -134,7 +135,7 @@ def resize_area(img: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
 
 def to_lin_rec709(rgb: np.ndarray, colorspace: str) -> np.ndarray:
     """Convert (..., 3) RGB in ``colorspace`` to scene-linear Rec.709 (colour-science for ACEScg)."""
-    if colorspace == "lin_rec709":
+    if colorspace in ("lin_rec709", "camera_raw"):
         return rgb.astype(np.float32)
     if colorspace == "srgb":
         return srgb_decode(rgb)

@@ -14,6 +14,15 @@ Optional keys this project adds (older tools ignore them, as the spec asks):
 * ``[[photos.cards]]`` — extra reflection cards (see ``lookdev.cards``): ``shape`` rect | disk |
   dome, ``position``, ``look_at``, ``up``, ``size``, ``color``, ``intensity``, optional ``image``
   (a path inside the packet) or ``pattern = "broken"``.
+* ``[[photos]] colorspace = "camera_raw"`` — a camera RAW file, developed by ``io.raw`` (rawpy);
+  sensor-clipped pixels leave the photo's mask. ``raw_white_balance = [r, g, b]`` — multipliers
+  instead of the camera's as-shot white balance.
+* ``[[photos]] camera_model = "Make Model"`` — the camera body, when the file's metadata does not
+  say (a calibration applies to the photos of one camera).
+* ``[[photos.chart]]`` — a ColorChecker in this photo: ``position``, ``normal`` (world, packet
+  units; the chart's irradiance sets the exposure), optional ``corners`` (4 [x, y] pixels).
+* ``[calibration]`` — the colour calibration ``lookdev packet calibrate`` writes (``io.calibration``),
+  applied on load to every photo of its camera.
 * ``scatter_groups = [["steak", "potato"]]`` — slots listed together share one scatter grid
   (the seed's rotten pile, where irradiance bleeding between foods is wanted).
 """
@@ -24,6 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .calibration import Calibration, apply_calibration, parse_calibration
 from .errors import LookdevError, warn
 from .images import COLORSPACES, image_size, read_image, to_lin_rec709, to_rgb
 from .units import UNITS
@@ -80,6 +90,16 @@ class Card:
 
 
 @dataclass(frozen=True)
+class Chart:
+    """A ColorChecker in a photo (``[[photos.chart]]``): world position and normal (packet
+    units), optional (4, 2) corner pixels [x, y] (any order round the chart)."""
+
+    position: tuple[float, float, float]
+    normal: tuple[float, float, float]
+    corners: tuple[tuple[float, float], ...] | None = None
+
+
+@dataclass(frozen=True)
 class Photo:
     name: str
     file: Path
@@ -95,6 +115,10 @@ class Photo:
     cards: tuple[Card, ...] = ()
     key: str = ""  # 'photos[i]', for messages
     extras: dict = field(default_factory=dict, compare=False)
+    camera_model: str | None = None                        # issue #17: optional keys
+    raw_white_balance: tuple[float, float, float] | None = None
+    charts: tuple[Chart, ...] = ()
+    calibrated: bool = False                               # the packet's [calibration] applies
 
 
 @dataclass(frozen=True)
@@ -117,6 +141,7 @@ class Packet:
     photos: tuple[Photo, ...]
     scatter_groups: tuple[tuple[str, ...], ...] = ()
     extras: dict = field(default_factory=dict, compare=False)
+    calibration: Calibration | None = field(default=None, compare=False)
 
     @property
     def slots(self) -> tuple[str, ...]:
@@ -214,10 +239,29 @@ def _parse_card(t: Table, root: Path) -> Card:
     return card
 
 
+def _parse_chart(t: Table) -> Chart:
+    n = _vec3(t, "normal")
+    if np.linalg.norm(n) < 1e-12:
+        raise t.err("normal", "normal must not be the zero vector")
+    corners = t.raw("corners", None)
+    if corners is not None:
+        if not (isinstance(corners, list) and len(corners) == 4 and all(isinstance(c, list) and len(c) == 2 for c in corners)):
+            raise t.err("corners", "must be 4 [x, y] pixel positions")
+        corners = tuple(tuple(check_number(x, t.file, f"{t.k('corners')}[{i}]") for x in c) for i, c in enumerate(corners))
+    t.extras({"position", "normal", "corners"})
+    return Chart(position=_vec3(t, "position"), normal=tuple(float(x) for x in np.asarray(n) / np.linalg.norm(n)),
+                 corners=corners)
+
+
 def _parse_photo(t: Table, root: Path) -> Photo:
     name = t.str("name", pattern=NAME_RE)
     file = safe_path(root, t.raw("file"), t.file, t.k("file"))
-    h, w, _ = image_size(file, key=t.k("file"))
+    if t.raw("colorspace", None) == "camera_raw":
+        from .raw import raw_size
+
+        h, w = raw_size(file, key=t.k("file"))
+    else:
+        h, w, _ = image_size(file, key=t.k("file"))
     mask_rel = t.raw("mask", None)
     mask = None
     if mask_rel is not None:
@@ -240,11 +284,14 @@ def _parse_photo(t: Table, root: Path) -> Photo:
             if int(want) != have:
                 raise t.err(dim, f"declares {dim} {int(want)} but the image {t.data.get('file')!r} has {have}")
     known = {"name", "file", "colorspace", "mask", "role", "exposure", "exposure_uncertain", "camera", "lights", "cards",
-             "width", "height"}
+             "width", "height", "camera_model", "raw_white_balance", "chart"}
+    wb = t.vec("raw_white_balance", 3, None, lo=0.0, lo_open=True) if t.has("raw_white_balance") else None
     photo = Photo(
         name=name, file=file, colorspace=t.str("colorspace", choices=COLORSPACES), role=t.str("role", choices=("fit", "holdout")),
         camera=cam, lights=lights, height=h, width=w, mask=mask, exposure=t.float("exposure", 0.0, lo=-30.0, hi=30.0),
         exposure_uncertain=t.bool("exposure_uncertain", False), cards=cards, key=t.key, extras=t.extras(known),
+        camera_model=t.str("camera_model", None), raw_white_balance=wb,
+        charts=tuple(_parse_chart(c) for c in t.tables("chart", [])),
     )
     return photo
 
@@ -303,23 +350,81 @@ def load_packet(folder: str | Path) -> Packet:
             if s not in slots:
                 raise t.err(f"scatter_groups[{gi}]", f"unknown slot {s!r}")
         groups.append(tuple(g))
-    known = {"format", "name", "description", "units", "objects", "photos", "scatter_groups"}
+    known = {"format", "name", "description", "units", "objects", "photos", "scatter_groups", "calibration"}
+    cal = parse_calibration(t.table("calibration")) if t.has("calibration") else None
+    if cal is not None:
+        photos = _calibrated(photos, cal, file)
     return Packet(root=folder.resolve(), file=file, name=name, description=t.str("description", ""), units=units,
-                  objects=tuple(objects), photos=photos, scatter_groups=tuple(groups), extras=t.extras(known))
+                  objects=tuple(objects), photos=photos, scatter_groups=tuple(groups), extras=t.extras(known),
+                  calibration=cal)
 
 
-def load_photo(packet: Packet, photo: Photo) -> np.ndarray:
-    """Photo pixels as (H, W, 3) float32 lin_rec709 with the photo's ``exposure`` (stops) applied."""
-    raw = read_image(photo.file, key=f"{photo.key}.file")
-    rgb = to_lin_rec709(to_rgb(raw), photo.colorspace)
+def photo_camera(photo: Photo) -> str | None:
+    """The camera body of a photo: its ``camera_model`` key, else the file's metadata, else None."""
+    from .raw import file_camera
+
+    return photo.camera_model or file_camera(photo.file)
+
+
+def one_camera(photos, file: Path, want: str | None = None) -> str | None:
+    """The one camera of ``photos`` (None if no photo says). Two known, different cameras are an
+    error naming the odd photo's file: one colour calibration cannot serve two cameras."""
+    for ph in photos:
+        c = photo_camera(ph)
+        if c is None:
+            continue
+        if want is None:
+            want = c
+        elif c != want:
+            raise LookdevError(f"photo {ph.name!r} was taken with {c!r} but the packet's other photos (or its "
+                               f"calibration) with {want!r}; a packet's photos must come from one camera",
+                               file=ph.file, key=f"{ph.key}.file")
+    return want
+
+
+def _calibrated(photos, cal: Calibration, file: Path):
+    """Photos marked for the calibration (all of them: one camera per packet)."""
+    from dataclasses import replace
+
+    one_camera(photos, file, cal.camera or None)
+    return tuple(replace(ph, calibrated=True, exposure_uncertain=ph.exposure_uncertain or cal.exposure_uncertain)
+                 for ph in photos)
+
+
+def decode_photo(photo: Photo) -> tuple[np.ndarray, np.ndarray]:
+    """A photo's pixels decoded by its colorspace, before any calibration and exposure.
+    Returns (rgb, clipped): (H, W, 3) float32 linear, (H, W) bool where the sensor clipped
+    (RAW: the white level; 8/16-bit files: a channel at full scale; float files: none)."""
+    if photo.colorspace == "camera_raw":
+        from .raw import read_raw
+
+        rgb, clipped = read_raw(photo.file, key=f"{photo.key}.file", white_balance=photo.raw_white_balance)
+    else:
+        raw = to_rgb(read_image(photo.file, key=f"{photo.key}.file"))
+        rgb = to_lin_rec709(raw, photo.colorspace)
+        integer = photo.file.suffix.lower() not in (".exr", ".hdr", ".pfm", ".fits")
+        clipped = (raw >= 1.0).any(-1) if integer else np.zeros(raw.shape[:2], bool)
     if not np.all(np.isfinite(rgb)):
         bad = int((~np.isfinite(rgb)).any(-1).sum())
         raise LookdevError(f"photo has {bad} NaN or infinite pixels", file=photo.file, key=f"{photo.key}.file")
+    return rgb, clipped
+
+
+def load_photo(packet: Packet, photo: Photo) -> np.ndarray:
+    """Photo pixels as (H, W, 3) float32 lin_rec709 with the packet's calibration (photos of its
+    camera) and the photo's ``exposure`` (stops) applied."""
+    rgb, _ = decode_photo(photo)
+    if photo.calibrated and packet.calibration is not None:
+        rgb = apply_calibration(rgb, packet.calibration)
     return (rgb * np.float32(2.0 ** photo.exposure)).astype(np.float32)
 
 
 def load_mask(packet: Packet, photo: Photo) -> np.ndarray:
-    """(H, W) bool, True where a pixel shows food to fit. No mask -> all True."""
+    """(H, W) bool, True where a pixel shows food to fit. No mask -> all True. RAW and calibrated
+    photos: clipped pixels are never fitted (False)."""
+    if photo.colorspace == "camera_raw" or photo.calibrated:
+        valid = ~decode_photo(photo)[1]
+        return valid if photo.mask is None else valid & load_mask(packet, _unclipped(photo))
     if photo.mask is None:
         return np.ones((photo.height, photo.width), bool)
     m = read_image(photo.mask, key=f"{photo.key}.mask")
@@ -328,6 +433,13 @@ def load_mask(packet: Packet, photo: Photo) -> np.ndarray:
                            file=packet.file, key=f"{photo.key}.mask")
     # alpha-only or RGB masks: any non-zero channel marks food
     return np.any(np.nan_to_num(m) > 0, axis=-1)
+
+
+def _unclipped(photo: Photo) -> Photo:
+    """The photo as a plain (non-RAW, uncalibrated) one, for reading its mask file alone."""
+    from dataclasses import replace
+
+    return replace(photo, colorspace="lin_rec709", calibrated=False)
 
 
 def _plain(v):
