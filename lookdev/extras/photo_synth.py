@@ -125,6 +125,7 @@ def write_camera_file(path: str | Path, cam: np.ndarray, make: str, model: str, 
     spec.attribute("Model", model)
     if fmt == "jpeg":
         spec.attribute("Compression", "jpeg:95")
+        spec.attribute("jpeg:subsampling", "4:4:4")   # no chroma subsampling: small patches keep their colour
     with atomic_path(path) as tmp:
         out = oiio.ImageOutput.create(str(tmp))
         if out is None or not out.open(str(tmp), spec):
@@ -217,11 +218,10 @@ def write_camera_packet(folder: str | Path, linear: str | Path, images: dict, ca
         cam = (cameras or {}).get(p["name"], camera)
         rel = f"photos/{p['name']}.{ext}"
         if fmt == "dng":
-            # before white balance: the sensor sees M @ rgb; AsShotNeutral is the camera's white
-            raw = cam.apply(images[p["name"]], seed_offset=i) / np.asarray(cam.wb, np.float32)
-            raw = raw * float(min(cam.wb))
-            write_linear_dng(folder / rel, np.clip(raw, 0, 1), np.eye(3), np.asarray(cam.wb) / max(cam.wb),
-                             f"{cam.make} {cam.model}")
+            # the sensor's values (its channel sensitivities are ``wb``; it clips before any white
+            # balance); AsShotNeutral is its response to white, which LibRaw divides out
+            write_linear_dng(folder / rel, cam.apply(images[p["name"]], seed_offset=i), np.eye(3),
+                             np.asarray(cam.wb) / max(cam.wb), f"{cam.make} {cam.model}")
             p["colorspace"] = "camera_raw"
         else:
             write_camera_file(folder / rel, cam.apply(images[p["name"]], seed_offset=i), cam.make, cam.model, fmt)

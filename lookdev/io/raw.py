@@ -84,22 +84,27 @@ def read_raw(file: str | Path, key: str | None = None, white_balance=None) -> tu
     file = Path(file)
     rawpy = _rawpy(file, key)
     with _open(file, key) as r:
+        # developed with unit multipliers and the white balance applied here in float: LibRaw
+        # clips at the white level *after* its multipliers, which would cut every photosite
+        # brighter than white / multiplier (a red channel at x2 clips at half scale)
         kw = dict(gamma=(1, 1), no_auto_bright=True, output_bps=16, output_color=rawpy.ColorSpace.raw,
-                  user_flip=0, highlight_mode=rawpy.HighlightMode.Clip, half_size=False)
-        if white_balance is not None:
-            wb = [float(x) for x in white_balance]
-            kw["user_wb"] = [wb[0], wb[1], wb[2], wb[1]]
-        else:
-            kw["use_camera_wb"] = True
+                  user_flip=0, highlight_mode=rawpy.HighlightMode.Clip, half_size=False, user_wb=[1.0, 1.0, 1.0, 1.0])
         try:
-            cam = r.postprocess(**kw)
-            raw = np.asarray(r.raw_image_visible)
+            # the sensor values and white level before postprocess (which scales LibRaw's copy)
+            raw = np.array(r.raw_image_visible)
             white = float(r.white_level)
+            cam = r.postprocess(**kw)
             M = camera_matrix(r)
+            as_shot = np.asarray(r.camera_whitebalance, np.float64)[:3]
         except rawpy.LibRawError as e:
             msg = e.args[0].decode() if e.args and isinstance(e.args[0], bytes) else str(e)
             raise LookdevError(f"LibRaw cannot develop this RAW file ({msg})", file=file, key=key) from None
-    cam = cam[..., :3].astype(np.float64) / 65535.0
+    wb = np.asarray(white_balance, np.float64) if white_balance is not None else as_shot
+    if not (np.all(np.isfinite(wb)) and np.all(wb > 0)):
+        raise LookdevError("the RAW file has no as-shot white balance; give raw_white_balance = [r, g, b]",
+                           file=file, key=key)
+    wb = wb / wb[1]
+    cam = cam[..., :3].astype(np.float64) / 65535.0 * wb
     xyz = cam @ M.T
     rgb = colour.XYZ_to_RGB(xyz, colour.RGB_COLOURSPACES["ITU-R BT.709"], chromatic_adaptation_transform=None)
     clip = raw >= CLIP_SHARE * white
