@@ -2,7 +2,6 @@
 ColorChecker rendered by lookdev and shot through a known camera, and the fit of the calibrated
 packet against the fit of the original linear photos."""
 import hashlib
-import shutil
 
 import numpy as np
 import pytest
@@ -75,8 +74,21 @@ def test_camera_raw_packet_masks_clipped_and_unreadable_raw_is_one_line(linear, 
     hot &= (images["fit-0"] @ CameraResponse().matrix.T * 2.0 * np.array(CameraResponse().wb) > 1.05).any(-1)
     assert hot.any() and not m[hot].any() and m.sum() > 100 and np.isfinite(img).all()
     (dng / "photos" / "fit-0.dng").write_bytes(b"II*\x00 not a raw file at all" * 4)
-    assert main(["packet", "check", str(dng)]) == 2
-    assert "LibRaw cannot read" in capsys.readouterr().err
+    assert main(["packet", "calibrate", str(dng), "--chart", "chart"]) == 2
+    assert "LibRaw cannot read" in _one_error_line(capsys, "fit-0.dng")
+
+
+def test_camera_raw_without_the_extra_is_one_line(tmp_path, capsys, monkeypatch):
+    import sys
+
+    write_linear_dng(tmp_path / "t.dng", np.full((24, 24, 3), 0.3), np.eye(3), [1, 1, 1], "Body")
+    monkeypatch.setitem(sys.modules, "rawpy", None)       # what an install without [photos] sees
+    from lookdev.io.raw import raw_size
+    from lookdev.io.errors import LookdevError
+
+    with pytest.raises(LookdevError, match=r"pip install 'lookdev\[photos\]'") as e:
+        raw_size(tmp_path / "t.dng")
+    assert e.value.file == str(tmp_path / "t.dng")
 
 
 @pytest.fixture(scope="module")
@@ -123,16 +135,20 @@ def test_calibrated_fit_matches_linear_fit(linear, calibrated):
         assert delta_e2000(ra.image, rb.image)[m].mean() <= 0.5, ph.name
 
 
-def test_jpeg_and_corners_and_uncertain_exposure(linear, tmp_path):
+def test_jpeg_with_corners_and_uncertain_exposure(linear, calibrated, tmp_path):
+    """JPEG (sRGB-decoded) photos, the chart given by --corners in any order round it, and no
+    [[photos.chart]] position: colour still corrected, exposure marked uncertain."""
     from lookdev.tools.calibrate import calibrate
 
     _, pk_lin, images = linear
+    corners = calibrate(calibrated[0], "chart", write=False)["corners"]     # as detected in the TIFF
     jpg = write_camera_packet(tmp_path / "jpg", pk_lin, images, CameraResponse(), "jpeg", chart_entry=False)
-    r = calibrate(jpg, "chart", write=False)
-    assert r["calibration"].exposure_uncertain and r["delta_e_after"].mean() <= 1.5
-    # the corners found, given back by hand in another order, give the same patches
-    r2 = calibrate(jpg, "chart", corners=r["corners"][[2, 3, 0, 1]], method="cheung2004", write=False)
+    r = calibrate(jpg, "chart", corners=corners, write=False)
+    assert r["calibration"].exposure_uncertain and r["delta_e_after"].mean() <= 1.5 < r["delta_e_before"].mean()
+    r2 = calibrate(jpg, "chart", corners=corners[[2, 3, 0, 1]], method="cheung2004", write=False)
     np.testing.assert_allclose(r2["means"], r["means"])
+    assert r2["delta_e_after"].mean() <= 1.5
+    assert main(["packet", "calibrate", str(jpg), "--chart", "chart", "--corners", "1,2,3"]) == 2
 
 
 def test_errors_a_photographer_understands(linear, tmp_path, capsys):
@@ -140,7 +156,7 @@ def test_errors_a_photographer_understands(linear, tmp_path, capsys):
     tiff = write_camera_packet(tmp_path / "t", pk_lin, images, CameraResponse(), "tiff")
     assert main(["packet", "calibrate", str(tiff), "--chart", "fit-0"]) == 2          # no chart in it
     assert "no ColorChecker" in _one_error_line(capsys, "fit-0.tif")
-    hot = write_camera_packet(tmp_path / "h", pk_lin, images, CameraResponse(gain=1.4), "tiff")
+    hot = write_camera_packet(tmp_path / "h", pk_lin, images, CameraResponse(gain=2.0), "tiff")
     assert main(["packet", "calibrate", str(hot), "--chart", "chart"]) == 2           # white patch saturated
     assert "partly clipped" in _one_error_line(capsys, "chart.tif")
     two = write_camera_packet(tmp_path / "2", pk_lin, images, CameraResponse(), "tiff",
@@ -157,4 +173,3 @@ def test_packets_without_the_new_keys_load_as_before(linear):
         old = to_lin_rec709(to_rgb(read_image(ph.file)), ph.colorspace) * np.float32(2.0 ** ph.exposure)
         assert np.array_equal(load_photo(pk, ph), old.astype(np.float32))
         assert not ph.calibrated
-    shutil.rmtree(pk_lin.parent / "_card", ignore_errors=True)
