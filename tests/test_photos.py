@@ -173,3 +173,18 @@ def test_packets_without_the_new_keys_load_as_before(linear):
         old = to_lin_rec709(to_rgb(read_image(ph.file)), ph.colorspace) * np.float32(2.0 ** ph.exposure)
         assert np.array_equal(load_photo(pk, ph), old.astype(np.float32))
         assert not ph.calibrated
+
+
+def test_rendered_chart_obeys_the_radiometric_convention(linear, calibrated):
+    """The chart lookdev rendered (original linear photo) reads reflectance * E / pi per patch,
+    E by hand: distant 2.6 * cos(n, light) + dome pi * 0.08; the exposure calibrate uses."""
+    from lookdev.tools.calibrate import chart_irradiance, read_patches, reference_rgb, calibrate
+
+    _, pk_lin, _ = linear
+    corners = calibrate(calibrated[0], "chart", write=False)["corners"]
+    E = chart_irradiance(load_packet(calibrated[0]).photo("chart"))
+    np.testing.assert_allclose(E, 2.6 / np.sqrt(1.5) + np.pi * 0.08, rtol=1e-5)
+    pk = load_packet(pk_lin)
+    ph = pk.photo("chart")
+    means, _, _ = read_patches(load_photo(pk, ph), np.zeros((ph.height, ph.width), bool), corners, ph.file, "k")
+    np.testing.assert_allclose(means, reference_rgb() * E / np.pi, rtol=0.01, atol=1e-4)
