@@ -66,7 +66,8 @@ def _pixel_rays(camera: dict, h: int, w: int, sub: int = 1):
 
 def chart_albedo(camera: dict, h: int, w: int, card_albedo: float = 0.03, sub: int = 4) -> np.ndarray:
     """(h, w, 3) chart albedo seen through ``camera`` on the card plane (box average of sub^2
-    subsamples); pixels off the card get 1 (they are multiplied into nothing)."""
+    subsamples); pixels off the patches get ``card_albedo`` (the black frame; off the card the
+    white render they multiply is 0)."""
     from ..tools.calibrate import reference_rgb
 
     ref = reference_rgb()

@@ -106,7 +106,7 @@ def read_patches(rgb: np.ndarray, clipped: np.ndarray, corners, file, key) -> tu
     err, means, order, clip = best
     # a ColorChecker explains itself to a few per cent; anything else (a wrong quadrilateral) does not
     if err > 0.05 * float(np.sum(ref ** 2)) or not np.all(np.isfinite(means)):
-        raise LookdevError("no ColorChecker Classic found at the given corners (the patches do not match the chart)",
+        raise LookdevError("no ColorChecker Classic found: the patches at the chart corners do not match the chart",
                            file=file, key=key)
     return means.astype(np.float64), order, list(np.flatnonzero(clip))
 
