@@ -188,3 +188,22 @@ def test_rendered_chart_obeys_the_radiometric_convention(linear, calibrated):
     ph = pk.photo("chart")
     means, _, _ = read_patches(load_photo(pk, ph), np.zeros((ph.height, ph.width), bool), corners, ph.file, "k")
     np.testing.assert_allclose(means, reference_rgb() * E / np.pi, rtol=0.01, atol=1e-4)
+
+
+def test_calibration_table_keeps_the_users_packet_text(tmp_path):
+    """calibrate writes [calibration] into packet.toml without losing the user's comments, and a
+    second calibration replaces the first table instead of adding another."""
+    import tomllib
+
+    from lookdev.tools.calibrate import _write_calibration_table
+
+    p = tmp_path / "packet.toml"
+    p.write_text('# shot on set, 2026-12-01\nformat = "lookdev-packet/1"\nname = "dish"  # the hero dish\n\n'
+                 '[[photos]]\nname = "a"\n\n[calibration]\nmethod = "old"\n\n[[objects]]\nname = "o"\n')
+    for method in ("cheung2004", "finlayson2015"):
+        data = tomllib.loads(p.read_text())
+        data["calibration"] = {"method": method, "matrix": [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]}
+        _write_calibration_table(p, data)
+        text = p.read_text()
+        assert "# shot on set, 2026-12-01" in text and "# the hero dish" in text
+        assert text.count("[calibration]") == 1 and tomllib.loads(text) == data

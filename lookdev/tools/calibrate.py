@@ -194,7 +194,7 @@ def calibrate(packet_dir: str | Path, chart: str, method: str = "finlayson2015",
     packet.toml and the swatch PNG (when ``write``). Returns a dict: calibration (Calibration),
     delta_e_before / delta_e_after (24,), means (24, 3), target (24, 3), corners (4, 2), swatch."""
     from ..io.images import write_png
-    from ..io.packet import decode_photo, load_packet, one_camera, write_packet_toml
+    from ..io.packet import decode_photo, load_packet, one_camera
     from ..io.validate import read_toml
 
     if method not in METHODS:
@@ -242,6 +242,40 @@ def calibrate(packet_dir: str | Path, chart: str, method: str = "finlayson2015",
 
             atomic_write_bytes(backup, pk.file.read_bytes())
         data["calibration"] = cal.as_table()
-        write_packet_toml(pk.file, data)
+        _write_calibration_table(pk.file, data)
     return {"calibration": cal, "delta_e_before": de_b, "delta_e_after": de_a, "means": means, "target": target,
             "corners": order, "swatch": swatch_path, "irradiance": E, "names": names}
+
+
+def _write_calibration_table(path, data: dict) -> None:
+    """Write ``data["calibration"]`` into packet.toml keeping the user's text (comments, order):
+    an old ``[calibration]`` table is cut out and the new one appended, atomically. The text is
+    parsed back and must equal ``data``; only if it does not is the whole file re-serialised."""
+    import re
+    import tomllib
+
+    import tomli_w
+
+    from ..io.atomic import atomic_write_text
+    from ..io.packet import write_packet_toml
+
+    text = path.read_text()
+    lines = text.splitlines(keepends=True)
+    out, skip = [], False
+    for ln in lines:
+        head = re.match(r"\s*\[\[?\s*([A-Za-z0-9_.\-\"' ]+?)\s*\]\]?", ln)
+        if head:
+            name = head.group(1).strip().strip("\"'")
+            skip = name == "calibration" or name.startswith("calibration.")
+        if not skip:
+            out.append(ln)
+    body = "".join(out).rstrip("\n") + "\n\n" + tomli_w.dumps({"calibration": data["calibration"]})
+    try:
+        same = tomllib.loads(body) == tomllib.loads(tomli_w.dumps(data))
+    except tomllib.TOMLDecodeError:
+        same = False
+    if same:
+        atomic_write_text(path, body)
+    else:
+        write_packet_toml(path, data)
+
