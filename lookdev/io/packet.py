@@ -16,6 +16,8 @@ Optional keys this project adds (older tools ignore them, as the spec asks):
   (a path inside the packet) or ``pattern = "broken"``.
 * ``scatter_groups = [["steak", "potato"]]`` — slots listed together share one scatter grid
   (the seed's rotten pile, where irradiance bleeding between foods is wanted).
+* ``bounce = false`` (top level) / ``[[photos]] bounce = false`` — no bounce light from the open
+  meshes in this packet / photo (default true; the photo's key wins; ``lookdev.shading.bounce``).
 """
 from __future__ import annotations
 
@@ -94,6 +96,7 @@ class Photo:
     exposure_uncertain: bool = False
     cards: tuple[Card, ...] = ()
     key: str = ""  # 'photos[i]', for messages
+    bounce: bool | None = None   # bounce light from open meshes; None: the packet's ``bounce``
     extras: dict = field(default_factory=dict, compare=False)
 
 
@@ -117,6 +120,7 @@ class Packet:
     photos: tuple[Photo, ...]
     scatter_groups: tuple[tuple[str, ...], ...] = ()
     extras: dict = field(default_factory=dict, compare=False)
+    bounce: bool = True          # bounce light from open meshes (photos may override)
 
     @property
     def slots(self) -> tuple[str, ...]:
@@ -240,11 +244,12 @@ def _parse_photo(t: Table, root: Path) -> Photo:
             if int(want) != have:
                 raise t.err(dim, f"declares {dim} {int(want)} but the image {t.data.get('file')!r} has {have}")
     known = {"name", "file", "colorspace", "mask", "role", "exposure", "exposure_uncertain", "camera", "lights", "cards",
-             "width", "height"}
+             "width", "height", "bounce"}
     photo = Photo(
         name=name, file=file, colorspace=t.str("colorspace", choices=COLORSPACES), role=t.str("role", choices=("fit", "holdout")),
         camera=cam, lights=lights, height=h, width=w, mask=mask, exposure=t.float("exposure", 0.0, lo=-30.0, hi=30.0),
         exposure_uncertain=t.bool("exposure_uncertain", False), cards=cards, key=t.key, extras=t.extras(known),
+        bounce=t.bool("bounce") if t.has("bounce") else None,
     )
     return photo
 
@@ -303,9 +308,10 @@ def load_packet(folder: str | Path) -> Packet:
             if s not in slots:
                 raise t.err(f"scatter_groups[{gi}]", f"unknown slot {s!r}")
         groups.append(tuple(g))
-    known = {"format", "name", "description", "units", "objects", "photos", "scatter_groups"}
+    known = {"format", "name", "description", "units", "objects", "photos", "scatter_groups", "bounce"}
     return Packet(root=folder.resolve(), file=file, name=name, description=t.str("description", ""), units=units,
-                  objects=tuple(objects), photos=photos, scatter_groups=tuple(groups), extras=t.extras(known))
+                  objects=tuple(objects), photos=photos, scatter_groups=tuple(groups), extras=t.extras(known),
+                  bounce=t.bool("bounce", True))
 
 
 def load_photo(packet: Packet, photo: Photo) -> np.ndarray:

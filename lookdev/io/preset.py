@@ -21,6 +21,9 @@ Sections this project adds to the core (all optional; see README "Preset extensi
   sum of Gaussians of d'Eon & Luebke 2007 ("Advanced Techniques for Realistic Real-Time Skin
   Rendering", GPU Gems 3 ch. 14). Same units, ranges and defaults as ``[scatter]``'s keys; an
   absent section is off (amount 0) and is not even computed (``shading.static.used_lobes``).
+* ``[bounce]`` amount — how much of the bounce light from the packet's open meshes (a board
+  lit by the photo's lights) this material receives (issue #13, extension 3;
+  ``lookdev.shading.bounce``). Absent: 0, and the bounce light is not even built.
 * ``[primvars]`` scatter = "NAME", softening_mask = "NAME" — per-vertex PLY properties that
   weight the scatter amount, and mask flecks out of diffuse softening.
 * ``[provenance]`` free-form table (source, parent, direction, t, packet, fitted errors, date).
@@ -107,6 +110,8 @@ PARAMS: tuple[ParamSpec, ...] = (
       for name, size, lo, hi, default, off, length in (
           ("distance", 1, 0.0, INF, 1.0, 1.0, 1), ("pre_tint", 3, 0.0, 16.0, _W, _W, 0),
           ("post_tint", 3, 0.0, 16.0, _W, _W, 0), ("amount", 1, 0.0, 100.0, 1.0, 0.0, 0))),
+    # bounce light received from open meshes (shading.bounce): fittable (``--params bounce``), not by default
+    ParamSpec("bounce.amount", 1, 0.0, 10.0, 1.0, 0.0, core=False),
 )
 #: the scatter lobes' sections in lobe order; lobe 1 is the seed's ``[scatter]`` (it owns ``blend``)
 LOBE_SECTIONS = ("scatter", "scatter2", "scatter3")

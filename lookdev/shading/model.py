@@ -5,6 +5,8 @@ sections 3-4, lighting chapter sections 3-4), each term one call of its module's
 
     albedo   = diffuse.color * textures * browning, jittered per object       (textures.albedo)
     E        = direct irradiance at the point (shadowed)                       (static.direct_light)
+               + bounce.amount * sum_s board_color_s * B_s, the light of the lit open meshes
+               (only where a preset has [bounce]; it feeds E_soft and scatter too) (bounce.py)
     E_soft   = normalised short blur of whole-surface irradiance, no tint      (scatter.scatter)
     diffuse  = albedo / pi * mix(E, E_soft, softening * (1 - fleck mask))      (scatter.softened_diffuse)
     scatter  = amount * post_tint * blur(pre_tint * E_surface; distance) / pi  (scatter.scatter_radiance)
@@ -28,6 +30,7 @@ import jax.numpy as jnp
 
 from ..io.preset import LOBE_SECTIONS, PARAMS, Preset, to_params
 from . import blend as _blend
+from . import bounce as _bounce
 from . import cards as _cards
 from . import gummi as _gummi
 from . import scatter as _scatter
@@ -57,8 +60,11 @@ def shade_terms(params: dict[str, jax.Array], st: StaticPhoto) -> dict[str, jax.
     albedo = _tex.albedo(gp("diffuse.color"), st.tex_cell, gp("texture.cellular_color"), st.tex_noise,
                          gp("texture.noise_color"), st.tex_brown, gp("browning.amount"), gp("browning.color"),
                          st.jitter, gp("jitter.hue"), gp("jitter.value"))
-    blurred, soft = _blurs(params, st)
-    diffuse = _scatter.softened_diffuse(albedo, st.e_diffuse, soft, gp("diffuse.softening"), st.fleck)
+    e_direct = st.e_diffuse
+    if st.bounce_e is not None:   # board light adds to the direct light (None: the seed's program)
+        e_direct = e_direct + _bounce.bounce_irradiance(st.bounce_e, params["diffuse.color"], gp("bounce.amount"))
+    blurred, soft = _blurs(params, st, e_direct)
+    diffuse = _scatter.softened_diffuse(albedo, e_direct, soft, gp("diffuse.softening"), st.fleck)
     scatter = _scatter.scatter_radiance(gp("scatter.amount") * st.pv_scatter, blurred[0])
     # extra lobes add before the smooth max (one blend for the sum); with st.lobes == 1 this loop
     # is empty and the program is the seed's one-lobe model, op for op
@@ -81,22 +87,30 @@ def shade_terms(params: dict[str, jax.Array], st: StaticPhoto) -> dict[str, jax.
             "coated": coated, "cards": cards, "specular": spec}
 
 
-def _blurs(params: dict[str, jax.Array], st: StaticPhoto) -> tuple[tuple[jax.Array, ...], jax.Array]:
+def _blurs(params: dict[str, jax.Array], st: StaticPhoto,
+           e_direct: jax.Array | None = None) -> tuple[tuple[jax.Array, ...], jax.Array]:
     """Per scatter lobe (``st.lobes`` of them, ``LOBE_SECTIONS`` order) the (P,3) float32 blurred
     scatter irradiance (its post_tint applied, before amount/pi), and the (P,3) softened
     irradiance (points outside every grid keep their direct irradiance), one grid at a time.
 
     Every lobe is the same IIR blur (``scatter.scatter``) on the group's one grid, with its own
     pre_tint, distance and post_tint: a sum of Gaussians (d'Eon & Luebke 2007, GPU Gems 3 ch. 14)
-    of the seed's uniform-tint lobe (course notes ch. 2 section 3).
+    of the seed's uniform-tint lobe (course notes ch. 2 section 3). ``e_direct`` (P,3): the
+    points' irradiance (default ``st.e_diffuse``; with bounce light added when it is on); a
+    group with bounce data adds its bounce irradiance to both whole-surface irradiances.
     """
     sl = st.slot
     P = st.pos.shape[0]
     secs = LOBE_SECTIONS[:st.lobes]
     scat = [jnp.zeros((P, 3), jnp.float32) for _ in secs]
-    soft = st.e_diffuse
+    soft = st.e_diffuse if e_direct is None else e_direct
     for grp in st.groups:
-        e_in = [grp.e_scatter * (params[f"{sec}.pre_tint"][grp.sample_slot] * grp.sample_amount[:, None]) for sec in secs]
+        e_sc, e_so = grp.e_scatter, grp.e_soft
+        if grp.bounce_e is not None:
+            e_b = _bounce.bounce_irradiance(grp.bounce_e, params["diffuse.color"],
+                                            params["bounce.amount"][grp.sample_slot])
+            e_sc, e_so = e_sc + e_b, e_so + e_b
+        e_in = [e_sc * (params[f"{sec}.pre_tint"][grp.sample_slot] * grp.sample_amount[:, None]) for sec in secs]
         for si in grp.slots:
             mine = (sl[grp.pix] == si)[:, None]
             for li, sec in enumerate(secs):
@@ -104,7 +118,7 @@ def _blurs(params: dict[str, jax.Array], st: StaticPhoto) -> tuple[tuple[jax.Arr
                 s_term = _scatter.scatter(grp.geom, e_in[li], params[f"{sec}.distance"][si] / grp.voxel, jnp.ones(3),
                                           params[f"{sec}.post_tint"][si])
                 scat[li] = scat[li].at[grp.pix].set(jnp.where(mine, s_term, scat[li][grp.pix]))
-            so_term = _scatter.scatter(grp.geom, grp.e_soft, params["diffuse.softening_distance"][si] / grp.voxel,
+            so_term = _scatter.scatter(grp.geom, e_so, params["diffuse.softening_distance"][si] / grp.voxel,
                                        jnp.ones(3), jnp.ones(3))
             soft = soft.at[grp.pix].set(jnp.where(mine, so_term, soft[grp.pix]))
     return tuple(scat), soft

@@ -11,6 +11,7 @@ sections 3-4), assembled by ``build_static`` into a ``StaticPhoto`` for ``shade`
     gummi_fields     thickness and unabsorbed light per Gummi light (gummi)
     scatter_groups   whole-surface irradiance and splat stencils per scatter grid (scatter)
     cards            reflection cards of the photo (cards.cards_for_photo)
+    bounce           light from the open meshes (boards) onto the food (bounce.prepare)
 
 Supersampling: the G-buffer is rasterised at ``ss`` x the resolution and the shaded samples
 are box-averaged by ``model.resolve``, so silhouettes are antialiased like a path tracer's.
@@ -31,6 +32,7 @@ from ..geometry.lights import irradiance as _irradiance
 from ..geometry.scene import Scene, face_normals, merged, surface_samples
 from ..io.errors import LookdevError, warn
 from ..io.preset import LOBE_SECTIONS, Preset
+from . import bounce as _bounce
 from . import cards as _cards
 from . import gummi as _gummi
 from . import scatter as _scatter
@@ -38,7 +40,7 @@ from . import textures as _tex
 from .settings import RenderSettings
 
 
-OPTIONAL_TERMS = ("scatter", "gummi", "cards", "specular")   # terms whose static data is built on demand
+OPTIONAL_TERMS = ("scatter", "gummi", "cards", "specular", "bounce")   # terms whose static data is built on demand
 
 
 class ScatterGroup(eqx.Module):
@@ -52,6 +54,7 @@ class ScatterGroup(eqx.Module):
     pix: jax.Array           # (Pg,) i32 index into the static's shaded points
     voxel: jax.Array         # () f32 voxel edge (packet units); a leaf, so a new grid size does not retrace
     slots: tuple[int, ...] = eqx.field(static=True)
+    bounce_e: Any = None     # (N,S,3) bounce irradiance per board slot / its albedo (bounce.py); None: off
 
 
 class StaticPhoto(eqx.Module):
@@ -69,7 +72,10 @@ class StaticPhoto(eqx.Module):
       card arrays (see cards.py) passed through ``cards``;
       terms: the optional terms built (build_static's ``terms``); the others are empty;
       lobes: how many scatter lobes ``shade`` computes (1 to 3, ``LOBE_SECTIONS`` order; static,
-      so a photo whose presets have no ``[scatter2]`` never traces the extra blurs: ``used_lobes``).
+      so a photo whose presets have no ``[scatter2]`` never traces the extra blurs: ``used_lobes``);
+      bounce_e (P,S,3): bounce irradiance from the open meshes per emitting slot, divided by that
+      slot's albedo (shading.bounce); None when not built (no ``[bounce]``, no board, or the
+      packet / photo says ``bounce = false``), and then ``shade`` adds nothing.
     """
 
     pix: jax.Array
@@ -97,6 +103,7 @@ class StaticPhoto(eqx.Module):
     slot_names: tuple[str, ...] = eqx.field(static=True)
     terms: tuple[str, ...] = eqx.field(static=True, default=OPTIONAL_TERMS)   # optional terms built
     lobes: int = eqx.field(static=True, default=1)   # scatter lobes shaded (see used_lobes)
+    bounce_e: Any = None     # (P,S,3) or None (see above)
 
 
 # --------------------------------------------------------------------------- G-buffer
@@ -278,12 +285,13 @@ def _warn_open_translucent(scene: Scene, slots: list[str], pre: dict[str, Preset
 
 def scatter_groups(packet, scene: Scene, slots: list[str], obj_slot: np.ndarray, slot: np.ndarray, pos, lights: list,
                    pre: dict[str, Preset], packet_objects: list, st: RenderSettings,
-                   max_distance: dict[str, float] | None, lobes: int = 1) -> tuple[ScatterGroup, ...]:
+                   max_distance: dict[str, float] | None, lobes: int = 1, bounce=None) -> tuple[ScatterGroup, ...]:
     """One ScatterGroup per scatter grid: one per slot unless the packet's scatter_groups share
     one. Whole-surface samples of the group's closed objects, their irradiance (all lights for
     softening; times each light's scatter weight for scatter), texture weights of the scatter
     amount, and the splat stencils (scatter.prepare) sized for ``max_distance`` (default twice
-    the largest distance of the first ``lobes`` scatter lobes a slot's preset has)."""
+    the largest distance of the first ``lobes`` scatter lobes a slot's preset has). ``bounce``
+    (a bounce.Bounce or None): its irradiance at the samples too, so board light scatters."""
     spec: list[tuple[int, ...]] = []
     grouped = set()
     for grp in (packet.scatter_groups if packet is not None else ()):
@@ -336,7 +344,8 @@ def scatter_groups(packet, scene: Scene, slots: list[str], obj_slot: np.ndarray,
                                    sample_slot=jnp.asarray(np.concatenate(sslot)),
                                    sample_amount=jnp.asarray(np.concatenate(samt).astype(np.float32)),
                                    pix=jnp.asarray(pix_sel), voxel=jnp.asarray(voxel, jnp.float32),
-                                   slots=tuple(int(x) for x in gs)))
+                                   slots=tuple(int(x) for x in gs),
+                                   bounce_e=None if bounce is None else jnp.asarray(bounce.at(pts, nms, geos))))
     return tuple(groups)
 
 
@@ -359,13 +368,15 @@ def used_terms(presets: dict[str, Preset]) -> frozenset[str]:
             out.add("cards")
         if v["specular.strength"] > 0:
             out.add("specular")
+        if v["bounce.amount"] > 0:
+            out.add("bounce")
     return frozenset(out)
 
 
 def terms_of_keys(keys) -> frozenset[str]:
     """The optional terms that fitting ``keys`` (preset keys) can switch on."""
     prefix = {"scatter.": "scatter", "scatter2.": "scatter", "scatter3.": "scatter", "diffuse.softening": "scatter",
-              "gummi.": "gummi", "reflection.": "cards", "coat.": "cards", "specular.": "specular"}
+              "gummi.": "gummi", "reflection.": "cards", "coat.": "cards", "specular.": "specular", "bounce.": "bounce"}
     return frozenset(t for k in keys for pre, t in prefix.items() if k.startswith(pre))
 
 
@@ -434,8 +445,14 @@ def build_static(packet, scene: Scene, photo, presets: dict[str, Preset], settin
     gummi_e, gummi_t = gummi_fields(lights if "gummi" in terms else [], pos, nrm, scene, st)
     _warn_open_translucent(scene, slots, pre)
     cards = _cards.cards_for_photo(photo) if "cards" in terms else []
-    groups = scatter_groups(packet, scene, slots, obj_slot, slot, pos, lights, pre, pobjs, st, max_distance, lobes) \
-        if "scatter" in terms else ()
+    bounce = bounce_light(packet, scene, photo, lights, obj_slot, len(slots), st) if "bounce" in terms else None
+    groups = scatter_groups(packet, scene, slots, obj_slot, slot, pos, lights, pre, pobjs, st, max_distance, lobes,
+                            bounce) if "scatter" in terms else ()
+    bounce_e = None
+    if bounce is not None:   # food points only: a board does not light itself (planar) here
+        food = np.array([o.closed for o in scene.objects], bool)[g["obj"]]
+        bounce_e = np.zeros((len(pos), len(slots), 3), np.float32)
+        bounce_e[food] = bounce.at(pos[food], nrm[food], geo[food])
 
     f32 = lambda a: jnp.asarray(a, jnp.float32)  # noqa: E731
     return StaticPhoto(
@@ -444,7 +461,20 @@ def build_static(packet, scene: Scene, photo, presets: dict[str, Preset], settin
         tex_brown=f32(tex["tex_brown"]), fleck=f32(tex["fleck"]), pv_scatter=f32(tex["pv_scatter"]),
         jitter=f32(jitter), gummi_e=f32(gummi_e), gummi_t=f32(gummi_t), spec_l=f32(spec_l), spec_e=f32(spec_e),
         cards=cards, groups=groups, height=H, width=W, ss=st.ss, slot_names=tuple(slots),
-        terms=tuple(t for t in OPTIONAL_TERMS if t in terms), lobes=lobes)
+        terms=tuple(t for t in OPTIONAL_TERMS if t in terms), lobes=lobes,
+        bounce_e=None if bounce_e is None else f32(bounce_e))
+
+
+def bounce_light(packet, scene: Scene, photo, lights: list, obj_slot: np.ndarray, n_slots: int,
+                 st: RenderSettings):
+    """The photo's implied bounce lights (shading.bounce.prepare), or None where the packet or
+    photo switches them off (``bounce = false``; the photo's key wins) or nothing bounces."""
+    on = getattr(photo, "bounce", None)
+    if on is None:
+        on = getattr(packet, "bounce", True) if packet is not None else True
+    if not on or all(o.closed for o in scene.objects):
+        return None
+    return _bounce.prepare(scene, lights, obj_slot, n_slots, st.lights)
 
 
 def coverage(st: StaticPhoto) -> np.ndarray:
