@@ -40,7 +40,7 @@ def test_lambertian_preset_builds_no_optional_term_and_renders_the_same(packet):
 
 @pytest.mark.parametrize("key,term", [("scatter.amount", "scatter"), ("diffuse.softening", "scatter"),
                                       ("gummi.amount", "gummi"), ("reflection.strength", "cards"),
-                                      ("specular.strength", "specular")])
+                                      ("specular.strength", "specular"), ("bounce.amount", "bounce")])
 def test_each_strength_switches_its_term_on(key, term):
     off = {k: 0.0 for k in ("scatter.amount", "diffuse.softening", "gummi.amount", "reflection.strength",
                             "specular.strength")}
@@ -53,7 +53,8 @@ def test_the_full_preset_builds_everything_and_each_term_shows(packet):
     pk, scene = packet
     gen = default_preset("food")
     st, img = _render(pk, scene, gen)
-    assert st.terms == shading.OPTIONAL_TERMS
+    # every term but bounce ([bounce] is not in the default preset; tests/test_bounce.py has it)
+    assert st.terms == tuple(t for t in shading.OPTIONAL_TERMS if t != "bounce")
     for key in ("scatter.amount", "gummi.amount", "reflection.strength", "specular.strength"):
         _, without = _render(pk, scene, with_values(gen, {key: 0.0}), terms=shading.OPTIONAL_TERMS)
         assert np.abs(img - without).max() > 1e-3, key   # the term is really in the picture
