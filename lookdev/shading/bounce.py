@@ -29,6 +29,7 @@ the food (tests/test_bounce.py).
 """
 from __future__ import annotations
 
+import jax.numpy as jnp
 import numpy as np
 
 from ..geometry import shadows as _sh
@@ -72,8 +73,9 @@ def emitters(scene: Scene, lights: list, quality, n: int = EMITTERS):
     for oi in opens:
         o = scene.objects[oi]
         m = 16 * n      # dense first, so the part within reach holds about n samples or more
-        p, nn, a, _, _, g = surface_samples(o, n=m, seed=1000 + oi, return_faces=True)
+        p, _, a, _, _, g = surface_samples(o, n=m, seed=1000 + oi, return_faces=True)
         keep = np.linalg.norm(p.astype(np.float64) - centre, axis=1) < reach
+        # the board's flat facets: geometric normals (its emitting sides and its receiver plane)
         P.append(p[keep]), N.append(g[keep]), A.append(a[keep]), G.append(g[keep])
         O.append(np.full(int(keep.sum()), oi, np.int32))
     pos, nrm, area, geo, obj = (np.concatenate(x) for x in (P, N, A, G, O))
@@ -91,9 +93,7 @@ def emitters(scene: Scene, lights: list, quality, n: int = EMITTERS):
         idx, count = np.unique(idx, return_counts=True)
         pos, nrm, geo, obj = pos[idx], nrm[idx], geo[idx], obj[idx]
         area = area[idx] * count / (n * prob[idx])
-    pos = pos.astype(np.float64)
-    # the board's flat facets: geometric normals (a smooth normal would tilt its receiver plane)
-    nrm = nrm.astype(np.float64)
+    pos, nrm = pos.astype(np.float64), nrm.astype(np.float64)
     e_pos = np.zeros((len(pos), 3))
     e_neg = np.zeros((len(pos), 3))
     for L in lights:
@@ -214,6 +214,4 @@ def prepare(scene: Scene, lights: list, slot_of_obj: np.ndarray, n_slots: int, q
 def bounce_irradiance(bounce_e, diffuse_color, amount):
     """E_bounce (R,3) float32 (JAX): amount (R,) * sum_s diffuse_color (S,3)[s] * bounce_e (R,S,3)[:, s].
     Linear in the board slots' ``diffuse.color``, so gradients reach it."""
-    import jax.numpy as jnp
-
     return amount[:, None] * jnp.einsum("rsc,sc->rc", bounce_e, diffuse_color)
