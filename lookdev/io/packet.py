@@ -30,6 +30,8 @@ Optional keys this project adds (older tools ignore them, as the spec asks):
   applied on load to every photo of its camera.
 * ``scatter_groups = [["steak", "potato"]]`` — slots listed together share one scatter grid
   (the seed's rotten pile, where irradiance bleeding between foods is wanted).
+* ``bounce = false`` (top level) / ``[[photos]] bounce = false`` — no bounce light from the open
+  meshes in this packet / photo (default true; the photo's key wins; ``lookdev.shading.bounce``).
 """
 from __future__ import annotations
 
@@ -153,6 +155,7 @@ class Photo:
     exposure_uncertain: bool = False
     cards: tuple[Card, ...] = ()
     key: str = ""  # 'photos[i]', for messages
+    bounce: bool | None = None   # bounce light from open meshes; None: the packet's ``bounce``
     extras: dict = field(default_factory=dict, compare=False)
     projectors: tuple[Projector, ...] = ()   # [[photos.projectors]], lit like extra lights
     camera_model: str | None = None                        # issue #17: optional keys
@@ -182,6 +185,7 @@ class Packet:
     scatter_groups: tuple[tuple[str, ...], ...] = ()
     extras: dict = field(default_factory=dict, compare=False)
     calibration: Calibration | None = field(default=None, compare=False)
+    bounce: bool = True          # bounce light from open meshes (photos may override)
 
     @property
     def slots(self) -> tuple[str, ...]:
@@ -352,7 +356,7 @@ def _parse_photo(t: Table, root: Path) -> Photo:
             if int(want) != have:
                 raise t.err(dim, f"declares {dim} {int(want)} but the image {t.data.get('file')!r} has {have}")
     known = {"name", "file", "colorspace", "mask", "role", "exposure", "exposure_uncertain", "camera", "lights", "cards",
-             "width", "height", "projectors", "camera_model", "raw_white_balance", "chart"}
+             "width", "height", "projectors", "camera_model", "raw_white_balance", "chart", "bounce"}
     wb = t.vec("raw_white_balance", 3, None, lo=0.0, lo_open=True) if t.has("raw_white_balance") else None
     photo = Photo(
         name=name, file=file, colorspace=t.str("colorspace", choices=COLORSPACES), role=t.str("role", choices=("fit", "holdout")),
@@ -361,6 +365,7 @@ def _parse_photo(t: Table, root: Path) -> Photo:
         projectors=projectors,
         camera_model=t.str("camera_model", None), raw_white_balance=wb,
         charts=tuple(_parse_chart(c) for c in t.tables("chart", [])),
+        bounce=t.bool("bounce") if t.has("bounce") else None,
     )
     return photo
 
@@ -419,13 +424,13 @@ def load_packet(folder: str | Path) -> Packet:
             if s not in slots:
                 raise t.err(f"scatter_groups[{gi}]", f"unknown slot {s!r}")
         groups.append(tuple(g))
-    known = {"format", "name", "description", "units", "objects", "photos", "scatter_groups", "calibration"}
+    known = {"format", "name", "description", "units", "objects", "photos", "scatter_groups", "calibration", "bounce"}
     cal = parse_calibration(t.table("calibration")) if t.has("calibration") else None
     if cal is not None:
         photos = _calibrated(photos, cal, file)
     return Packet(root=folder.resolve(), file=file, name=name, description=t.str("description", ""), units=units,
                   objects=tuple(objects), photos=photos, scatter_groups=tuple(groups), extras=t.extras(known),
-                  calibration=cal)
+                  calibration=cal, bounce=t.bool("bounce", True))
 
 
 def photo_camera(photo: Photo) -> str | None:

@@ -28,6 +28,9 @@ Sections this project adds to the core (all optional; see README "Preset extensi
 * ``[primvars]`` scatter = "NAME", softening_mask = "NAME", torn_face = "NAME" — per-vertex PLY
   properties that weight the scatter amount, mask flecks out of diffuse softening, and mark the
   crumb's torn face (in [0, 1]).
+* ``[bounce]`` amount — how much of the bounce light from the packet's open meshes (a board
+  lit by the photo's lights) this material receives (issue #13, extension 3;
+  ``lookdev.shading.bounce``). Absent: 0, and the bounce light is not even built.
 * ``[provenance]`` free-form table (source, parent, direction, t, packet, fitted errors, date).
 
 A missing core section switches its component off (amount/strength 0), as the spec says.
@@ -128,6 +131,8 @@ PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec("crumb.shadow", 1, 0.0, INF, 3.0, 3.0, length=1, core=False, fit=False, lo_open=True),
     ParamSpec("crumb.plane_point", 3, -INF, INF, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), length=1, core=False, fit=False),
     ParamSpec("crumb.plane_normal", 3, -1.0, 1.0, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), core=False, fit=False),
+    # bounce light received from open meshes (shading.bounce): fittable (``--params bounce``), not by default
+    ParamSpec("bounce.amount", 1, 0.0, 10.0, 1.0, 0.0, core=False),
 )
 #: the scatter lobes' sections in lobe order; lobe 1 is the seed's ``[scatter]`` (it owns ``blend``)
 LOBE_SECTIONS = ("scatter", "scatter2", "scatter3")

@@ -11,6 +11,7 @@ sections 3-4), assembled by ``build_static`` into a ``StaticPhoto`` for ``shade`
     gummi_fields     thickness and unabsorbed light per Gummi light (gummi)
     scatter_groups   whole-surface irradiance and splat stencils per scatter grid (scatter)
     cards            reflection cards of the photo (cards.cards_for_photo)
+    bounce           light from the open meshes (boards) onto the food (bounce.prepare)
 
 Supersampling: the G-buffer is rasterised at ``ss`` x the resolution and the shaded samples
 are box-averaged by ``model.resolve``, so silhouettes are antialiased like a path tracer's.
@@ -31,6 +32,7 @@ from ..geometry.lights import irradiance as _irradiance
 from ..geometry.scene import Scene, face_normals, merged, surface_samples
 from ..io.errors import LookdevError, warn
 from ..io.preset import LOBE_SECTIONS, Preset
+from . import bounce as _bounce
 from . import cards as _cards
 from . import crumb as _crumb
 from . import gummi as _gummi
@@ -39,7 +41,7 @@ from . import textures as _tex
 from .settings import RenderSettings
 
 
-OPTIONAL_TERMS = ("scatter", "gummi", "cards", "specular")   # terms whose static data is built on demand
+OPTIONAL_TERMS = ("scatter", "gummi", "cards", "specular", "bounce")   # terms whose static data is built on demand
 CRUMB = "crumb"   # bread's crumb (issue #18): built on demand too, only where a preset has [crumb]
 
 
@@ -57,6 +59,7 @@ class ScatterGroup(eqx.Module):
     # crumb march points read from this grid: (idx (M,8) i32, w (M,8) f32, rows (M,) i32 into the
     # flattened (Pc*STEPS) march points); None when no [crumb] preset uses the grid
     march: Any = None
+    bounce_e: Any = None     # (N,S,3) bounce irradiance per board slot / its albedo (bounce.py); None: off
 
 
 class StaticPhoto(eqx.Module):
@@ -77,6 +80,9 @@ class StaticPhoto(eqx.Module):
       so a photo whose presets have no ``[scatter2]`` never traces the extra blurs: ``used_lobes``).
       behind (H,W,3) or None: the background's share of each pixel, ``background.behind``; the fit
       and the render composite ``shade`` over it (``background.composite``), ``shade`` never does.
+      bounce_e (P,S,3): bounce irradiance from the open meshes per emitting slot, divided by that
+      slot's albedo (shading.bounce); None when not built (no ``[bounce]``, no board, or the
+      packet / photo says ``bounce = false``), and then ``shade`` adds nothing.
     """
 
     pix: jax.Array
@@ -106,6 +112,7 @@ class StaticPhoto(eqx.Module):
     lobes: int = eqx.field(static=True, default=1)   # scatter lobes shaded (see used_lobes)
     behind: Any = None   # (H,W,3) f32 (1 - coverage) * dome radiance, None without a dome (background.py)
     crumb: Any = None   # crumb.CrumbData of the torn-face points, None without [crumb] (crumb_fields)
+    bounce_e: Any = None     # (P,S,3) or None (see above)
 
 
 # --------------------------------------------------------------------------- G-buffer
@@ -368,14 +375,15 @@ def _warn_open_translucent(scene: Scene, slots: list[str], pre: dict[str, Preset
 def scatter_groups(packet, scene: Scene, slots: list[str], obj_slot: np.ndarray, slot: np.ndarray, pos, lights: list,
                    pre: dict[str, Preset], packet_objects: list, st: RenderSettings,
                    max_distance: dict[str, float] | None, lobes: int = 1,
-                   march: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[ScatterGroup, ...]:
+                   march: tuple[np.ndarray, np.ndarray] | None = None, bounce=None) -> tuple[ScatterGroup, ...]:
     """One ScatterGroup per scatter grid: one per slot unless the packet's scatter_groups share
     one. Whole-surface samples of the group's closed objects, their irradiance (all lights for
     softening; times each light's scatter weight for scatter), texture weights of the scatter
     amount, and the splat stencils (scatter.prepare) sized for ``max_distance`` (default twice
     the largest distance of the first ``lobes`` scatter lobes a slot's preset has). ``march``:
     (points (M,3) world, slot (M,) i32) of the crumb's march points, given read stencils in the
-    grid of their slot (crumb_fields)."""
+    grid of their slot (crumb_fields). ``bounce`` (a bounce.Bounce or None): its irradiance at
+    the samples too, so board light scatters."""
     spec: list[tuple[int, ...]] = []
     grouped = set()
     for grp in (packet.scatter_groups if packet is not None else ()):
@@ -433,7 +441,8 @@ def scatter_groups(packet, scene: Scene, slots: list[str], obj_slot: np.ndarray,
                                    sample_slot=jnp.asarray(np.concatenate(sslot)),
                                    sample_amount=jnp.asarray(np.concatenate(samt).astype(np.float32)),
                                    pix=jnp.asarray(pix_sel), voxel=jnp.asarray(voxel, jnp.float32),
-                                   slots=tuple(int(x) for x in gs), march=mst))
+                                   slots=tuple(int(x) for x in gs), march=mst,
+                                   bounce_e=None if bounce is None else jnp.asarray(bounce.at(pts, nms, geos))))
     return tuple(groups)
 
 
@@ -459,13 +468,16 @@ def used_terms(presets: dict[str, Preset]) -> frozenset[str]:
             out.add("specular")
         if "crumb" in p.sections and v["crumb.amount"] > 0:
             out.add(CRUMB)
+        if v["bounce.amount"] > 0:
+            out.add("bounce")
     return frozenset(out)
 
 
 def terms_of_keys(keys) -> frozenset[str]:
     """The optional terms that fitting ``keys`` (preset keys) can switch on."""
     prefix = {"scatter.": "scatter", "scatter2.": "scatter", "scatter3.": "scatter", "diffuse.softening": "scatter",
-              "gummi.": "gummi", "reflection.": "cards", "coat.": "cards", "specular.": "specular", "crumb.": CRUMB}
+              "gummi.": "gummi", "reflection.": "cards", "coat.": "cards", "specular.": "specular", "crumb.": CRUMB,
+              "bounce.": "bounce"}
     return frozenset(t for k in keys for pre, t in prefix.items() if k.startswith(pre))
 
 
@@ -537,8 +549,14 @@ def build_static(packet, scene: Scene, photo, presets: dict[str, Preset], settin
     _warn_open_translucent(scene, slots, pre)
     cards = _cards.cards_for_photo(photo) if "cards" in terms else []
     crumb, march = crumb_fields(scene, g, pobjs, pre, slot, slots, st) if CRUMB in terms else (None, None)
+    bounce = bounce_light(packet, scene, photo, lights, obj_slot, len(slots), st) if "bounce" in terms else None
     groups = scatter_groups(packet, scene, slots, obj_slot, slot, pos, lights, pre, pobjs, st, max_distance, lobes,
-                            march) if "scatter" in terms else ()
+                            march=march, bounce=bounce) if "scatter" in terms else ()
+    bounce_e = None
+    if bounce is not None:   # food points only: a board does not light itself (planar) here
+        food = np.array([o.closed for o in scene.objects], bool)[g["obj"]]
+        bounce_e = np.zeros((len(pos), len(slots), 3), np.float32)
+        bounce_e[food] = bounce.at(pos[food], nrm[food], geo[food])
 
     f32 = lambda a: jnp.asarray(a, jnp.float32)  # noqa: E731
     return StaticPhoto(
@@ -548,7 +566,7 @@ def build_static(packet, scene: Scene, photo, presets: dict[str, Preset], settin
         jitter=f32(jitter), gummi_e=f32(gummi_e), gummi_t=f32(gummi_t), spec_l=f32(spec_l), spec_e=f32(spec_e),
         cards=cards, groups=groups, height=H, width=W, ss=st.ss, slot_names=tuple(slots),
         terms=tuple(t for t in (*OPTIONAL_TERMS, CRUMB) if t in terms), lobes=lobes, crumb=crumb,
-        behind=_behind(g["coverage"], photo))
+        behind=_behind(g["coverage"], photo), bounce_e=None if bounce_e is None else f32(bounce_e))
 
 
 def _behind(cov: np.ndarray, photo):
@@ -556,6 +574,18 @@ def _behind(cov: np.ndarray, photo):
 
     b = behind(cov, dome_radiance(photo))
     return None if b is None else jnp.asarray(b, jnp.float32)
+
+
+def bounce_light(packet, scene: Scene, photo, lights: list, obj_slot: np.ndarray, n_slots: int,
+                 st: RenderSettings):
+    """The photo's implied bounce lights (shading.bounce.prepare), or None where the packet or
+    photo switches them off (``bounce = false``; the photo's key wins) or nothing bounces."""
+    on = getattr(photo, "bounce", None)
+    if on is None:
+        on = getattr(packet, "bounce", True) if packet is not None else True
+    if not on or all(o.closed for o in scene.objects):
+        return None
+    return _bounce.prepare(scene, lights, obj_slot, n_slots, st.lights)
 
 
 def coverage(st: StaticPhoto) -> np.ndarray:
