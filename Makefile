@@ -37,7 +37,7 @@ test: dev
 	$(VENV)/bin/pytest -n 2 --durations=15 tests
 
 demo: install
-	$(VENV)/bin/lookdev fit references/potato-sphere --preset materials/generic.toml -o out/demo/fit || test $$? -eq 1
+	$(VENV)/bin/lookdev fit references/potato-sphere --preset materials/generic.toml -o out/demo/fit
 	$(VENV)/bin/lookdev render references/potato-sphere --photo rim-left --presets out/demo/fit -o out/demo/render.exr --png out/demo/render.png
 	$(VENV)/bin/lookdev report references/potato-sphere --presets out/demo/fit -o out/demo/report --quality draft || test $$? -eq 1
 	@echo "demo outputs: out/demo/fit (fitted presets, fit.json, images), out/demo/render.exr, out/demo/render.png, out/demo/report/index.html"

@@ -1,6 +1,7 @@
 """The ``lookdev`` command. Every subcommand has ``--help``.
 
-Exit status: 0 success, 1 a validation threshold failed (report) or a fit did not converge,
+Exit status: 0 success (a fit that wrote its presets, at its step limit too), 1 a threshold
+the user asked for was missed (report; fit with --max-delta-e / --max-holdout-delta-e),
 2 unusable input (one line on stderr naming the file and key; never a traceback).
 """
 from __future__ import annotations
@@ -77,19 +78,21 @@ def cmd_presets_check(a) -> int:
 
 
 def cmd_fit(a) -> int:
-    """``lookdev fit``: exit 0 when converged, 1 when it did not (best parameters still written)."""
+    """``lookdev fit``: exit 0 when fitted presets were written (also at the step limit), 1 when a
+    threshold asked for (--max-delta-e, --max-holdout-delta-e) is missed (presets still written)."""
     from .fitting import fit
 
     res = fit(a.packet, a.preset, bind=_binds(a.bind), params=a.params, solver=a.solver, max_steps=a.max_steps,
               resolution=a.resolution, out=a.output, quality=a.quality,
               coarse={"auto": None, "on": True, "off": False}[a.coarse],
+              max_delta_e=a.max_delta_e, max_holdout_delta_e=a.max_holdout_delta_e,
               **({} if a.stop_rtol is None else {"stop_rtol": a.stop_rtol}))
     if a.export:
         from .interchange.files import export_beside
 
         for slot in res.presets:
             print(f"wrote {export_beside(Path(a.output) / f'{slot}.toml', to=a.export)}")
-    return 0 if res.converged else 1
+    return res.exit_status
 
 
 def cmd_report(a) -> int:
@@ -226,6 +229,11 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--stop-rtol", type=_NONNEG,
                    help="stop a level when the best loss of the last 6 steps improved by less than this share "
                         "of itself (default 1e-3; 0 runs --max-steps every time)")
+    f.add_argument("--max-delta-e", type=_NONNEG,
+                   help="exit 1 when a fit photo's mean CIEDE2000 inside its mask ends above this (as report's; "
+                        "default: not checked)")
+    f.add_argument("--max-holdout-delta-e", type=_NONNEG,
+                   help="exit 1 when a holdout photo's mean CIEDE2000 ends above this (default: not checked)")
     f.add_argument("--export", choices=("mtlx", "usd"),
                    help="also write each fitted preset as SLOT.mtlx / SLOT.usda (pip install .[interchange])")
     f.set_defaults(fn=cmd_fit)

@@ -95,13 +95,24 @@ def test_recovery_sphere(main_fit):
     t = truth()
     assert res.converged, res.result
     flagged = {u.split("/", 1)[1] for u in res.unconstrained}
-    # the pre/post tint product (times scatter.amount) is all a single-material grid shows: flagged
-    assert {"scatter.pre_tint", "scatter.post_tint"} & flagged
-    # these the two photos do constrain: none may be flagged (a flag would drop it from the 2 % check)
+    # amount * pre_tint * post_tint is all a single-material grid shows: fitted as ONE colour
+    # (scatter.color), so nothing is left flagged, and that colour is recovered
+    assert flagged == set(), res.unconstrained
+    got = res.params["food"]
     must = ("diffuse.color", "scatter.distance", "scatter.blend", "reflection.strength")
-    assert not flagged & set(must), (sorted(flagged & set(must)), res.unconstrained)
     for k in must:
-        assert _close(res.params["food"][k], t.values[k], 0.02), (k, res.params["food"][k], t.values[k])
+        assert _close(got[k], t.values[k], 0.02), (k, got[k], t.values[k])
+    c_true = t.values["scatter.amount"] * np.asarray(t.values["scatter.pre_tint"]) * np.asarray(t.values["scatter.post_tint"])
+    assert _close(got["scatter.color"], c_true, 0.02), (got["scatter.color"], c_true)
+    assert all(0 < x < 0.02 * c for x, c in zip(res.stderr["food"]["scatter.color"], c_true)), res.stderr["food"]
+    # the split rule: amount stays at the start, pre/post keep the start's ratio, their product is the colour
+    start = perturbed(truth(), FIT_KEYS).values
+    fitted = P.load_preset(main_fit[1] / "food.toml").values
+    assert fitted["scatter.amount"] == pytest.approx(start["scatter.amount"], rel=1e-6)
+    ratio0 = np.asarray(start["scatter.pre_tint"]) / np.asarray(start["scatter.post_tint"])
+    np.testing.assert_allclose(np.asarray(fitted["scatter.pre_tint"]) / np.asarray(fitted["scatter.post_tint"]), ratio0, rtol=1e-5)
+    np.testing.assert_allclose(fitted["scatter.amount"] * np.asarray(fitted["scatter.pre_tint"]) *
+                               np.asarray(fitted["scatter.post_tint"]), got["scatter.color"], rtol=1e-5)
     for p in res.photos:
         assert p["delta_e2000_mean_after"] < 0.2, p
         assert p["delta_e2000_mean_before"] > p["delta_e2000_mean_after"]
@@ -122,7 +133,9 @@ def test_fit_json_schema(main_fit):
         assert k in doc
     assert doc["result"] in ("successful", "max_steps_reached", "nonfinite") and doc["steps"] == res.steps
     s = doc["slots"]["food"]
-    assert set(s["params"]) == set(FIT_KEYS) and set(s["stderr"]) == set(FIT_KEYS)
+    # scatter.amount is not an unknown (the split rule keeps it); scatter.color is
+    fitted_keys = (set(FIT_KEYS) - {"scatter.amount"}) | {"scatter.color"}
+    assert set(s["params"]) == fitted_keys and set(s["stderr"]) == fitted_keys, set(s["params"])
     assert {p["name"]: p["role"] for p in doc["photos"]} == {"key": "fit", "side": "fit", "hold": "holdout"}
     for p in doc["photos"]:
         assert isinstance(p["delta_e2000_mean_before"], float) and isinstance(p["delta_e2000_mean_after"], float)
@@ -190,7 +203,7 @@ def test_cli_end_to_end(sphere, tmp_path):
     doc = json.loads((out / "fit.json").read_text())
     # the photos are renders of truth() and only diffuse.color is off: the fit converges (7 steps), exit 0
     assert rc == 0, (rc, doc["result"], doc["steps"], doc["loss"])
-    assert doc["converged"] is True and doc["status"] == "converged"
+    assert doc["converged"] is True and (doc["status"], doc["exit_status"]) == ("converged", 0)
     assert set(doc["slots"]["food"]["params"]) == {"diffuse.color", "diffuse.softening", "diffuse.softening_distance"}
     assert P.load_preset(out / "food.toml").name == "food"
     # --export mtlx: the fitted preset as MaterialX beside its TOML, reading back equal
@@ -198,6 +211,44 @@ def test_cli_end_to_end(sphere, tmp_path):
 
     (back,) = import_mtlx(out / "food.mtlx")
     assert P.dumps(back) == P.dumps(P.load_preset(out / "food.toml"))
+
+
+def test_cli_thresholds_set_the_exit_status(sphere, tmp_path, capsys):
+    """Exit 1 only for a threshold asked for and missed (the presets are written all the same);
+    the same fit within generous thresholds exits 0. 2 steps from a start far off (same problem
+    structure as test_cli_end_to_end, so no new compile)."""
+    start = tmp_path / "start.toml"
+    P.save_preset(P.with_values(truth(), {"diffuse.color": (0.9, 0.1, 0.9)}, name="start"), start)
+    base = ["fit", str(sphere), "--preset", str(start), "--params", "diffuse", "--max-steps", "2"]
+    assert main(base + ["-o", str(tmp_path / "a"), "--max-holdout-delta-e", "0.01"]) == 1
+    doc = json.loads((tmp_path / "a" / "fit.json").read_text())
+    assert (doc["status"], doc["exit_status"]) == ("threshold missed", 1), doc["status"]
+    assert doc["thresholds"] == {"max_delta_e": None, "max_holdout_delta_e": 0.01}
+    assert "holdout photo hold" in doc["reason"] and "--max-holdout-delta-e 0.01" in doc["reason"], doc["reason"]
+    assert "--max-delta-e" not in doc["reason"]          # fit photos were not checked
+    assert (tmp_path / "a" / "food.toml").is_file()
+    assert "holdout photo hold" in capsys.readouterr().err
+    worst = max(p["delta_e2000_mean_after"] for p in doc["photos"])
+    rc = main(base + ["-o", str(tmp_path / "b"), "--max-delta-e", f"{worst + 0.5:.2f}",
+                      "--max-holdout-delta-e", f"{worst + 0.5:.2f}"])
+    doc = json.loads((tmp_path / "b" / "fit.json").read_text())
+    assert (rc, doc["exit_status"], doc["status"]) == (0, 0, "stopped at the step limit"), doc["reason"]
+
+
+def test_fit_status_rule():
+    """outputs.fit_status: report's pass rule per role, step limit is exit 0, None = not checked."""
+    from lookdev.fitting.outputs import fit_status
+
+    rows = [{"name": "a", "role": "fit", "delta_e2000_mean_after": 1.5},
+            {"name": "h", "role": "holdout", "delta_e2000_mean_after": 2.5}]
+    assert fit_status(rows, "max_steps_reached", 40)["exit_status"] == 0
+    assert fit_status(rows, "successful", 40)["status"] == "converged"
+    assert fit_status(rows, "max_steps_reached", 40, 2.0, 3.0)["exit_status"] == 0
+    assert fit_status(rows, "max_steps_reached", 40, 2.0, 2.5)["exit_status"] == 0     # <= passes, as in report
+    out = fit_status(rows, "successful", 40, 1.4, None)
+    assert (out["exit_status"], out["status"]) == (1, "threshold missed") and "fit photo a" in out["reason"]
+    out = fit_status([{"name": "h", "role": "holdout", "delta_e2000_mean_after": None}], "successful", 40, None, 3.0)
+    assert out["exit_status"] == 1 and "no pixel" in out["reason"]
 
 
 def test_cli_errors(sphere, tmp_path, capsys):
@@ -258,4 +309,42 @@ def test_reference_packet_fits_from_the_generic_preset(tmp_path):
         assert p["delta_e2000_mean_after"] < 3.5, p
         assert p["delta_e2000_mean_after"] < 0.35 * p["delta_e2000_mean_before"], p
     assert res.report["warnings"] == []       # a backlit fit photo: no translucency warning
+    doc = json.loads((tmp_path / "out" / "fit.json").read_text())
+    # amount * pre * post fitted as one colour; every key left unconstrained says why
+    assert doc["slots"]["potato"]["products"]["scatter.color"]["fitted"] is True
+    assert "scatter.color" in doc["slots"]["potato"]["params"] and "scatter.amount" not in doc["slots"]["potato"]["params"]
+    assert set(doc["why_unconstrained"]) == set(doc["unconstrained"]), doc["why_unconstrained"]
+    assert all(isinstance(r, str) and len(r) > 10 for r in doc["why_unconstrained"].values())
+    assert doc["exit_status"] == 0 and doc["status"] in ("converged", "stopped at the step limit")
     assert P.load_preset(tmp_path / "out" / "potato.toml").provenance["packet_name"] == "potato-sphere"
+
+
+def test_why_unconstrained_reasons():
+    """Each flagged key gets the reason that applies, from a Jacobian built by hand: a dead
+    column whose scale is ~0, a dead column with no point-like light, two equal columns (only
+    their sum is seen), a value at its bound; constrained keys get none."""
+    from lookdev.fitting.uncertainty import _uncertainty, why_unconstrained
+    from lookdev.fitting.unknowns import Unknown
+
+    rng = np.random.default_rng(0)
+    vs = [Unknown("a", "diffuse.color", 0, 0.0, 1.0, False), Unknown("a", "specular.roughness", -1, 0.0, 1.0, False),
+          Unknown("b", "specular.roughness", -1, 0.0, 1.0, False), Unknown("a", "reflection.strength", -1, 0.0, 100.0, False),
+          Unknown("a", "reflection.ior", -1, 1.0, 3.0, False), Unknown("a", "diffuse.softening", -1, 0.0, 1.0, False)]
+    J = rng.normal(size=(200, 6))
+    J[:, 1] = J[:, 2] = 0.0                 # roughness: nothing moves
+    J[:, 4] = J[:, 3]                       # strength and ior: one direction
+    J[:, 5] *= 1e-7                         # softening at its bound, and weak there
+    z = np.array([0.0, 0.0, 0.0, 0.5, 0.5, 6.0])   # softening at sigmoid(6): its upper bound
+    lo, hi = np.array([v.lo for v in vs]), np.array([v.hi for v in vs])
+    unc = _uncertainty(J, rng.normal(size=200) * 1e-3, z, vs, lo, hi, np.zeros(6, bool))
+    vals = {("a", "specular.strength"): 0.0, ("b", "specular.strength"): 0.05}
+    why = why_unconstrained(vs, unc, z, lambda s, k: vals[(s, k)],
+                            {"a": {"point_light": True}, "b": {"point_light": False}})
+    assert "diffuse.color" not in why["a"], why
+    assert why["a"]["specular.roughness"].startswith("specular.strength is ~0 (0 < 0.02)"), why
+    assert why["b"]["specular.roughness"].startswith("no fit photo has a point-like light"), why
+    assert "degenerate with a/reflection.ior" in why["a"]["reflection.strength"], why
+    assert "degenerate with a/reflection.strength" in why["a"]["reflection.ior"], why
+    assert why["a"]["diffuse.softening"].startswith("at its upper bound 1"), why
+    for slot in ("a", "b"):   # one reason for every flagged key, none for the others
+        assert set(why.get(slot, {})) == {v.key for i, v in enumerate(vs) if v.slot == slot and unc["flagged"][i]}

@@ -84,11 +84,13 @@ from ..io.errors import LookdevError
 from ..io.images import resize_area, srgb_encode
 from ..io.preset import INF, PARAMS, SPECS, Preset, check_bound_slots, load_preset, with_values
 from ..io.units import factor as unit_factor
-from .outputs import FORMAT, FitResult, _mean, _mean_de, _status, _progress_line, _valid_name, _value_out, print_summary, write_outputs
+from .outputs import (FORMAT, FitResult, _mean, _mean_de, _status, _progress_line, _valid_name, _value_out, fit_status,
+                      print_summary, write_outputs)
 from .residual import BLUR_KEYS, CAUCHY, SCALE, TRACES, _Args, _PhotoData
 from .solve import SOLVERS, STOP_RTOL, STOP_WINDOW, _final, _run_level
-from .uncertainty import _uncertainty
-from .unknowns import DEFAULT_KEYS, Z_EXP, Unknown, _flatten, _from_z_np, _offsets, _to_z, _unflatten, select_params
+from .uncertainty import _uncertainty, why_unconstrained
+from .unknowns import (DEFAULT_KEYS, PRODUCT_KEY, PRODUCT_OF, Z_EXP, Unknown, _flatten, _from_z_np, _offsets, _to_z,
+                       _unflatten, product_start, select_params, split_product)
 
 __all__ = ["fit", "FitResult", "FitPlan", "Unknowns", "plan_fit", "level_settings", "build_levels", "visible_slots",
            "make_unknowns", "solve_levels", "photo_rows", "fitted_presets", "fit_report", "backlit", "select_params",
@@ -158,7 +160,8 @@ def build_levels(pk, scene, photos, presets, settings, scale, max_distance, exp_
         return list(ex.map(one, photos))
 
 
-def _make_args(levels: list[PhotoLevel], base: dict, vars_: list, n_exp: int, lo, hi, is_log, z_ref) -> _Args:
+def _make_args(levels: list[PhotoLevel], base: dict, vars_: list, n_exp: int, lo, hi, is_log, z_ref,
+               splits=()) -> _Args:
     fits = [pl for pl in levels if pl.photo.role == "fit"]
     data = []
     for pl in fits:
@@ -174,6 +177,8 @@ def _make_args(levels: list[PhotoLevel], base: dict, vars_: list, n_exp: int, lo
     all_slots = levels[0].static.slot_names
     keys: dict[str, tuple[list, list]] = {}
     for i, v in enumerate(vars_):
+        if v.key == PRODUCT_KEY:   # routed to pre/post_tint by split_product (residual._params)
+            continue
         zp, fl = keys.setdefault(v.key, ([], []))
         zp.append(i)
         fl.append(all_slots.index(v.slot) * SPECS[v.key].size + max(v.comp, 0))
@@ -188,7 +193,9 @@ def _make_args(levels: list[PhotoLevel], base: dict, vars_: list, n_exp: int, lo
                  z_ref=jnp.asarray(z_ref, jnp.float32), photos=tuple(data),
                  keys=tuple((k, tuple(zp), tuple(fl)) for k, (zp, fl) in keys.items()), loc=tuple(loc),
                  group_a=tuple(i for i, g in enumerate(grp) if g == 0),
-                 group_b=tuple(i for i, g in enumerate(grp) if g == 1))
+                 group_b=tuple(i for i, g in enumerate(grp) if g == 1),
+                 split=tuple((zi, all_slots.index(vars_[zi].slot) * 3 + vars_[zi].comp) for zi, *_ in splits),
+                 split_k=jnp.asarray([[kp, kq] for *_, kp, kq in splits], jnp.float32).reshape(-1, 2))
 
 
 def _as_preset(p) -> Preset:
@@ -306,43 +313,79 @@ class Unknowns:
     z0: np.ndarray
     exp_index: dict[str, int]
     unseen: list[str]
+    # PRODUCT_KEY unknowns (var_idx -1): (z index, theta index of pre_tint[c], of post_tint[c],
+    # k_pre, k_post) of unknowns.split_product, and slot -> why its three keys stay separate
+    splits: list = dataclasses.field(default_factory=list)
+    separate: dict = dataclasses.field(default_factory=dict)
 
     def params_at(self, z, n_slots: int) -> dict:
-        """key -> (S,) | (S,3) parameter values (packet units) at z."""
+        """key -> (S,) | (S,3) parameter values (packet units) at z (split products included)."""
         theta = self.theta0.copy()
-        theta[np.asarray(self.var_idx)] = _from_z_np(np.asarray(z)[:len(self.vars)], self.lo, self.hi, self.is_log)
+        vals = _from_z_np(np.asarray(z)[:len(self.vars)], self.lo, self.hi, self.is_log)
+        direct = [i for i, t in enumerate(self.var_idx) if t >= 0]
+        theta[np.asarray([self.var_idx[i] for i in direct], int)] = vals[direct]
+        for zi, ti_pre, ti_post, k_pre, k_post in self.splits:
+            theta[ti_pre], theta[ti_post] = split_product(vals[zi], k_pre, k_post)
         return _unflatten(theta, n_slots)
 
 
 def make_unknowns(plan: FitPlan, seen: set[str]) -> Unknowns:
     """One Unknown per selected key (and RGB channel) of every slot in ``seen``, plus one exposure
-    per fit photo marked exposure_uncertain; z0 from the working presets."""
+    per fit photo marked exposure_uncertain; z0 from the working presets. Where the keys hold
+    scatter.amount, pre_tint and post_tint, a slot with its own scatter grid gets the three
+    channels of :data:`~lookdev.fitting.unknowns.PRODUCT_KEY` in their place (the split rule of
+    ``unknowns.split_product``); ``separate`` says why a slot keeps the three keys."""
     pk, slots = plan.packet, plan.slots
     unseen = [s for s in slots if s not in seen]
     vars_: list[Unknown] = []
     offs = _offsets(len(slots))
     var_idx = []
+    vals_pk = {s: {k: np.asarray(v, np.float32) for k, v in plan.work[s].converted(pk.units).values.items()}
+               for s in slots}
+    theta0 = _flatten(vals_pk, slots)
+    grouped = {s for g in getattr(pk, "scatter_groups", ()) if len(g) > 1 for s in g}
+    splits, separate, starts = [], {}, []
     for si, s in enumerate(slots):
         if s in unseen:
             continue
+        prod = None
+        if all(k in plan.keys for k in PRODUCT_OF):
+            prod = product_start(float(vals_pk[s]["scatter.amount"]), vals_pk[s]["scatter.pre_tint"],
+                                 vals_pk[s]["scatter.post_tint"])
+            if s in grouped:
+                separate[s] = ("shares a scatter group: its pre_tint lights the other slots' pixels, so the three "
+                               "keys are fitted separately")
+                prod = None
+            elif prod is None:
+                separate[s] = "a start value of scatter.amount, pre_tint or post_tint is 0: no split ratio to keep"
         for k in plan.keys:
+            if prod is not None and k in PRODUCT_OF:
+                if k == PRODUCT_OF[0]:   # the product's three channels take the three keys' place
+                    c0, c_hi = prod
+                    for c in range(3):
+                        pre_i = offs["scatter.pre_tint"][0] + si * 3 + c
+                        post_i = offs["scatter.post_tint"][0] + si * 3 + c
+                        sq = math.sqrt(c0[c])
+                        splits.append((len(vars_), pre_i, post_i, float(theta0[pre_i]) / sq, float(theta0[post_i]) / sq))
+                        vars_.append(Unknown(s, PRODUCT_KEY, c, 0.0, float(c_hi[c]), False))
+                        var_idx.append(-1)
+                        starts.append(float(c0[c]))
+                continue
             sp = SPECS[k]
             for c in (range(3) if sp.size == 3 else [-1]):
                 is_log = sp.hi == INF
                 vars_.append(Unknown(s, k, c, sp.lo, sp.lo + 1.0 if is_log else sp.hi, is_log))
                 off, size = offs[k]
                 var_idx.append(off + si * size + max(c, 0))
+                starts.append(float(theta0[var_idx[-1]]))
     lo = np.array([v.lo for v in vars_], np.float64)
     hi = np.array([v.hi for v in vars_], np.float64)
     is_log = np.array([v.log for v in vars_], bool)
-    vals_pk = {s: {k: np.asarray(v, np.float32) for k, v in plan.work[s].converted(pk.units).values.items()}
-               for s in slots}
-    theta0 = _flatten(vals_pk, slots)
-    z0 = np.array([_to_z(float(theta0[i]), v) for i, v in zip(var_idx, vars_)], np.float64)
+    z0 = np.array([_to_z(v0, v) for v0, v in zip(starts, vars_)], np.float64)
     exp_photos = [ph.name for ph in plan.fit_photos if ph.exposure_uncertain]
     exp_index = {name: len(vars_) + i for i, name in enumerate(exp_photos)}
     z = np.concatenate([z0, np.zeros(len(exp_photos))]).astype(np.float32)
-    return Unknowns(vars_, lo, hi, is_log, var_idx, theta0, z, exp_index, unseen)
+    return Unknowns(vars_, lo, hi, is_log, var_idx, theta0, z, exp_index, unseen, splits, separate)
 
 
 @dataclasses.dataclass
@@ -383,7 +426,7 @@ def solve_levels(plan: FitPlan, unk: Unknowns, levels0: list[PhotoLevel], solver
                 levels = build_levels(pk, plan.scene, pk.photos if last else plan.fit_photos, cur_presets,
                                       level_settings(quality, last), scale, None, unk.exp_index, plan.keys)
         static_s += time.perf_counter() - tt
-        args = _make_args(levels, cur_params, unk.vars, n_exp, unk.lo, unk.hi, unk.is_log, z_start)
+        args = _make_args(levels, cur_params, unk.vars, n_exp, unk.lo, unk.hi, unk.is_log, z_start, unk.splits)
         label = f"{scale:g}x"
         final = (jnp.asarray(z_start), tuple(pl.static for pl in levels), tuple(pl.exp_index for pl in levels)) \
             if last else None
@@ -445,6 +488,7 @@ def fitted_presets(plan: FitPlan, unk: Unknowns, unc: dict, rows: list[dict], so
         pv: dict[str, Any] = {}
         se: dict[str, Any] = {}
         fl: list[str] = []
+        split_of = {zi: (kp, kq) for zi, _, _, kp, kq in unk.splits}
         for i in [i for i, v in enumerate(vars_) if v.slot == s]:
             v = vars_[i]
             if v.comp < 0:
@@ -453,16 +497,25 @@ def fitted_presets(plan: FitPlan, unk: Unknowns, unc: dict, rows: list[dict], so
             else:
                 pv.setdefault(v.key, [0.0, 0.0, 0.0])[v.comp] = float(vals[i])
                 se.setdefault(v.key, [0.0, 0.0, 0.0])[v.comp] = float(unc["stderr"][i])
+            if i in split_of:   # the tints of the split rule, their errors by the chain rule
+                kp, kq = split_of[i]
+                (pre, post), d = split_product(float(vals[i]), kp, kq), 0.5 * float(unc["stderr"][i]) / math.sqrt(max(float(vals[i]), 1e-12))
+                for key, val, k_ in (("scatter.pre_tint", pre, kp), ("scatter.post_tint", post, kq)):
+                    pv.setdefault(key, [0.0, 0.0, 0.0])[v.comp] = float(val)
+                    se.setdefault(key, [0.0, 0.0, 0.0])[v.comp] = k_ * d
             if unc["flagged"][i] and v.key not in fl:
                 fl.append(v.key)
         units = plan.starts[s].units
         f = unit_factor(pk.units, units)  # one packet unit in preset units
-        fitted = with_values(plan.work[s].converted(pk.units), {k: np.asarray(v) for k, v in pv.items()}).converted(units)
-        out_params[s] = {k: _value_out(v, SPECS[k], f) for k, v in pv.items()}
-        out_stderr[s] = {k: _value_out(v, SPECS[k], f) for k, v in se.items()}
+        fitted = with_values(plan.work[s].converted(pk.units),
+                             {k: np.asarray(v) for k, v in pv.items() if k != PRODUCT_KEY}).converted(units)
+        spec_of = lambda k: SPECS["scatter.pre_tint" if k == PRODUCT_KEY else k]  # noqa: E731 (colour: no length)
+        out_params[s] = {k: _value_out(v, spec_of(k), f) for k, v in pv.items()}
+        out_stderr[s] = {k: _value_out(v, spec_of(k), f) for k, v in se.items()}
         # the sanitised value written (clamped exactly into range)
         for k in out_params[s]:
-            out_params[s][k] = list(fitted.values[k]) if SPECS[k].size == 3 else fitted.values[k]
+            if k != PRODUCT_KEY:
+                out_params[s][k] = list(fitted.values[k]) if SPECS[k].size == 3 else fitted.values[k]
         slot_unc[s] = fl
         flagged_labels += [f"{s}/{k}" for k in fl]
         start = plan.starts[s]
@@ -482,30 +535,69 @@ def fitted_presets(plan: FitPlan, unk: Unknowns, unc: dict, rows: list[dict], so
 
 def fit_report(plan: FitPlan, unk: Unknowns, sol: Solved, unc: dict, rows: list[dict], params: dict, stderr: dict,
                slot_unc: dict, flagged: list[str], *, solver: str, max_steps: int, resolution: float, quality,
-               date: str, seconds: float, timings: dict) -> dict:
-    """The content of fit.json (format ``lookdev-fit/1``)."""
+               date: str, seconds: float, timings: dict, why: dict | None = None, max_delta_e: float | None = None,
+               max_holdout_delta_e: float | None = None) -> dict:
+    """The content of fit.json (format ``lookdev-fit/1``): ``status`` / ``exit_status`` /
+    ``reason`` by :func:`~lookdev.fitting.outputs.fit_status`, ``why_unconstrained``
+    ('slot/key' -> reason, also per slot) and ``products`` (per slot, the fitted scatter colour
+    and its split rule, or why the three keys stayed separate)."""
     pk, slots, runs = plan.packet, plan.slots, sol.runs
     result = runs[-1].result
     converged = result == "successful"
+    why = why or {}
+    outcome = fit_status(rows, result, max_steps, max_delta_e, max_holdout_delta_e)
     return {
         "format": FORMAT, "packet": str(pk.root), "packet_name": pk.name, "date": date,
         "start": {s: (str(plan.starts[s].file) if plan.starts[s].file else plan.starts[s].name) for s in slots},
         "solver": solver, "max_steps": max_steps, "resolution": resolution, "quality": str(quality),
         "levels": plan.scales, "seconds": seconds, "steps": sum(r_.steps for r_ in runs),
         "steps_per_level": [r_.steps for r_ in runs], "seconds_per_level": [r_.seconds for r_ in runs],
-        "result": result, "converged": converged, "status": "converged" if converged else "did not converge",
+        "result": result, "converged": converged, **outcome,
         "results_per_level": [r_.result for r_ in runs],
         "loss": {"start": sol.losses[0] if sol.losses else None,
                  "final": min((x for x in runs[-1].losses if math.isfinite(x)), default=None)},
         "residual": {"space": "sRGB-encoded linear Rec.709", "robust": f"sqrt-Cauchy, c = {CAUCHY}",
                      "mask": "photo mask AND render coverage >= 0.999", "metric_mask": "photo mask"},
         "slots": {s: {"params": params[s], "stderr": stderr[s], "unconstrained": slot_unc[s],
-                      "fitted": s not in unk.unseen, "preset": f"{s}.toml"} for s in slots},
+                      "why_unconstrained": why.get(s, {}), "fitted": s not in unk.unseen, "preset": f"{s}.toml",
+                      **({"products": _products_entry(unk, s)} if _products_entry(unk, s) else {})} for s in slots},
         "not_fitted": unk.unseen, "warnings": plan.warnings,
         "unconstrained": flagged, "degenerate": unc["degenerate"],
+        "why_unconstrained": {f"{s}/{k}": r for s in slots for k, r in why.get(s, {}).items()},
         "photos": rows, "compiles": [r_.traces for r_ in runs],
         "singular_values": unc["singular_values"], "timings": timings,
     }
+
+
+SPLIT_RULE = ("scatter.color = scatter.amount * pre_tint * post_tint per channel is fitted as one unknown; "
+              "amount stays at the start, pre_tint = pre0 * sqrt(c / c0), post_tint = post0 * sqrt(c / c0)")
+
+
+def _products_entry(unk: Unknowns, slot: str) -> dict | None:
+    if slot in unk.separate:
+        return {PRODUCT_KEY: {"fitted": False, "why": unk.separate[slot]}}
+    if any(v.slot == slot and v.key == PRODUCT_KEY for v in unk.vars):
+        return {PRODUCT_KEY: {"fitted": True, "of": list(PRODUCT_OF), "rule": SPLIT_RULE}}
+    return None
+
+
+def _seen_by_fit_photos(plan: FitPlan, levels: list[PhotoLevel]) -> dict:
+    """slot -> which lights of the fit photos reach its residual pixels: a point-like light
+    (specular highlights), a Gummi light, and whether any fit photo is backlit."""
+    back = not any("no fit photo is backlit" in w for w in plan.warnings)
+    out = {s: {"point_light": False, "gummi_light": False, "backlit": back} for s in plan.slots}
+    for pl in levels:
+        if pl.photo.role != "fit":
+            continue
+        st = pl.static
+        on = pl.mask_fit.reshape(-1)[np.asarray(st.pix)]
+        sl = np.asarray(st.slot)
+        se, ge = np.asarray(st.spec_e), np.asarray(st.gummi_e)
+        for si, s in enumerate(st.slot_names):
+            m = on & (sl == si)
+            out[s]["point_light"] |= bool(se.shape[1] and np.any(se[m] > 0))
+            out[s]["gummi_light"] |= bool(ge.shape[1] and np.any(ge[m] > 0))
+    return out
 
 
 # --------------------------------------------------------------------------- the fit
@@ -513,7 +605,8 @@ def fit_report(plan: FitPlan, unk: Unknowns, sol: Solved, unc: dict, rows: list[
 def fit(packet, start: Preset | str | Path, bind: dict[str, Preset | str | Path] | None = None,
         params: str | Sequence[str] | None = None, solver: str = "lm", max_steps: int = 40, resolution: float = 1.0,
         out: str | Path | None = None, *, quality: str = "draft", coarse: bool | None = None, progress: bool = True,
-        console=None, stop_rtol: float = STOP_RTOL) -> FitResult:
+        console=None, stop_rtol: float = STOP_RTOL, max_delta_e: float | None = None,
+        max_holdout_delta_e: float | None = None) -> FitResult:
     """Fit the packet's material slots to its ``fit`` photos, starting from ``start`` (every slot)
     or ``bind[slot]``. Writes SLOT.toml, fit.json, PNGs and loss.png into ``out`` when given.
 
@@ -522,7 +615,10 @@ def fit(packet, start: Preset | str | Path, bind: dict[str, Preset | str | Path]
     level; ``quality``: RenderSettings name for the statics; ``coarse``: run the 0.5x level
     first (True), never (False), or when the photos are at least COARSE_MIN_PX on their short
     side (None, the default); ``stop_rtol``: stop a level once the best loss of the last
-    STOP_WINDOW steps improved by less than this share of itself (0: run every step).
+    STOP_WINDOW steps improved by less than this share of itself (0: run every step);
+    ``max_delta_e`` / ``max_holdout_delta_e``: thresholds on each fit / holdout photo's mean
+    CIEDE2000 after the fit (``lookdev report``'s rule); missing one sets ``exit_status`` 1
+    (the presets are written all the same). None: not checked.
     """
     t_start = time.perf_counter()
     plan = plan_fit(packet, start, bind, params, solver, max_steps, resolution, out, coarse)
@@ -569,13 +665,22 @@ def fit(packet, start: Preset | str | Path, bind: dict[str, Preset | str | Path]
     result = sol.runs[-1].result
     date = _dt.datetime.now(_dt.timezone.utc).replace(microsecond=0).isoformat()
     presets, out_params, out_stderr, slot_unc, flagged = fitted_presets(plan, unk, unc, rows, solver, result, date)
+    at = unk.params_at(sol.z, len(plan.slots))
+
+    def value(slot, key):
+        si = plan.slots.index(slot)
+        if key == PRODUCT_KEY:
+            return at["scatter.amount"][si] * at["scatter.pre_tint"][si] * at["scatter.post_tint"][si]
+        return at[key][si]
+    why = why_unconstrained(unk.vars, unc, sol.z, value, _seen_by_fit_photos(plan, sol.levels))
     report = fit_report(plan, unk, sol, unc, rows, out_params, out_stderr, slot_unc, flagged, solver=solver,
                         max_steps=max_steps, resolution=resolution, quality=quality, date=date,
-                        seconds=time.perf_counter() - t_start, timings=timings)
+                        seconds=time.perf_counter() - t_start, timings=timings, why=why, max_delta_e=max_delta_e,
+                        max_holdout_delta_e=max_holdout_delta_e)
     report["stopping"] = {"window": STOP_WINDOW, "loss_rtol": float(stop_rtol)}
     res = FitResult(presets, out_params, out_stderr, flagged, unc["degenerate"], result, report["converged"],
                     report["steps"], report["seconds"], sol.losses, sol.level_of_step, rows, report["compiles"], report,
-                    images, None)
+                    images, None, report["exit_status"])
     if plan.out is not None:
         res.out = write_outputs(res, plan.out, plan.inputs, [f"{s:g}x" for s in plan.scales])
         res.report["seconds"] = res.seconds = time.perf_counter() - t_start

@@ -27,7 +27,7 @@ class FitResult:
     optimistix RESULTS name of the final level; converged; steps (all levels); seconds;
     losses (per step); photos: per photo dict(name, role, delta_e2000_mean_before/after,
     exposure_fitted); compiles: traces of the jitted step per level (1 each); report: fit.json
-    content; out: the output folder or None.
+    content; out: the output folder or None; exit_status: see :func:`fit_status`.
     """
 
     presets: dict[str, Preset]
@@ -46,9 +46,50 @@ class FitResult:
     report: dict
     images: dict = dataclasses.field(default_factory=dict, repr=False)
     out: Path | None = None
+    exit_status: int = 0   # lookdev fit's: 0 a preset was written, 1 a threshold asked for was missed
+
 
     def photo(self, name: str) -> dict:
         return next(p for p in self.photos if p["name"] == name)
+
+
+def fit_status(rows: list[dict], result: str, max_steps: int,
+               max_delta_e: float | None = None, max_holdout_delta_e: float | None = None) -> dict:
+    """fit.json's outcome: ``status``, ``exit_status`` (``lookdev fit``'s) and ``reason``.
+
+    A fitted preset is always written (best parameters seen), so the exit status is 0, also
+    when a level stopped at its step limit (status "stopped at the step limit"); 1 only when a
+    threshold the user asked for is missed, by ``lookdev report``'s rule
+    (``tools.report.apply_thresholds``: each photo's mean CIEDE2000 inside its mask <= the
+    threshold of its role; fit photos ``max_delta_e``, holdouts ``max_holdout_delta_e``; None
+    = not asked). Unusable input never gets here (LookdevError, exit 2). rows: photo_rows'."""
+    from ..tools.report import apply_thresholds
+
+    inf = float("inf")
+    thr = {"max_delta_e": max_delta_e, "max_holdout_delta_e": max_holdout_delta_e}
+    checked = {"status": "ok", "photos": [
+        {"name": r["name"], "role": r["role"], "status": "ok", "delta_e2000_mean": r["delta_e2000_mean_after"]}
+        for r in rows if (max_delta_e if r["role"] != "holdout" else max_holdout_delta_e) is not None]}
+    apply_thresholds(checked, inf if max_delta_e is None else max_delta_e,
+                     inf if max_holdout_delta_e is None else max_holdout_delta_e)
+    missed = [r for r in checked["photos"] if not r["pass"]]
+    if missed:
+        status, code = "threshold missed", 1
+        reason = "; ".join(
+            f"{r['role']} photo {r['name']}: mean CIEDE2000 "
+            + ("none (no pixel inside its mask)" if r["delta_e2000_mean"] is None else f"{r['delta_e2000_mean']:.2f}")
+            + f" > {'--max-holdout-delta-e' if r['role'] == 'holdout' else '--max-delta-e'} {r['threshold']:g}"
+            for r in missed)
+    elif result == "successful":
+        status, code, reason = "converged", 0, "the solver's stopping test was met"
+    elif result == "max_steps_reached":
+        status, code = "stopped at the step limit", 0
+        reason = f"stopped at the {max_steps}-step limit (--max-steps); the best parameters seen are written"
+    else:
+        status, code, reason = "stopped", 0, f"the solver stopped ({result}); the best parameters seen are written"
+    if not missed and any(v is not None for v in thr.values()):
+        reason += "; every photo within the thresholds asked for"
+    return {"status": status, "exit_status": code, "reason": reason, "thresholds": thr}
 
 
 def _mean_de(ref: np.ndarray, img: np.ndarray, mask: np.ndarray) -> float | None:
@@ -162,7 +203,14 @@ def print_summary(res: FitResult, con) -> None:
         f = lambda x: "-" if x is None else f"{x:.2f}"  # noqa: E731
         t.add_row(p["name"], p["role"], f(p["delta_e2000_mean_before"]), f(p["delta_e2000_mean_after"]))
     con.print(t)
+    if r.get("status") in ("stopped at the step limit", "stopped", "threshold missed"):
+        from rich.markup import escape
+
+        con.print(f"[yellow]{'warning' if r['exit_status'] == 0 else 'failed'}:[/yellow] {escape(r['reason'])}",
+                  highlight=False)
     if res.unconstrained:
         con.print(f"[yellow]unconstrained by these photos (held near the start, check them by eye):[/yellow] {', '.join(res.unconstrained)}")
+        for lab, why in r.get("why_unconstrained", {}).items():
+            con.print(f"  {lab}: {why}", markup=False, highlight=False)
     if res.out is not None:
         con.print(f"wrote {res.out}")

@@ -17,14 +17,14 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..io.images import srgb_encode
-from .unknowns import Z_EXP, from_z
+from .unknowns import PRODUCT_KEY, Z_EXP, from_z, split_product
 
 
 CAUCHY = 0.04       # robust scale, sRGB units (~10 8-bit levels)
 
 
 BLUR_KEYS = ("scatter.distance", "scatter.pre_tint", "diffuse.softening_distance", "scatter2.distance",
-             "scatter2.pre_tint", "scatter3.distance", "scatter3.pre_tint")
+             "scatter2.pre_tint", "scatter3.distance", "scatter3.pre_tint", PRODUCT_KEY)
 
 
 PRIOR = 3e-3   # weak pull toward the start in z: pins directions the photos do not see
@@ -73,6 +73,10 @@ class _Args(eqx.Module):
     loc: tuple = eqx.field(static=True)
     group_a: tuple = eqx.field(static=True)
     group_b: tuple = eqx.field(static=True)
+    # PRODUCT_KEY unknowns: (z position, flat position in the (S, 3) tints) each, and their
+    # (n, 2) split_product coefficients (k_pre, k_post); empty when no product is fitted
+    split: tuple = eqx.field(static=True, default=())
+    split_k: Any = None
 
 
 def _params(za, zb, a: _Args) -> dict:
@@ -86,6 +90,13 @@ def _params(za, zb, a: _Args) -> dict:
         lo, hi = a.lo[sel], a.hi[sel]
         vals = from_z(zz, lo, hi, a.is_log[sel], jnp)
         out[key] = out[key].reshape(-1).at[np.array(flat)].set(vals).reshape(out[key].shape)
+    if a.split:   # scatter.color -> pre_tint, post_tint (unknowns.split_product; group 0, it feeds the blur)
+        zpos = np.array([p for p, _ in a.split])
+        flat = np.array([f for _, f in a.split])
+        c = from_z(za[np.array([a.loc[p][1] for p in zpos])], a.lo[zpos], a.hi[zpos], a.is_log[zpos], jnp)
+        pre, post = split_product(c, a.split_k[:, 0], a.split_k[:, 1], jnp)
+        for key, vals in (("scatter.pre_tint", pre), ("scatter.post_tint", post)):
+            out[key] = out[key].reshape(-1).at[flat].set(vals).reshape(out[key].shape)
     return out
 
 

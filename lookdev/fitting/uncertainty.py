@@ -7,6 +7,8 @@ natural units; directions with a singular value under 1e-3 of the largest are **
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from .unknowns import Unknown, _dp_dz_np, _from_z_np
@@ -59,3 +61,90 @@ def _uncertainty(J: np.ndarray, r: np.ndarray, z: np.ndarray, vars_: list[Unknow
     degenerate = [list(g) for g in dict.fromkeys(tuple(g) for g in degenerate)]
     return {"values": vals, "stderr": se_p, "stderr_natural": se_u, "sensitivity": sens, "flagged": flagged,
             "degenerate": degenerate, "residual_variance": s2, "singular_values": (S / smax).tolist()}
+
+
+AT_BOUND_Z = 4.6    # |z| past logit(0.99): a [lo, hi] value within 1 % of an end of its range
+
+
+NEAR_ZERO = 0.02    # a switch (amount, strength, softening; range-capped at 1) below this is ~off
+
+
+# a key whose effect is scaled by another: when that one is ~0 the photos cannot see this one
+# (the model's terms, shading.model: Gummi = amount * albedo * light * attenuation(falloff), the
+# highlight = strength * D(roughness), softening mixes a blur of softening_distance in by softening)
+SCALED_BY = {"gummi.falloff": "gummi.amount", "specular.roughness": "specular.strength",
+             "diffuse.softening_distance": "diffuse.softening", "reflection.softness": "reflection.strength",
+             "scatter.distance": "scatter.color"}
+
+
+def why_unconstrained(vars_: list[Unknown], unc: dict, z: np.ndarray, value, seen: dict) -> dict:
+    """slot -> {key: reason} for every flagged key (one sentence each, for fit.json).
+
+    vars_, unc: the fit's unknowns and :func:`_uncertainty`'s result; z (n,) their solution;
+    value(slot, key) -> the key's value at the solution (fitted or kept, packet units; a colour
+    as (3,)); seen[slot]: {"point_light", "gummi_light", "backlit"} booleans of the fit photos.
+    Reasons, first that applies: the value sits at a bound of its range; the term that scales
+    it is ~0; no fit photo has the light that shows it; a degenerate direction (named partners);
+    else the photos barely move it (sensitivity / standard error against the thresholds)."""
+    from .unknowns import PRODUCT_KEY
+
+    by_label = {v.label: i for i, v in enumerate(vars_)}
+    partners: dict[int, set] = {}
+    for g in unc["degenerate"]:
+        for lab in g:
+            if lab in by_label:
+                partners.setdefault(by_label[lab], set()).update(x for x in g if x != lab)
+    out: dict[str, dict[str, str]] = {}
+    for i, v in enumerate(vars_):
+        if not unc["flagged"][i] or v.key in out.get(v.slot, {}):
+            continue
+        sec = v.key.split(".")[0]
+        see = seen.get(v.slot, {})
+        zi = float(z[i])
+        val = float(unc["values"][i])
+
+        def level(key):
+            return float(np.max(np.abs(np.asarray(value(v.slot, key), np.float64))))
+
+        def off(key):
+            from ..io.preset import SPECS
+
+            lo = 0.0 if key == PRODUCT_KEY else SPECS[key].lo
+            return level(key) - lo < NEAR_ZERO
+        if v.key == PRODUCT_KEY:   # [0, c_hi] with c_hi far above the start: only 0 is a bound that shows
+            at = val < 1e-3
+        else:
+            at = abs(zi) > AT_BOUND_Z if not v.log else zi < math.log(1e-3)
+        if at and (v.log or v.key == PRODUCT_KEY):
+            why = f"at its lower bound {v.lo:g} ({val:.3g}): the photos push it to the end of its range"
+        elif at:
+            why = (f"at its {'upper' if zi > 0 else 'lower'} bound {v.hi if zi > 0 else v.lo:g} ({val:.3g}): the photos "
+                   "push it to the end of its range, where it barely moves the render")
+        elif v.key in SCALED_BY and SCALED_BY[v.key] != v.key and _has(value, v.slot, SCALED_BY[v.key]) \
+                and off(SCALED_BY[v.key]):
+            why = (f"{SCALED_BY[v.key]} is ~0 ({level(SCALED_BY[v.key]):.2g} < {NEAR_ZERO:g}) at the solution: the term "
+                   "it scales barely shows, so the photos cannot tell this key")
+        elif sec == "specular" and not see.get("point_light", True):
+            why = "no fit photo has a point-like light, and only those make the specular highlight"
+        elif sec == "gummi" and not see.get("gummi_light", True):
+            why = "no fit photo has a light whose Gummi map reaches this slot (no light through the food)"
+        elif sec in ("scatter", "gummi") and not see.get("backlit", True):
+            why = "no backlit fit photo: translucency barely shows in front light"
+        elif float(unc["sensitivity"][i]) == 0.0:
+            why = "no fit-photo pixel changes with it (its Jacobian column is zero)"
+        elif partners.get(i):
+            why = (f"degenerate with {', '.join(sorted(partners[i]))}: the photos show only a combination of them "
+                   "(a near-zero singular direction of the Jacobian)")
+        else:
+            why = (f"the photos barely move it: sensitivity {float(unc['sensitivity'][i]):.2g} (threshold {SENS_MIN:g} "
+                   f"sRGB RMS per unit), standard error {float(unc['stderr_natural'][i]):.2g} (threshold {STDERR_MAX:g})")
+        out.setdefault(v.slot, {})[v.key] = why
+    return out
+
+
+def _has(value, slot, key) -> bool:
+    try:
+        value(slot, key)
+        return True
+    except KeyError:
+        return False

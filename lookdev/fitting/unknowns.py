@@ -6,6 +6,18 @@ produce NaN (optimistix has no bounds for least squares): ``[lo, hi]`` ranges us
 ``p = lo + (hi - lo) * sigmoid(z)``; ``[lo, inf)`` ranges use ``p = lo + exp(20 tanh(z / 20))``
 (a log parametrisation, softly clipped to e^+-20 so exp cannot overflow). Fitted photo
 exposures are ``6 tanh(z / 6)`` stops.
+
+**Products the photos see as one** (:data:`PRODUCT_KEY`). The first scatter lobe's radiance is
+``amount * post_tint * blur(pre_tint * E)`` (course notes ch. 2 section 3; ``shading.model``).
+The blur is linear and, for a slot with its own grid, the tints are constant over it, so per
+channel only ``c = amount * pre_tint * post_tint`` reaches any pixel: three keys, one colour.
+A fit unknown ``scatter.color`` (RGB, not a preset key) is fitted instead of the three, with
+the split kept by one rule (:func:`split_product`): ``amount`` stays at the start and
+``pre = pre0 sqrt(c / c0)``, ``post = post0 sqrt(c / c0)`` channel-wise (the start's pre/post
+ratio kept), ``c0 = amount0 pre0 post0``. ``c`` is bounded to ``[0, c0 min(16/pre0, 16/post0)^2]``
+so both tints stay inside their preset range [0, 16]. Where slots share a scatter group,
+each slot's pre_tint lights the others' pixels, so the three keys are fitted separately there
+(only a group-wide scale of pre against post stays hidden; the fit reports it degenerate).
 """
 from __future__ import annotations
 
@@ -26,6 +38,15 @@ DEFAULT_KEYS = ("diffuse.color", "diffuse.softening", "diffuse.softening_distanc
                 "scatter.pre_tint", "scatter.post_tint", "scatter.amount", "scatter.blend", "gummi.falloff",
                 "gummi.amount", "reflection.strength", "reflection.softness", "reflection.ior", "specular.strength",
                 "specular.roughness")
+
+
+PRODUCT_KEY = "scatter.color"   # fit unknown (RGB): amount * pre_tint * post_tint of the first lobe
+
+
+PRODUCT_OF = ("scatter.amount", "scatter.pre_tint", "scatter.post_tint")
+
+
+TINT_HI = 16.0      # the tints' preset range is [0, 16] (io.preset.PARAMS)
 
 
 Z_LOG = 20.0        # log-parametrised values stay within exp(+-20) of ``lo``
@@ -121,6 +142,29 @@ def _to_z(v: float, var: Unknown) -> float:
     s = 1.0 / (1.0 + math.exp(Z_SIG))
     u = min(max(u, s), 1.0 - s)
     return math.log(u / (1.0 - u))
+
+
+def product_start(amount0: float, pre0, post0):
+    """(c0 (3,), c_hi (3,)) of :data:`PRODUCT_KEY` for a start split, or None when some start
+    value is 0 (no ratio to keep: the three keys are then fitted separately).
+
+    amount0 scalar; pre0, post0 (3,) RGB tints. c_hi keeps both tints inside [0, TINT_HI] under
+    :func:`split_product`."""
+    pre0, post0 = np.asarray(pre0, np.float64).reshape(3), np.asarray(post0, np.float64).reshape(3)
+    if not (amount0 > 0 and np.all(pre0 > 0) and np.all(post0 > 0)):
+        return None
+    c0 = amount0 * pre0 * post0
+    return c0, c0 * np.minimum(TINT_HI / pre0, TINT_HI / post0) ** 2
+
+
+def split_product(c, k_pre, k_post, xp=np):
+    """The documented split of the scatter colour c (..., 3) into (pre_tint, post_tint):
+    ``pre = k_pre sqrt(c)``, ``post = k_post sqrt(c)`` with ``k = tint0 / sqrt(c0)`` from the
+    start, so pre/post keeps the start's ratio, amount stays at the start and
+    ``amount0 * pre * post == c``. NaN-safe: sqrt of max(c, 1e-12) (c >= 0 by its bounds), so
+    the gradient stays finite at c = 0."""
+    root = xp.sqrt(xp.maximum(c, 1e-12))
+    return k_pre * root, k_post * root
 
 
 def from_z(z, lo, hi, is_log, xp=np):

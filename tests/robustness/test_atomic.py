@@ -137,7 +137,7 @@ def test_kill_9_leaves_only_complete_files_and_a_rerun_finishes(base, tmp_path, 
         argv = ["fit", base["packet"], "--preset", base["preset"], "-o", out, "--max-steps", "3", "--resolution", "0.5"]
         # at 0.5x the half-size photos are not exactly a render of the start preset (start loss ~0.03):
         # 3 steps end at max_steps (loss ~0.004), "did not converge", exit 1, best parameters written
-        ok = 1
+        ok = 0  # --max-steps 3 stops at the step limit: a fitted preset is written, so exit 0
         first, last = "food.toml", "fit.json"  # presets land first, then the PNGs, fit.json last
     else:
         argv = ["report", base["packet"], "--presets", base["presets"], "-o", out, "--quality", "draft",
@@ -161,9 +161,10 @@ def test_kill_9_leaves_only_complete_files_and_a_rerun_finishes(base, tmp_path, 
     n = assert_complete(out)
     if command == "fit":
         doc = json.loads((out / "fit.json").read_text())
-        assert (doc["status"], doc["result"], doc["steps"]) == ("did not converge", "max_steps_reached", 3), doc
+        assert (doc["status"], doc["exit_status"], doc["result"], doc["steps"]) == \
+            ("stopped at the step limit", 0, "max_steps_reached", 3), doc
         assert doc["loss"]["final"] < doc["loss"]["start"]
-        assert "did not converge" in r.stdout + r.stderr
+        assert "3-step limit" in doc["reason"] and "3-step limit" in r.stdout + r.stderr
         tomllib.loads((out / "food.toml").read_text())
     else:
         assert json.loads((out / "report.json").read_text())["summary"]["photos"] == 2

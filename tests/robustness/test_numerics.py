@@ -96,12 +96,14 @@ def test_fit_from_an_absurd_start(base, tmp_path):
                  "blend": 1.0}))
     out = tmp_path / "fit"
     rc, so, err = run_cli(["fit", base["packet"], "--preset", start, "-o", out, "--max-steps", "3", "--resolution", "0.5"])
-    # docs/robustness.md: from this start, --max-steps 3 stops short: "did not converge", exit 1
-    assert rc == 1 and "Traceback" not in err, (rc, err[-3000:])
+    # docs/robustness.md: from this start, --max-steps 3 stops at the step limit; the best
+    # parameters seen are written, so exit 0 with a warning
+    assert rc == 0 and "Traceback" not in err, (rc, err[-3000:])
     rep = json.loads((out / "fit.json").read_text())
-    assert (rep["status"], rep["converged"], rep["result"]) == ("did not converge", False, "max_steps_reached"), rep
+    assert (rep["status"], rep["exit_status"], rep["converged"], rep["result"]) == \
+        ("stopped at the step limit", 0, False, "max_steps_reached"), rep
     assert rep["steps"] == 3
-    assert "did not converge" in so + err
+    assert "warning" in so + err and "3-step limit" in so + err
     # the best parameters seen are kept: never worse than the start, all finite and in range
     assert rep["loss"]["final"] is not None and math.isfinite(rep["loss"]["final"])
     assert rep["loss"]["final"] <= rep["loss"]["start"] + 1e-9
