@@ -63,9 +63,6 @@ def _uncertainty(J: np.ndarray, r: np.ndarray, z: np.ndarray, vars_: list[Unknow
             "degenerate": degenerate, "residual_variance": s2, "singular_values": (S / smax).tolist()}
 
 
-AT_BOUND_Z = 4.6    # |z| past logit(0.99): a [lo, hi] value within 1 % of an end of its range
-
-
 NEAR_ZERO = 0.02    # a switch (amount, strength, softening; range-capped at 1) below this is ~off
 
 
@@ -114,11 +111,14 @@ def why_unconstrained(vars_: list[Unknown], unc: dict, z: np.ndarray, value, see
         if v.key == PRODUCT_KEY:   # [0, c_hi] with c_hi far above the start: only 0 is a bound that shows
             at = val < 1e-3
         else:
-            at = abs(zi) > AT_BOUND_Z if not v.log else zi < math.log(1e-3)
+            # within 1 % of an end, the range capped at 1 (a strength of 0.5 in [0, 100] is not at 0)
+            room = 0.01 * min(v.hi - v.lo, 1.0)
+            at = (min(val - v.lo, v.hi - val) < room) if not v.log else zi < math.log(1e-3)
         if at and (v.log or v.key == PRODUCT_KEY):
             why = f"at its lower bound {v.lo:g} ({val:.3g}): the photos push it to the end of its range"
         elif at:
-            why = (f"at its {'upper' if zi > 0 else 'lower'} bound {v.hi if zi > 0 else v.lo:g} ({val:.3g}): the photos "
+            up = v.hi - val < val - v.lo
+            why = (f"at its {'upper' if up else 'lower'} bound {v.hi if up else v.lo:g} ({val:.3g}): the photos "
                    "push it to the end of its range, where it barely moves the render")
         elif v.key in SCALED_BY and SCALED_BY[v.key] != v.key and _has(value, v.slot, SCALED_BY[v.key]) \
                 and off(SCALED_BY[v.key]):
