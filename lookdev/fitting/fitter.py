@@ -64,7 +64,13 @@ Method
   marginal sensitivity ``1 / sqrt((J^T J)^-1_jj)`` below 1e-3 (sRGB RMS per natural unit:
   absolute for [0, 1]-like params, relative for the others) or standard error above 0.25
   natural units; and directions with a singular value under 1e-3 of the largest are
-  reported in ``degenerate`` (e.g. pre_tint vs post_tint, whose product is all that shows).
+  reported in ``degenerate``. Each flagged key gets a reason in ``why_unconstrained``
+  (``uncertainty.why_unconstrained``).
+* **Products.** ``scatter.amount * pre_tint * post_tint``, all a slot with its own scatter grid
+  shows, is fitted as one RGB unknown ``scatter.color`` with the split of
+  ``unknowns.split_product`` (amount kept, the start's pre/post ratio kept).
+* **Exit status.** ``outputs.fit_status``: 0 when presets are written (step limit included),
+  1 only for a missed ``max_delta_e`` / ``max_holdout_delta_e``; in fit.json with its reason.
 * **CIEDE2000** (``lookdev.metrics.delta_e2000``, colour-science) is reported at the final
   level inside the photo mask (the report's definition), for fit and holdout photos.
 """
