@@ -28,8 +28,13 @@ def test_plan_checks_inputs_and_chooses_levels(plan):
 
 def test_unknowns_start_at_the_preset_and_map_back(plan):
     unk = fitter.make_unknowns(plan, {"potato"})
-    n = sum(SPECS[k].size for k in plan.keys)
+    # potato has its own scatter grid: amount * pre_tint * post_tint is one RGB unknown
+    # (unknowns.PRODUCT_KEY) in place of the three keys' 7 components
+    in_product = {"scatter.amount", "scatter.pre_tint", "scatter.post_tint"}
+    n = sum(SPECS[k].size for k in plan.keys if k not in in_product) + 3
     assert len(unk.vars) == n and unk.z0.shape == (n,) and unk.unseen == []
+    assert [v.comp for v in unk.vars if v.key == unknowns.PRODUCT_KEY] == [0, 1, 2]
+    assert not any(v.key in in_product for v in unk.vars)
     start = plan.work["potato"].converted("mm").values
     back = unk.params_at(unk.z0, 1)
     s = 1.0 / (1.0 + np.exp(unknowns.Z_SIG))   # bounded starts are kept sigmoid(+-7) inside their range
