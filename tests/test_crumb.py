@@ -221,3 +221,118 @@ def test_crumb_term_of_shade_is_crumb_radiance_and_density_zero_draws_no_crumb(r
     np.testing.assert_array_equal(np.asarray(t_d0["crumb"]), np.asarray(t_d0["base"]))
     np.testing.assert_allclose(img_d0, img0, rtol=1e-5, atol=1e-6)
     assert np.abs(img - img0).max() > 0.02
+
+
+# --------------------------------------------------------------------------- deformation texture
+
+def _st_map(n=33, const=None):
+    """An ST map (n,n,3) f32, row 0 the top: R = u, G = t at the texel centres (the identity), or
+    R = G = ``const`` everywhere."""
+    c = (np.arange(n) + 0.5) / n
+    u, t = np.meshgrid(c, c[::-1])
+    img = np.stack([u, t, np.zeros_like(u)], -1) if const is None else np.full((n, n, 3), const)
+    return img.astype(np.float32)
+
+
+def _deformed(cr, tex, axes="xy", scale=40.0):
+    dx = crumb.deform_offsets(np.asarray(cr.x).reshape(-1, 3), tex, axes, scale).reshape(cr.x.shape)
+    return dataclasses.replace(cr, dx=jnp.asarray(dx))
+
+
+@jax.jit
+def _radiance_d(p, cr, base, albedo, e, amount):
+    return crumb.crumb_radiance(base, albedo, p["amount"], p["color"], p["rho0"], p["layer_scale"], p["layer_weight"],
+                                p["layer_threshold"], p["wall"], p["crust"], p["crust_depth"], p["compress"],
+                                p["shadow"], cr, e, amount)
+
+
+def test_identity_deformation_leaves_the_crumb_unchanged_and_a_constant_one_flattens_the_plane():
+    cr = _synthetic(pc=6, s_deep=4.0)           # x in +-8, inside the texture's +-20 centres
+    r = np.random.default_rng(5)
+    base = jnp.asarray(r.uniform(0.1, 1, (6, 3)), jnp.float32)
+    e = jnp.asarray(r.uniform(0.5, 2, (6, K, 3)), jnp.float32)
+    p, one = _params(6, rho0=2.0), jnp.ones(6, jnp.float32)
+    ident = _deformed(cr, _st_map())
+    assert np.abs(np.asarray(ident.dx)).max() < 1e-4
+    np.testing.assert_allclose(np.asarray(_radiance_d(p, ident, base, base, e, one)),
+                               np.asarray(_radiance(p, cr, base, base, e)), rtol=1e-5, atol=1e-6)
+    # R = G = const: every point's x, y become 0.2 * 40 = 8 mm; points that differ only in x, y
+    # (same z, depth and normal per step) then read one density, so one colour
+    x = np.asarray(cr.x).copy()
+    x[..., 2] = np.linspace(-6.0, 6.0, K)[None]
+    flat = dataclasses.replace(cr, x=jnp.asarray(x), n=jnp.broadcast_to(jnp.array([0.0, 0.0, 1.0]), cr.n.shape))
+    b1, e1 = jnp.broadcast_to(base[:1], base.shape), jnp.broadcast_to(e[:1], e.shape)
+    const = _radiance_d(p, _deformed(flat, _st_map(const=0.7)), b1, b1, e1, one)
+    assert np.abs(np.asarray(const) - np.asarray(const[:1])).max() < 1e-6
+    plain = _radiance(p, flat, b1, b1, e1)        # control: without the texture they differ
+    assert np.abs(np.asarray(plain) - np.asarray(plain[:1])).max() > 1e-3
+    # the density along the projection axis is untouched: the offsets have no z part
+    assert np.all(np.asarray(_deformed(flat, _st_map(const=0.7)).dx)[..., 2] == 0)
+
+
+def test_deform_amount_passes_check_grads():
+    tex = _st_map()                     # a slight twist of the identity: offsets of ~0.5 mm
+    tex[..., 0] += 0.015 * np.sin(6.0 * tex[..., 1])
+    tex[..., 1] -= 0.015 * np.sin(6.0 * tex[..., 0])
+    cr = _deformed(_synthetic(pc=2, s_deep=4.0), tex, axes="zx", scale=30.0)
+    assert 0.1 < np.abs(np.asarray(cr.dx)).max() < 1.0
+    r = np.random.default_rng(6)
+    base = jnp.asarray(r.uniform(0.1, 1, (3, 3)), jnp.float32)
+    e = jnp.asarray(r.uniform(0.5, 2, (2, K, 3)), jnp.float32)
+    p = _params(2, rho0=0.8)
+
+    @jax.jit
+    def f(a):
+        return jnp.sum(_radiance_d(p, cr, base, base, e, a) * jnp.array([0.3, 0.5, 0.7]))
+
+    a0 = jnp.array([0.4, 0.7], jnp.float32)
+    assert float(jnp.abs(jax.grad(f)(a0)).max()) > 1e-4
+    check_grads(f, (a0,), order=1, modes=("fwd", "rev"), eps=1e-2, atol=2e-2, rtol=2e-2)
+
+
+def _crumb_toml(folder, extra):
+    text = (ROOT / "materials" / "bread-crumb.toml").read_text().replace("[crumb]\n", "[crumb]\n" + extra, 1)
+    f = folder / "crumb.toml"
+    f.write_text(text)
+    return f
+
+
+def test_bad_deform_keys_are_errors_naming_file_and_key(tmp_path):
+    from lookdev.io.errors import LookdevError
+
+    (tmp_path / "warp.exr").write_bytes(b"")
+    sub = tmp_path / "presets"
+    sub.mkdir()
+    (sub / "w.exr").write_bytes(b"")
+    for extra, key in (('deform = "../warp.exr"\n', "crumb.deform"), ('deform = "textures/none.exr"\n', "crumb.deform"),
+                       ('deform_amount = 0.5\n', "crumb.deform_amount"),
+                       ('deform = "w.exr"\ndeform_axes = "xx"\n', "crumb.deform_axes")):
+        f = _crumb_toml(sub, extra)
+        with pytest.raises(LookdevError) as e:
+            load_preset(f)
+        assert e.value.file == str(f) and e.value.key == key, (extra, e.value.key)
+
+
+def test_deform_preset_round_trips_and_renders(roll, tmp_path):
+    from lookdev.io.images import write_exr
+    from lookdev.io.preset import preset_from_dict, save_preset, to_dict
+
+    pk, p, render = roll
+    (tmp_path / "textures").mkdir()
+    write_exr(tmp_path / "textures" / "warp.exr", _st_map(const=0.5))
+    f = _crumb_toml(tmp_path, 'deform = "textures/warp.exr"\ndeform_axes = "xy"\ndeform_amount = 0.8\n'
+                              'deform_scale = 60.0\n')
+    q = load_preset(f)
+    assert q.texts == {"crumb.deform": "textures/warp.exr", "crumb.deform_axes": "xy"}
+    d = to_dict(q)
+    assert d["crumb"]["deform"] == "textures/warp.exr" and d["crumb"]["deform_amount"] == 0.8
+    assert preset_from_dict(d, f).texts == q.texts
+    out = save_preset(q, tmp_path / "out" / "crumb.toml")          # the texture travels with it
+    assert load_preset(out).texts == q.texts and (tmp_path / "out" / "textures" / "warp.exr").is_file()
+    assert "deform" not in to_dict(p)["crumb"] and "deform_amount" not in to_dict(p)["crumb"]
+    # the renderer: without the key no offsets at all; with it the torn face changes
+    q = dataclasses.replace(scaled_preset(q, 50.0 / 90.0), file=f)
+    st0, _, _, img0 = render(p)
+    st1, _, _, img1 = render(q)
+    assert st0.crumb.dx is None and st1.crumb.dx is not None
+    assert np.abs(img1 - img0).max() > 0.02

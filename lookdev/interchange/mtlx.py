@@ -259,8 +259,8 @@ def export_document(preset: Preset, units: str | None = None):
         i.setValueString(_fmt(p.off))
         i.setAttribute("uifolder", p.section)
         _tag_length(i, p.length, unit)
-    for name in TEXT_INPUTS:
-        nd.addInput(name, "string").setValueString("")
+    for name, (sec, k) in TEXT_INPUTS.items():
+        nd.addInput(name, "filename" if (sec, k) == ("crumb", "deform") else "string").setValueString("")
 
     node = doc.addNode(NODE, "LD_" + valid_name(preset.name), "surfaceshader")
     node.setDocString(preset.description)
@@ -273,6 +273,8 @@ def export_document(preset: Preset, units: str | None = None):
     for name, (sec, k) in TEXT_INPUTS.items():
         if sec == "primvars" and k in preset.primvars:
             node.addInput(name, "string").setValueString(preset.primvars[k])
+        elif f"{sec}.{k}" in preset.texts:   # [crumb] deform (a path relative to the preset), deform_axes
+            node.addInput(name, "filename" if k == "deform" else "string").setValueString(preset.texts[f"{sec}.{k}"])
 
     sr = doc.addNode("open_pbr_surface", "SR_" + valid_name(preset.name), "surfaceshader")
     for name, (typ, val, u) in openpbr_inputs(preset, units).items():

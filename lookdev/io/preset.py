@@ -128,12 +128,20 @@ PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec("crumb.shadow", 1, 0.0, INF, 3.0, 3.0, length=1, core=False, fit=False, lo_open=True),
     ParamSpec("crumb.plane_point", 3, -INF, INF, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), length=1, core=False, fit=False),
     ParamSpec("crumb.plane_normal", 3, -1.0, 1.0, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), core=False, fit=False),
+    # the optional deformation texture (course notes 4.4; crumb.deform_offsets): only with crumb.deform = PATH
+    ParamSpec("crumb.deform_amount", 1, 0.0, 1.0, 1.0, 0.0, core=False, fit=False),
+    ParamSpec("crumb.deform_scale", 1, 0.0, INF, 100.0, 100.0, length=1, core=False, fit=False, lo_open=True),
 )
+#: numeric keys that only mean something with a deformation texture (written only with ``crumb.deform``)
+DEFORM_KEYS = ("crumb.deform_amount", "crumb.deform_scale")
 #: the scatter lobes' sections in lobe order; lobe 1 is the seed's ``[scatter]`` (it owns ``blend``)
 LOBE_SECTIONS = ("scatter", "scatter2", "scatter3")
 SPECS = {p.key: p for p in PARAMS}
 SECTIONS = tuple(dict.fromkeys(p.section for p in PARAMS))
-TEXT_KEYS = {"primvars": ("scatter", "softening_mask", "torn_face")}
+TEXT_KEYS = {"primvars": ("scatter", "softening_mask", "torn_face"), "crumb": ("deform", "deform_axes")}
+#: string keys inside a numeric section, "section.name" (kept in Preset.texts)
+SECTION_TEXT_KEYS = ("crumb.deform", "crumb.deform_axes")
+AXES = "xyz"
 FREE_SECTIONS = ("provenance",)
 TOP_KEYS = ("format", "name", "description", "units")
 
@@ -150,6 +158,15 @@ class Preset:
     primvars: dict[str, str] = field(default_factory=dict)
     provenance: dict = field(default_factory=dict)
     file: Path | None = None
+    texts: dict[str, str] = field(default_factory=dict)   # "crumb.deform" -> path as written, "crumb.deform_axes"
+
+    def deform_path(self) -> Path | None:
+        """The [crumb] deformation texture, resolved against the preset's folder (the current
+        folder for a preset without a file), or None when the preset has none."""
+        rel = self.texts.get("crumb.deform")
+        if not rel:
+            return None
+        return (self.file.parent if self.file is not None else Path(".")) / rel
 
     def get(self, key: str):
         return self.values[key]
@@ -178,6 +195,7 @@ def _parse(data: dict, file: Path | None) -> Preset:
     units = t.str("units", "mm", choices=tuple(UNITS))
     present = set()
     values: dict[str, Any] = {}
+    texts: dict[str, str] = {}
     for sec in SECTIONS:
         st = t.table(sec, None)
         specs = [p for p in PARAMS if p.section == sec]
@@ -186,12 +204,13 @@ def _parse(data: dict, file: Path | None) -> Preset:
                 values[p.key] = p.off
             continue
         present.add(sec)
+        texts.update(_section_texts(st, sec, fpath if file is not None else None))
         for p in specs:
             if p.size == 3:
                 values[p.key] = st.vec(p.name, 3, p.default, lo=p.lo, hi=p.hi if p.hi != INF else None, lo_open=p.lo_open)
             else:
                 values[p.key] = st.float(p.name, p.default, lo=p.lo, hi=p.hi if p.hi != INF else None, lo_open=p.lo_open)
-        unknown = set(st.data) - {p.name for p in specs}
+        unknown = set(st.data) - {p.name for p in specs} - {k.split(".")[1] for k in SECTION_TEXT_KEYS if k.startswith(sec + ".")}
         if unknown:
             k = sorted(unknown)[0]
             close = [p.name for p in specs if _similar(p.name, k)]
@@ -214,7 +233,39 @@ def _parse(data: dict, file: Path | None) -> Preset:
         hint = f" (did you mean {close[0]!r}?)" if close else ""
         raise t.err(k, f"unknown section or key{hint}")
     return Preset(name=name, description=desc, units=units, values=values, sections=frozenset(present),
-                  primvars=primvars, provenance=dict(prov), file=file)
+                  primvars=primvars, provenance=dict(prov), file=file, texts=texts)
+
+
+def _section_texts(st: Table, sec: str, file: Path | None) -> dict[str, str]:
+    """The string keys of one numeric section (SECTION_TEXT_KEYS), validated. ``crumb.deform``: a
+    relative path that stays inside the preset's folder and names an existing file (checked only
+    when the preset has a file); ``crumb.deform_axes``: two distinct letters of x, y, z. The
+    DEFORM_KEYS numbers without ``deform`` are an error (they would do nothing)."""
+    out: dict[str, str] = {}
+    if sec != "crumb":
+        return out
+    if "deform" in st.data:
+        rel = st.str("deform")
+        if not rel or Path(rel).is_absolute() or "\\" in rel:
+            raise st.err("deform", f"must be a path relative to the preset's folder, got {rel!r}")
+        if file is not None:
+            root = file.parent.resolve()
+            full = (file.parent / rel).resolve()
+            if not full.is_relative_to(root):
+                raise st.err("deform", f"path {rel!r} leaves the preset's folder")
+            if not full.is_file():
+                raise st.err("deform", f"texture {rel!r} not found next to the preset")
+        out["crumb.deform"] = rel
+    axes = st.str("deform_axes", "xy")
+    if len(axes) != 2 or axes[0] == axes[1] or any(a not in AXES for a in axes):
+        raise st.err("deform_axes", f"must be two different axes of x, y, z (e.g. \"xy\"), got {axes!r}")
+    if "deform" not in st.data:
+        for k in ("deform_axes", *(k.split(".")[1] for k in DEFORM_KEYS)):
+            if k in st.data:
+                raise st.err(k, "needs a deformation texture: deform = \"PATH\" (relative to the preset)")
+        return out
+    out["crumb.deform_axes"] = axes
+    return out
 
 
 def _similar(a: str, b: str) -> bool:
@@ -245,8 +296,13 @@ def to_dict(preset: Preset) -> dict:
         d = {}
         for p in PARAMS:
             if p.section == sec:
+                if p.key in DEFORM_KEYS and "crumb.deform" not in preset.texts:
+                    continue   # off without a texture; an older preset's dict stays as it was
                 v = preset.values[p.key]
                 d[p.name] = [_round(x) for x in v] if isinstance(v, tuple) else _round(v)
+        for k in SECTION_TEXT_KEYS:
+            if k.startswith(sec + ".") and k in preset.texts:
+                d[k.split(".")[1]] = preset.texts[k]
         out[sec] = d
     if preset.primvars:
         out["primvars"] = dict(preset.primvars)
@@ -289,6 +345,16 @@ def save_preset(preset: Preset, path: str | Path, overwrite_inputs: tuple[Path, 
         if p is not None and path.exists() and path.resolve() == Path(p).resolve():
             raise LookdevError("refusing to overwrite an input preset; choose another output folder", file=path)
     text = dumps(preset)
+    src = preset.deform_path()
+    if src is not None:   # the [crumb] texture travels with the preset (its path is relative to it)
+        from .atomic import atomic_write_bytes
+
+        dst = path.parent / preset.texts["crumb.deform"]
+        if not dst.exists() or dst.resolve() != src.resolve():
+            if not src.is_file():
+                raise LookdevError("deformation texture not found", file=src, key="crumb.deform")
+            dst.parent.mkdir(parents=True, exist_ok=True)
+            atomic_write_bytes(dst, src.read_bytes())
     _parse(__import__("tomllib").loads(text), path)  # never write what we could not read back
     return atomic_write_text(path, text)
 

@@ -59,7 +59,9 @@ class CrumbData(eqx.Module):
     [0, 1]; x (Pc,STEPS,3) f32 march points in object space (packet units); n (Pc,STEPS,3) f32
     unit outward crust normal (object space) at the nearest crust point; s (Pc,STEPS) f32 depth
     below the crust (>= 0); inside (Pc,STEPS) f32 1 inside the closed mesh, else 0; dt (Pc,) f32
-    step length (the preset's depth / STEPS).
+    step length (the preset's depth / STEPS); dx (Pc,STEPS,3) f32 the deformation texture's
+    offsets at the march points (``deform_offsets``, object space), or None where no preset of the
+    photo has ``crumb.deform`` (then the program is the one without deformation, op for op).
     """
 
     pix: jax.Array
@@ -69,6 +71,7 @@ class CrumbData(eqx.Module):
     s: jax.Array
     inside: jax.Array
     dt: jax.Array
+    dx: jax.Array | None = None   # (Pc,STEPS,3) f32 deformation offsets (deform_offsets); None: no texture
 
 
 def density(q, scale, weight, threshold, wall):
@@ -124,19 +127,24 @@ def march(rho, dt, radiance, behind):
 
 
 def crumb_radiance(base, albedo, amount, color, rho0, layer_scale, layer_weight, layer_threshold, wall, crust,
-                   crust_depth, compress, shadow, cr: CrumbData, e_march):
+                   crust_depth, compress, shadow, cr: CrumbData, e_march, deform_amount=None):
     """The base radiance (P,3) with the marched crumb mixed in at the torn face.
 
     base (P,3) the un-marched surface radiance (diffuse/scatter blend), albedo (P,3) the
     surface's textured albedo (the crust's colour); per torn-face point (Pc, ...): amount,
     rho0 (density, per length), wall, crust, crust_depth, compress, shadow (Pc,); color,
     layer_scale, layer_weight, layer_threshold (Pc,3); ``cr`` the static CrumbData; e_march
-    (Pc,STEPS,3) the material's blurred scatter irradiance at the march points. Returns (P,3):
+    (Pc,STEPS,3) the material's blurred scatter irradiance at the march points; deform_amount
+    (Pc,) the blend towards the deformation texture's coordinates, x' = x + deform_amount * cr.dx
+    (used only when cr.dx is not None). Returns (P,3):
     base + amount * weight * (march - base) at cr.pix, base elsewhere.
     """
     Pc, K = cr.s.shape
     rep = lambda a: jnp.repeat(a, K, axis=0)  # noqa: E731  per point -> per march point
-    solid, crusty = solid_fraction(cr.x.reshape(-1, 3), cr.n.reshape(-1, 3), cr.s.reshape(-1), rep(layer_scale),
+    x = cr.x
+    if cr.dx is not None:   # notes 4.4: x, y replaced by the texture's values before the density
+        x = x + deform_amount[:, None, None] * cr.dx
+    solid, crusty = solid_fraction(x.reshape(-1, 3), cr.n.reshape(-1, 3), cr.s.reshape(-1), rep(layer_scale),
                                    rep(layer_weight), rep(layer_threshold), rep(wall), rep(crust), rep(crust_depth),
                                    rep(compress))
     solid, crusty = solid.reshape(Pc, K), crusty.reshape(Pc, K)
@@ -187,3 +195,29 @@ def plane_weight(points, normals, point, normal, tol):
     d = (np.asarray(points, np.float64) - np.asarray(point, np.float64)) @ n
     c = np.asarray(normals, np.float64) @ n
     return (np.clip((c - 0.9) / 0.08, 0.0, 1.0) * (np.abs(d) <= tol)).astype(np.float32)
+
+
+def deform_offsets(x, texture, axes: str, scale: float):
+    """Offsets (N,3) float32 of the deformation texture at object-space points ``x`` (N,3) (course
+    notes ch. 2 section 4.4: "before evaluating the density function, the x and y positions of the
+    current point were replaced by the value obtained from the texture map", planar projection).
+
+    ``axes`` = "ab" (e.g. "xy"): the texture lies in the a-b plane, projected along the third
+    axis, centred on the object-space origin and ``scale`` (a length) wide and high:
+        u = 1/2 + x_a / scale  (left to right),  t = 1/2 + x_b / scale  (bottom to top)
+    ``texture`` (H,W,C>=2) float, row 0 the top, is read bilinearly (geometry.lights.bilinear,
+    edge-clamped) and its R, G give the new coordinates in the same units (an ST map):
+        x_a' = (R - 1/2) scale,  x_b' = (G - 1/2) scale,  x_c' = x_c
+    so the identity texture is R = u, G = t. Returns x' - x (zero along the projection axis);
+    the renderer blends x + deform_amount * (x' - x). Static: numpy float64 inside."""
+    from ..geometry.lights import bilinear
+
+    ia, ib = ("xyz".index(axes[0]), "xyz".index(axes[1]))
+    x = np.asarray(x, np.float64).reshape(-1, 3)
+    u = 0.5 + x[:, ia] / scale
+    t = 0.5 + x[:, ib] / scale
+    rg = bilinear(np.asarray(texture, np.float64)[..., :2], u, 1.0 - t)
+    d = np.zeros_like(x)
+    d[:, ia] = (rg[:, 0] - 0.5) * scale - x[:, ia]
+    d[:, ib] = (rg[:, 1] - 0.5) * scale - x[:, ib]
+    return d.astype(np.float32)

@@ -75,7 +75,8 @@ def shade_terms(params: dict[str, jax.Array], st: StaticPhoto) -> dict[str, jax.
         crumb = _crumb.crumb_radiance(base, albedo, gc("crumb.amount"), gc("crumb.color"), gc("crumb.density"),
                                       gc("crumb.layer_scale"), gc("crumb.layer_weight"), gc("crumb.layer_threshold"),
                                       gc("crumb.wall"), gc("crumb.crust"), gc("crumb.crust_depth"),
-                                      gc("crumb.compress"), gc("crumb.shadow"), st.crumb, e_march)
+                                      gc("crumb.compress"), gc("crumb.shadow"), st.crumb, e_march,
+                                      gc("crumb.deform_amount") if st.crumb.dx is not None else None)
     gummi = jnp.zeros((P, 3), jnp.float32)
     if st.gummi_t.shape[1] > 0:   # a diffuse light of transmitted colour
         gummi = _gummi.gummi_radiance(albedo, gp("gummi.amount"), st.gummi_e, gp("gummi.falloff"), st.gummi_t)

@@ -309,6 +309,21 @@ def _torn_weight(o, po, pre_o: Preset, points, geo, face=None, bary=None, g=None
                                pre_o.values["crumb.plane_point"], nrm, tol)
 
 
+def _deform_offsets(pre_o: Preset, x_obj: np.ndarray) -> np.ndarray:
+    """The [crumb] deformation texture's offsets (N,3) at object-space points (crumb.deform_offsets),
+    zeros without a texture. Parameter-free (deform_amount blends them in JAX)."""
+    path = pre_o.deform_path()
+    if path is None:
+        return np.zeros((len(x_obj), 3), np.float32)
+    from ..io.images import read_image
+
+    img = read_image(path, key="crumb.deform")
+    if img.shape[2] < 2:
+        raise LookdevError("deformation texture needs two channels (R = new first axis, G = second)",
+                           file=path, key="crumb.deform")
+    return _crumb.deform_offsets(x_obj, img, pre_o.texts["crumb.deform_axes"], float(pre_o.values["crumb.deform_scale"]))
+
+
 def crumb_fields(scene: Scene, g: dict, packet_objects: list, pre: dict[str, Preset], slot: np.ndarray,
                  slots: list[str], st: RenderSettings):
     """The crumb's static data (crumb.CrumbData) and its march points (world (Pc*STEPS,3), slot
@@ -345,13 +360,16 @@ def crumb_fields(scene: Scene, g: dict, packet_objects: list, pre: dict[str, Pre
                          x=_object_space(o, po, flat).reshape(x.shape), n=_object_dirs(po, n).reshape(x.shape),
                          s=np.minimum(s, 1e6).reshape(x.shape[:2]),
                          inside=(~outside).astype(np.float32).reshape(x.shape[:2]),
-                         dt=np.full(len(sel), depth / _crumb.STEPS, np.float32)))
+                         dt=np.full(len(sel), depth / _crumb.STEPS, np.float32),
+                         dx=_deform_offsets(p_o, _object_space(o, po, flat)).reshape(x.shape)))
     if not rows:
         return None, None
     cat = {k: np.concatenate([r[k] for r in rows]) for k in rows[0]}
     f32 = lambda a: jnp.asarray(a, jnp.float32)  # noqa: E731
     cr = _crumb.CrumbData(pix=jnp.asarray(cat["pix"]), weight=f32(cat["weight"]), x=f32(cat["x"]), n=f32(cat["n"]),
-                          s=f32(cat["s"]), inside=f32(cat["inside"]), dt=f32(cat["dt"]))
+                          s=f32(cat["s"]), inside=f32(cat["inside"]), dt=f32(cat["dt"]),
+                          # no deformation texture anywhere: no dx, the program without it (bit-identical)
+                          dx=f32(cat["dx"]) if any(pre[o.slot].deform_path() for o in scene.objects) else None)
     m_slot = np.repeat(slot[cat["pix"]], _crumb.STEPS).astype(np.int32)
     return cr, (cat["x_world"].reshape(-1, 3), m_slot)
 

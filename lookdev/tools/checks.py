@@ -66,7 +66,8 @@ def presets_check(files: list[Path]) -> bool:
     from ..io.preset import load_preset
 
     con = _console()
-    t = RichTable("file", "name", "units", "colour", "scatter", "gummi", "reflection", "description", title="presets")
+    t = RichTable("file", "name", "units", "colour", "scatter", "gummi", "reflection", "crumb", "description",
+                  title="presets")
     ok = True
     if not files:
         con.print("no preset files given")
@@ -83,6 +84,9 @@ def presets_check(files: list[Path]) -> bool:
         sc = f"d={v['scatter.distance']:g} a={v['scatter.amount']:g}" if "scatter" in p.sections else "off"
         gu = f"a={v['gummi.amount']:g}" if "gummi" in p.sections else "off"
         rf = f"s={v['reflection.strength']:g} soft={v['reflection.softness']:g}" if "reflection" in p.sections else "off"
-        t.add_row(str(f), p.name, p.units, c, sc, gu, rf, (p.description[:48] + "…") if len(p.description) > 49 else p.description)
+        cr = "off" if "crumb" not in p.sections else (
+            f"deform={p.texts['crumb.deform']} ({p.texts['crumb.deform_axes']}, a={v['crumb.deform_amount']:g})"
+            if "crumb.deform" in p.texts else "on")
+        t.add_row(str(f), p.name, p.units, c, sc, gu, rf, cr, (p.description[:48] + "…") if len(p.description) > 49 else p.description)
     con.print(t)
     return ok

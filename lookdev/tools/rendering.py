@@ -88,7 +88,8 @@ def static_key(photo, presets: dict[str, Preset], quality, scale: float) -> tupl
     from ..io.preset import PARAMS
     from ..shading.static import used_lobes, used_terms
 
-    stat = tuple(sorted((s, tuple((p.key, p_.values[p.key]) for p in PARAMS if not p.fit), tuple(sorted(p_.primvars.items())))
+    stat = tuple(sorted((s, tuple((p.key, p_.values[p.key]) for p in PARAMS if not p.fit), tuple(sorted(p_.primvars.items())),
+                         str(p_.deform_path()), tuple(sorted(p_.texts.items())))   # [crumb] deform texture
                         for s, p_ in presets.items()))
     return (photo.name, str(photo.file), stat, str(quality), float(scale), tuple(sorted(used_terms(presets))),
             used_lobes(presets))
