@@ -330,6 +330,10 @@ def test_deform_preset_round_trips_and_renders(roll, tmp_path):
     out = save_preset(q, tmp_path / "out" / "crumb.toml")          # the texture travels with it
     assert load_preset(out).texts == q.texts and (tmp_path / "out" / "textures" / "warp.exr").is_file()
     assert "deform" not in to_dict(p)["crumb"] and "deform_amount" not in to_dict(p)["crumb"]
+    from lookdev.interchange import mtlx   # MaterialX: a filename input, read back relative to the .mtlx
+
+    (back,) = mtlx.import_mtlx(mtlx.write_mtlx(q, tmp_path / "crumb.mtlx"))
+    assert back.texts == q.texts and back.values["crumb.deform_amount"] == pytest.approx(0.8)
     # the renderer: without the key no offsets at all; with it the torn face changes
     q = dataclasses.replace(scaled_preset(q, 50.0 / 90.0), file=f)
     st0, _, _, img0 = render(p)

@@ -30,7 +30,7 @@ import tomli_w
 from lookdev.io.atomic import atomic_write_text
 from lookdev.io.errors import LookdevError, warn
 from lookdev.io.units import UNITS
-from lookdev.io.preset import FORMAT, LOBE_SECTIONS, PARAMS, SPECS, TEXT_KEYS, Preset, load_preset, preset_from_dict
+from lookdev.io.preset import DEFORM_KEYS, FORMAT, LOBE_SECTIONS, PARAMS, SPECS, TEXT_KEYS, Preset, load_preset, preset_from_dict
 
 from . import require
 
@@ -266,7 +266,7 @@ def export_document(preset: Preset, units: str | None = None):
     node.setDocString(preset.description)
     for name, key in INPUTS.items():
         p = SPECS[key]
-        if p.section in preset.sections:
+        if p.section in preset.sections and (key not in DEFORM_KEYS or "crumb.deform" in preset.texts):
             i = node.addInput(name, _mx_type(p.size))
             i.setValueString(_fmt(preset.values[key]))
             _tag_length(i, p.length, unit)
