@@ -22,7 +22,9 @@ Sections this project adds to the core (all optional; see README "Preset extensi
   Rendering", GPU Gems 3 ch. 14). Same units, ranges and defaults as ``[scatter]``'s keys; an
   absent section is off (amount 0) and is not even computed (``shading.static.used_lobes``).
 * ``[crumb]`` amount, color, density, depth, layer_scale, layer_weight, layer_threshold, wall,
-  crust, crust_depth, compress, shadow, plane_point, plane_normal — bread's airy crumb (issue
+  crust, crust_depth, compress, shadow, plane_point, plane_normal, and the optional deformation
+  texture deform = "PATH" (relative to the preset, inside its folder), deform_axes = "xy",
+  deform_amount, deform_scale (``Preset.texts``, ``crumb.deform_offsets``) — bread's airy crumb (issue
   #18; course notes ch. 2 section 4.4): a Voronoi hypertexture marched under the torn face
   (``shading.crumb``). Absent = off, not computed (``shading.static.used_terms``).
 * ``[primvars]`` scatter = "NAME", softening_mask = "NAME", torn_face = "NAME" — per-vertex PLY

@@ -20,6 +20,9 @@ and "it still used scattering to create a soft look". Here, one function per con
                      slight stretch (down to 1 - (K-1)/3) between. crust mask = 1 - smoothstep(s /
                      crust): solid at the surface, bubbles fading in across the crust's thickness,
                      and the crust's own colour there.
+    deform_offsets   the optional deformation texture (static, numpy): an ST map planar-projected
+                     in the preset's deform_axes plane replaces those two coordinates before the
+                     density, x' = x + deform_amount * (T(x) - x) (formula in its docstring)
     march(...)       front-to-back Beer-Lambert compositing over STEPS fixed steps of length dt:
                        tau_k = rho_k dt, alpha_k = 1 - exp(-tau_k), T_k = exp(-sum_{j<k} tau_j)
                        C = sum_k T_k alpha_k L_k + T_STEPS * behind
