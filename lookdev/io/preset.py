@@ -128,11 +128,11 @@ PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec("crumb.crust_depth", 1, 0.0, INF, 10.0, 10.0, length=1, core=False, fit=False, lo_open=True),
     ParamSpec("crumb.compress", 1, 0.0, 0.95, 0.6, 0.6, core=False, fit=False),
     ParamSpec("crumb.shadow", 1, 0.0, INF, 3.0, 3.0, length=1, core=False, fit=False, lo_open=True),
-    ParamSpec("crumb.plane_point", 3, -INF, INF, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), length=1, core=False, fit=False),
-    ParamSpec("crumb.plane_normal", 3, -1.0, 1.0, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), core=False, fit=False),
     # the optional deformation texture (course notes 4.4; crumb.deform_offsets): only with crumb.deform = PATH
     ParamSpec("crumb.deform_amount", 1, 0.0, 1.0, 1.0, 0.0, core=False, fit=False),
     ParamSpec("crumb.deform_scale", 1, 0.0, INF, 100.0, 100.0, length=1, core=False, fit=False, lo_open=True),
+    ParamSpec("crumb.plane_point", 3, -INF, INF, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), length=1, core=False, fit=False),
+    ParamSpec("crumb.plane_normal", 3, -1.0, 1.0, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), core=False, fit=False),
 )
 #: numeric keys that only mean something with a deformation texture (written only with ``crumb.deform``)
 DEFORM_KEYS = ("crumb.deform_amount", "crumb.deform_scale")
