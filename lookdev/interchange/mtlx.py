@@ -30,7 +30,7 @@ import tomli_w
 from lookdev.io.atomic import atomic_write_text
 from lookdev.io.errors import LookdevError, warn
 from lookdev.io.units import UNITS
-from lookdev.io.preset import FORMAT, LOBE_SECTIONS, PARAMS, SPECS, TEXT_KEYS, Preset, load_preset, preset_from_dict
+from lookdev.io.preset import DEFORM_KEYS, FORMAT, LOBE_SECTIONS, PARAMS, SPECS, TEXT_KEYS, Preset, load_preset, preset_from_dict
 
 from . import require
 
@@ -259,20 +259,22 @@ def export_document(preset: Preset, units: str | None = None):
         i.setValueString(_fmt(p.off))
         i.setAttribute("uifolder", p.section)
         _tag_length(i, p.length, unit)
-    for name in TEXT_INPUTS:
-        nd.addInput(name, "string").setValueString("")
+    for name, (sec, k) in TEXT_INPUTS.items():
+        nd.addInput(name, "filename" if (sec, k) == ("crumb", "deform") else "string").setValueString("")
 
     node = doc.addNode(NODE, "LD_" + valid_name(preset.name), "surfaceshader")
     node.setDocString(preset.description)
     for name, key in INPUTS.items():
         p = SPECS[key]
-        if p.section in preset.sections:
+        if p.section in preset.sections and (key not in DEFORM_KEYS or "crumb.deform" in preset.texts):
             i = node.addInput(name, _mx_type(p.size))
             i.setValueString(_fmt(preset.values[key]))
             _tag_length(i, p.length, unit)
     for name, (sec, k) in TEXT_INPUTS.items():
         if sec == "primvars" and k in preset.primvars:
             node.addInput(name, "string").setValueString(preset.primvars[k])
+        elif f"{sec}.{k}" in preset.texts:   # [crumb] deform (a path relative to the preset), deform_axes
+            node.addInput(name, "filename" if k == "deform" else "string").setValueString(preset.texts[f"{sec}.{k}"])
 
     sr = doc.addNode("open_pbr_surface", "SR_" + valid_name(preset.name), "surfaceshader")
     for name, (typ, val, u) in openpbr_inputs(preset, units).items():
