@@ -21,8 +21,9 @@ $(VENV)/.dev: $(VENV)/.installed
 	touch $@
 
 # Debian packages the tests need: headless Chromium for the report page tests, and the
-# libLLVM that Mitsuba's LLVM variants (Dr.Jit) JIT with; older libLLVMs abort its renders.
-APT_PACKAGES := chromium libllvm19
+# libLLVM that Mitsuba's LLVM variants (Dr.Jit) JIT with (older libLLVMs abort its renders);
+# libGL and GLib, which OpenCV (the [photos] extra's chart detection) loads on import.
+APT_PACKAGES := chromium libllvm19 libgl1 libglib2.0-0
 apt:
 	@missing=$$(for p in $(APT_PACKAGES); do dpkg-query -W -f='$${Status}' $$p 2>/dev/null | grep -q 'ok installed' || echo $$p; done); \
 	if [ -n "$$missing" ]; then \
