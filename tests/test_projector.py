@@ -19,7 +19,6 @@ from lookdev.io.errors import LookdevError
 from lookdev.io.images import write_exr
 from lookdev.io.packet import load_packet
 from lookdev.io.preset import preset_from_dict
-from lookdev.tools.metrics import delta_e2000
 from lookdev.tools.rendering import RenderCache, render
 
 H = W = 48
@@ -106,7 +105,7 @@ def test_irradiance_closed_form_and_orientation(tmp_path):
 
 # ----------------------------------------------------------------------------- Mitsuba 3
 
-def test_projector_matches_mitsuba(packet_dir):
+def test_projector_matches_mitsuba(packet_dir, mitsuba_errors):
     from lookdev.extras.mitsuba_bridge import ensure_variant, photo_to_mitsuba_dict, render_mitsuba
 
     pk = load_packet(packet_dir)
@@ -118,11 +117,7 @@ def test_projector_matches_mitsuba(packet_dir):
                               spp=128)
     assert d["projector_0"]["type"] == "projector"
     ref = render_mitsuba(d, spp=128, seed=1)
-    covered = ours.coverage > 0.999
-    de = delta_e2000(ref, ours.image)
-    lum = ref @ np.array([0.2126, 0.7152, 0.0722])
-    lit = covered & (lum > 0.1 * np.percentile(lum[covered], 95))
-    mean_lit, mean_all = float(de[lit].mean()), float(de[covered].mean())
+    mean_lit, mean_all, lit, covered = mitsuba_errors(ref, ours)
     print(f"projector (mitsuba {ensure_variant()}): mean dE2000 lit {mean_lit:.3f} all {mean_all:.3f} "
           f"({lit.sum()} lit / {covered.sum()} px)")
     # the frustum's edges and the ball's shadow leave a good share of the board unlit

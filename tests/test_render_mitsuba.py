@@ -5,11 +5,9 @@ Lambertian objects (a sphere, a small sphere casting a shadow, an open ground pl
 lookdev with Lambertian presets. Pass: mean CIEDE2000 < 1.0 over lit pixels and < 2.5 over
 all covered pixels, per light kind.
 """
-import numpy as np
 import pytest
 import trimesh
 
-from lookdev.tools.metrics import delta_e2000
 from lookdev.io.packet import load_packet
 from lookdev.io.preset import preset_from_dict
 from lookdev.tools.rendering import RenderCache, render
@@ -56,17 +54,13 @@ def cache():
 
 
 @pytest.mark.parametrize("kind", list(LIGHTS))
-def test_direct_light_matches_mitsuba(packet_dir, cache, kind):
+def test_direct_light_matches_mitsuba(packet_dir, cache, kind, mitsuba_errors):
     presets = {s: preset_from_dict({"format": "lookdev-material/1", "name": s, "diffuse": {"color": a}})
                for s, a in ALBEDO.items()}
     pk = load_packet(packet_dir)
     ours = render(pk, kind, presets, quality="final", cache=cache)
     ref = _mitsuba(packet_dir, kind)
-    covered = ours.coverage > 0.999
-    de = delta_e2000(ref, ours.image)
-    lum = ref @ np.array([0.2126, 0.7152, 0.0722])
-    lit = covered & (lum > 0.1 * np.percentile(lum[covered], 95))
-    mean_lit, mean_all = float(de[lit].mean()), float(de[covered].mean())
+    mean_lit, mean_all, lit, covered = mitsuba_errors(ref, ours)
     from lookdev.extras.mitsuba_bridge import ensure_variant
     print(f"{kind} (mitsuba {ensure_variant()}): mean dE2000 lit {mean_lit:.3f} all {mean_all:.3f} "
           f"({lit.sum()} lit / {covered.sum()} px)")
