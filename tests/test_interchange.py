@@ -430,3 +430,27 @@ def test_without_the_extra_it_is_one_line_naming_the_extra(tmp_path):
         assert r.returncode == 2, r.stderr
         assert r.stderr.count("\n") == 1 and "pip install .[interchange]" in r.stderr, r.stderr
     assert not (tmp_path / "o").exists()
+
+
+def test_mtlx_export_carries_the_crumb_deformation_texture(tmp_path):
+    """The [crumb] ``deform`` path is relative to the preset; an export into another folder
+    copies the texture beside the document, so importing it from there finds the same file."""
+    import numpy as np
+
+    from lookdev.interchange.files import export_presets, import_documents
+    from lookdev.io.images import read_image, write_exr
+
+    src = tmp_path / "src"
+    (src / "textures").mkdir(parents=True)
+    st = np.dstack([np.tile(np.linspace(0, 1, 8, dtype=np.float32), (8, 1))] * 3)
+    write_exr(src / "textures" / "warp.exr", st)
+    text = (ROOT / "materials" / "bread-crumb.toml").read_text().replace(
+        "[crumb]\n", '[crumb]\ndeform = "textures/warp.exr"\ndeform_amount = 0.8\n', 1)
+    (src / "crumb.toml").write_text(text)
+    q = load_preset(src / "crumb.toml")
+    [doc] = export_presets([src / "crumb.toml"], "mtlx", tmp_path / "shots" / "crumb.mtlx")
+    assert (doc.parent / "textures" / "warp.exr").read_bytes() == (src / "textures" / "warp.exr").read_bytes()
+    [back] = import_documents([doc], tmp_path / "imported")
+    r = load_preset(back)                  # validates that the texture is beside it
+    assert r.texts == q.texts and _toml(r) == _toml(q)
+    assert np.array_equal(read_image(r.deform_path()), read_image(q.deform_path()))

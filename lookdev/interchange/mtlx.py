@@ -30,7 +30,8 @@ import tomli_w
 from lookdev.io.atomic import atomic_write_text
 from lookdev.io.errors import LookdevError, warn
 from lookdev.io.units import UNITS
-from lookdev.io.preset import DEFORM_KEYS, FORMAT, LOBE_SECTIONS, PARAMS, SPECS, TEXT_KEYS, Preset, load_preset, preset_from_dict
+from lookdev.io.preset import (DEFORM_KEYS, FORMAT, LOBE_SECTIONS, PARAMS, SPECS, TEXT_KEYS, Preset, copy_textures,
+                               load_preset, preset_from_dict)
 
 from . import require
 
@@ -319,7 +320,9 @@ def write_mtlx(preset: Preset, path: str | Path, units: str | None = None) -> Pa
     path = Path(path)
     if preset.file is not None and path.exists() and path.resolve() == Path(preset.file).resolve():
         raise LookdevError("refusing to overwrite an input preset; choose another output", file=path)
-    return atomic_write_text(path, to_xml(export_document(preset, units)))
+    text = to_xml(export_document(preset, units))
+    copy_textures(preset, path.parent)   # the document names the [crumb] texture relative to itself
+    return atomic_write_text(path, text)
 
 
 def report_export(preset: Preset, output: str | Path, subdir: str = "materials") -> str | None:

@@ -345,6 +345,26 @@ def dumps(preset: Preset) -> str:
                   lambda m: "[" + ", ".join(x.strip().rstrip(",") for x in m.group(1).splitlines()) + "]", text)
 
 
+def copy_textures(preset: Preset, folder: str | Path) -> list[Path]:
+    """Copy the files a preset names by relative path (the [crumb] ``deform`` texture) into
+    ``folder`` at the same relative path, so a preset or document written there still finds
+    them; the files copied (none when already there). What ``save_preset`` and the MaterialX
+    export call: the texture travels with the look."""
+    src = preset.deform_path()
+    if src is None:
+        return []
+    from .atomic import atomic_write_bytes
+
+    dst = Path(folder) / preset.texts["crumb.deform"]
+    if dst.exists() and dst.resolve() == src.resolve():
+        return []
+    if not src.is_file():
+        raise LookdevError("deformation texture not found", file=src, key="crumb.deform")
+    dst.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write_bytes(dst, src.read_bytes())
+    return [dst]
+
+
 def save_preset(preset: Preset, path: str | Path, overwrite_inputs: tuple[Path, ...] = ()) -> Path:
     """Write atomically. Refuses to overwrite any path in ``overwrite_inputs`` (input presets are sacred)."""
     path = Path(path)
@@ -352,16 +372,7 @@ def save_preset(preset: Preset, path: str | Path, overwrite_inputs: tuple[Path, 
         if p is not None and path.exists() and path.resolve() == Path(p).resolve():
             raise LookdevError("refusing to overwrite an input preset; choose another output folder", file=path)
     text = dumps(preset)
-    src = preset.deform_path()
-    if src is not None:   # the [crumb] texture travels with the preset (its path is relative to it)
-        from .atomic import atomic_write_bytes
-
-        dst = path.parent / preset.texts["crumb.deform"]
-        if not dst.exists() or dst.resolve() != src.resolve():
-            if not src.is_file():
-                raise LookdevError("deformation texture not found", file=src, key="crumb.deform")
-            dst.parent.mkdir(parents=True, exist_ok=True)
-            atomic_write_bytes(dst, src.read_bytes())
+    copy_textures(preset, path.parent)
     _parse(__import__("tomllib").loads(text), path)  # never write what we could not read back
     return atomic_write_text(path, text)
 
