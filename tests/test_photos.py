@@ -13,7 +13,7 @@ from lookdev.cli import main  # noqa: E402
 from lookdev.extras.photo_synth import (CameraResponse, render_linear_packets, write_camera_packet,  # noqa: E402
                                         write_linear_dng)
 from lookdev.io.images import read_image, to_lin_rec709, to_rgb  # noqa: E402
-from lookdev.io.packet import load_mask, load_packet, load_photo  # noqa: E402
+from lookdev.io.packet import load_mask, load_packet, load_photo, load_photo_and_mask  # noqa: E402
 from lookdev.io.preset import load_preset  # noqa: E402
 
 MATERIALS = __import__("pathlib").Path(__file__).resolve().parent.parent / "materials"
@@ -69,6 +69,14 @@ def test_camera_raw_packet_masks_clipped_and_unreadable_raw_is_one_line(linear, 
     ph = pk.photo("fit-0")
     assert ph.colorspace == "camera_raw" and (ph.height, ph.width) == (32, 32)
     img, m = load_photo(pk, ph), load_mask(pk, ph)
+    # what fit / report / check call: the same two arrays from one development of the RAW file
+    import lookdev.io.raw as raw_mod
+    calls = []
+    real = raw_mod.read_raw
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(raw_mod, "read_raw", lambda *a, **k: calls.append(1) or real(*a, **k))
+        img1, m1 = load_photo_and_mask(pk, ph)
+    assert len(calls) == 1 and np.array_equal(img1, img) and np.array_equal(m1, m)
     # the specular highlight of the sphere at gain 2 saturates: those pixels leave the mask
     hot = (CameraResponse(gain=2.0, noise=0.0, shot=0.0).apply(images["fit-0"]) >= 0.999).any(-1)
     hot &= (images["fit-0"] @ CameraResponse().matrix.T * 2.0 * np.array(CameraResponse().wb) > 1.05).any(-1)

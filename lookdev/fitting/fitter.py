@@ -144,7 +144,7 @@ def build_levels(pk, scene, photos, presets, settings, scale, max_distance, exp_
     """Static data, the photo and its masks at one level, for each of ``photos`` (two threads):
     the optional terms and scatter lobes the presets use, and those fitting ``keys`` can switch on."""
     from .. import shading
-    from ..io.packet import load_mask, load_photo
+    from ..io.packet import load_photo_and_mask
 
     terms = shading.used_terms(presets) | shading.terms_of_keys(keys)
     lobes = max(shading.used_lobes(presets), shading.lobes_of_keys(keys))
@@ -153,8 +153,9 @@ def build_levels(pk, scene, photos, presets, settings, scale, max_distance, exp_
         st = shading.build_static(pk, scene, ph, presets, settings, scale, max_distance=max_distance, terms=terms,
                                   lobes=lobes)
         shape = (st.height, st.width)
-        img = resize_area(load_photo(pk, ph), shape)
-        m = resize_area(load_mask(pk, ph).astype(np.float32), shape)
+        photo, mask = load_photo_and_mask(pk, ph)   # a RAW file is developed once
+        img = resize_area(photo, shape)
+        m = resize_area(mask.astype(np.float32), shape)
         cov = shading.coverage(st)
         return PhotoLevel(ph, st, img, (m >= COVERED) & (cov >= COVERED), m >= 0.5, exp_index.get(ph.name, -1))
 

@@ -487,33 +487,42 @@ def decode_photo(photo: Photo) -> tuple[np.ndarray, np.ndarray]:
 def load_photo(packet: Packet, photo: Photo) -> np.ndarray:
     """Photo pixels as (H, W, 3) float32 lin_rec709 with the packet's calibration (photos of its
     camera) and the photo's ``exposure`` (stops) applied."""
-    rgb, _ = decode_photo(photo)
-    if photo.calibrated and packet.calibration is not None:
-        rgb = apply_calibration(rgb, packet.calibration)
-    return (rgb * np.float32(2.0 ** photo.exposure)).astype(np.float32)
+    return _developed(packet, photo, decode_photo(photo)[0])
 
 
 def load_mask(packet: Packet, photo: Photo) -> np.ndarray:
     """(H, W) bool, True where a pixel shows food to fit. No mask -> all True. RAW and calibrated
     photos: clipped pixels are never fitted (False)."""
-    if photo.colorspace == "camera_raw" or photo.calibrated:
-        valid = ~decode_photo(photo)[1]
-        return valid if photo.mask is None else valid & load_mask(packet, _unclipped(photo))
+    clipped = decode_photo(photo)[1] if photo.colorspace == "camera_raw" or photo.calibrated else None
+    return _mask(packet, photo, clipped)
+
+
+def load_photo_and_mask(packet: Packet, photo: Photo) -> tuple[np.ndarray, np.ndarray]:
+    """``(load_photo, load_mask)`` with the photo decoded once (a RAW file is developed once)."""
+    rgb, clipped = decode_photo(photo)
+    return _developed(packet, photo, rgb), _mask(packet, photo, clipped)
+
+
+def _developed(packet: Packet, photo: Photo, rgb: np.ndarray) -> np.ndarray:
+    if photo.calibrated and packet.calibration is not None:
+        rgb = apply_calibration(rgb, packet.calibration)
+    return (rgb * np.float32(2.0 ** photo.exposure)).astype(np.float32)
+
+
+def _mask(packet: Packet, photo: Photo, clipped: np.ndarray | None) -> np.ndarray:
+    """The mask file (or all True) and, for RAW and calibrated photos, not ``clipped``."""
     if photo.mask is None:
-        return np.ones((photo.height, photo.width), bool)
-    m = read_image(photo.mask, key=f"{photo.key}.mask")
-    if m.shape[:2] != (photo.height, photo.width):
-        raise LookdevError(f"mask is {m.shape[1]}x{m.shape[0]} but the photo is {photo.width}x{photo.height}",
-                           file=packet.file, key=f"{photo.key}.mask")
-    # alpha-only or RGB masks: any non-zero channel marks food
-    return np.any(np.nan_to_num(m) > 0, axis=-1)
-
-
-def _unclipped(photo: Photo) -> Photo:
-    """The photo as a plain (non-RAW, uncalibrated) one, for reading its mask file alone."""
-    from dataclasses import replace
-
-    return replace(photo, colorspace="lin_rec709", calibrated=False)
+        m = np.ones((photo.height, photo.width) if clipped is None else clipped.shape, bool)
+    else:
+        img = read_image(photo.mask, key=f"{photo.key}.mask")
+        if img.shape[:2] != (photo.height, photo.width):
+            raise LookdevError(f"mask is {img.shape[1]}x{img.shape[0]} but the photo is {photo.width}x{photo.height}",
+                               file=packet.file, key=f"{photo.key}.mask")
+        # alpha-only or RGB masks: any non-zero channel marks food
+        m = np.any(np.nan_to_num(img) > 0, axis=-1)
+    if photo.colorspace == "camera_raw" or photo.calibrated:
+        m = m & ~clipped
+    return m
 
 
 def _plain(v):

@@ -22,7 +22,7 @@ def _fail(message: str) -> None:
 
 def packet_check(path: Path) -> bool:
     """Validate a packet (TOML, paths, images, masks, meshes) and print its contents. False on error."""
-    from ..io.packet import load_mask, load_packet, load_photo
+    from ..io.packet import load_packet, load_photo_and_mask
     from ..geometry.scene import build_scene
 
     con = _console()
@@ -30,8 +30,7 @@ def packet_check(path: Path) -> bool:
         pk = load_packet(path)
         scene = build_scene(pk)
         for ph in pk.photos:  # decode every image once: truncated files fail here, not in a fit
-            load_photo(pk, ph)
-            load_mask(pk, ph)
+            load_photo_and_mask(pk, ph)
     except LookdevError as e:
         _fail(f"{path}: {e}")
         return False

@@ -237,7 +237,7 @@ def evaluate_packet(job: Job, render_fn: Callable | None = None,
 
 def _evaluate(job: Job, render_fn, on_photo, out: dict, t0: float) -> dict:
     try:
-        from ..io.packet import load_mask, load_packet, load_photo
+        from ..io.packet import load_packet, load_photo_and_mask
         from .rendering import RenderCache, load_presets_for
         from .rendering import render as default_render
 
@@ -262,7 +262,7 @@ def _evaluate(job: Job, render_fn, on_photo, out: dict, t0: float) -> dict:
             # what the camera saw: the premultiplied render over the photo's background (its dome), so a
             # partly covered mask pixel compares like with like; a render_fn without picture() gives image
             img = np.asarray(res.picture() if hasattr(res, "picture") else res.image, np.float32)
-            photo, mask = _resize_to(load_photo(pk, ph), load_mask(pk, ph), img.shape[:2])
+            photo, mask = _resize_to(*load_photo_and_mask(pk, ph), img.shape[:2])
             cmp = compare(photo, img, mask)
             row.update(cmp.scalars())
             row["height"], row["width"] = int(img.shape[0]), int(img.shape[1])
