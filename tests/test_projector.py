@@ -222,3 +222,13 @@ def test_unknown_projector_key_is_kept_with_a_warning(tmp_path):
     with pytest.warns(LookdevWarning, match=r"photos\[0\]\.projectors\[0\]\.beam"):
         pk = load_packet(folder)
     assert pk.photos[0].projectors[0].extras == {"beam": "narrow"}
+
+
+def test_a_projector_behind_the_food_makes_a_photo_backlit(tmp_path):
+    """The fit's 'no fit photo is backlit' warning counts projectors like lights: a photo lit only
+    by a projector behind the ball is backlit, the same projector in front is not."""
+    from lookdev.fitting.fitter import backlit
+
+    front = load_packet(_packet_with(tmp_path / "front")).photo("p")
+    behind = load_packet(_packet_with(tmp_path / "behind", position=[0.0, 10.0, -60.0], look_at=[0.0, 0.0, 0.0])).photo("p")
+    assert not backlit(front, np.zeros(3)) and backlit(behind, np.zeros(3))

@@ -112,10 +112,11 @@ BACKLIT_COS = -0.3   # light and camera more than ~107 degrees apart, seen from 
 
 
 def backlit(photo, centre) -> bool:
-    """True when one of ``photo``'s lights (not the dome) shines from behind the food at ``centre``
-    (3,) toward the camera. Distant lights use their travel direction (packet spec)."""
+    """True when one of ``photo``'s lights (not the dome) or projectors shines from behind the
+    food at ``centre`` (3,) toward the camera. Distant lights use their travel direction (packet
+    spec); a projector is a pinhole at its position."""
     cam = np.asarray(photo.camera.position, np.float64) - centre
-    for L in photo.lights:
+    for L in (*photo.lights, *photo.projectors):
         if L.kind == "dome":
             continue
         if L.kind == "distant":
