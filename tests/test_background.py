@@ -18,6 +18,7 @@ import trimesh
 
 from lookdev.cli import main as cli_main
 from lookdev.extras.synth import SynthObject, SynthPhoto, sphere_packet, write_packet
+from lookdev.io.errors import LookdevError
 from lookdev.io.images import read_image
 from lookdev.io.packet import load_packet
 from lookdev.io.preset import preset_from_dict, save_preset
@@ -98,6 +99,8 @@ def test_no_dome_renders_bit_identically(tmp_path):
     res = render(pk, "photo-0", {"food": _lambert("food")}, quality="draft")
     assert not np.any(res.background)
     assert np.array_equal(res.picture(), res.image)
+    with pytest.raises(LookdevError, match="--background|dome, transparent"):
+        res.picture("dom")          # a typo is an error, not a silently transparent picture
     assert cli_main(["render", str(pk), "--photo", "photo-0", "--bind", f"food={tmp_path / 'food.toml'}",
                      "-o", str(tmp_path / "a.exr"), "--quality", "draft"]) == 0
     assert np.array_equal(_exr(tmp_path / "a.exr")[1][..., :3], res.image)

@@ -34,8 +34,10 @@ class RenderResult:
 
     def picture(self, background: str = "dome") -> np.ndarray:
         """(H, W, 3) float32 over the photo's environment ("dome") or over nothing ("transparent")."""
-        from ..shading.background import behind, composite
+        from ..shading.background import BACKGROUNDS, behind, composite
 
+        if background not in BACKGROUNDS:   # a typo must not silently render "transparent"
+            raise LookdevError(f"must be one of {', '.join(BACKGROUNDS)}, got {background!r}", key="--background")
         bg = self.background if background == "dome" else np.zeros(3, np.float32)
         return np.asarray(composite(self.image, behind(self.coverage, bg)), np.float32)
 
