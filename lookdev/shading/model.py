@@ -166,7 +166,10 @@ def shade_points(params: dict[str, jax.Array], st: StaticPhoto) -> jax.Array:
 
 
 def resolve(points_rgb: jax.Array, st: StaticPhoto) -> jax.Array:
-    """Box-filter shaded supersamples into the (H, W, 3) image (background 0)."""
+    """Box-filter shaded supersamples into the (H, W, 3) image (background 0); a point of an
+    adaptively supersampled static counts ``st.weight`` supersamples (static.adaptive_on)."""
+    if st.weight is not None:
+        points_rgb = points_rgb * st.weight[:, None]
     img = jax.ops.segment_sum(points_rgb, st.pix, num_segments=st.height * st.width)
     return (img / float(st.ss * st.ss)).reshape(st.height, st.width, 3)
 

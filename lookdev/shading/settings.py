@@ -19,7 +19,9 @@ class RenderSettings:
     """Static quality knobs. ``ss`` supersampling per axis; ``grid`` scatter grid resolution
     (voxels along the longest axis); ``surface_samples`` whole-surface samples per material
     group; ``gummi_res`` thickness map size (texels per side); ``gummi_layers`` depth-peeled
-    layers; ``gummi_blur`` the seed's mapBlur in texels; ``lights`` shadow quality."""
+    layers; ``gummi_blur`` the seed's mapBlur in texels; ``lights`` shadow quality;
+    ``adaptive``: shade a pixel that lies on one smooth, evenly lit piece of surface once at its
+    centre instead of ss^2 times (odd ss only; shading.static.adaptive_on says when it applies)."""
 
     ss: int = 3
     grid: int = 64
@@ -28,6 +30,7 @@ class RenderSettings:
     gummi_layers: int = 8
     gummi_blur: float = 1.0
     lights: Quality = dataclasses.field(default_factory=Quality.final)
+    adaptive: bool = True
 
     @classmethod
     def named(cls, name: "str | RenderSettings") -> "RenderSettings":

@@ -83,6 +83,8 @@ class StaticPhoto(eqx.Module):
       bounce_e (P,S,3): bounce irradiance from the open meshes per emitting slot, divided by that
       slot's albedo (shading.bounce); None when not built (no ``[bounce]``, no board, or the
       packet / photo says ``bounce = false``), and then ``shade`` adds nothing.
+      weight (P,) or None: how many of the ss^2 supersamples of its pixel each point stands for
+      (adaptive supersampling, ``adaptive_on``: ss^2 for a smooth pixel's one centre point); None: 1.
     """
 
     pix: jax.Array
@@ -113,6 +115,7 @@ class StaticPhoto(eqx.Module):
     behind: Any = None   # (H,W,3) f32 (1 - coverage) * dome radiance, None without a dome (background.py)
     crumb: Any = None   # crumb.CrumbData of the torn-face points, None without [crumb] (crumb_fields)
     bounce_e: Any = None     # (P,S,3) or None (see above)
+    weight: Any = None       # (P,) f32 supersamples each point stands for (adaptive supersampling), None: 1 each
 
 
 # --------------------------------------------------------------------------- G-buffer
@@ -124,6 +127,16 @@ def gbuffer(scene: Scene, camera, H: int, W: int, ss: int = 1):
     sub (P,) flat index into the supersampled image, pos (P,3), nrm (P,3) (facing the
     camera), obj (P,) object index, face (P,), bary (P,2); plus 'coverage' (H,W) in [0,1].
     """
+    rs = _camera_raster(scene, camera, H, W, ss)
+    g = _samples_at(rs, np.nonzero(rs["tri"] >= 0)[0])
+    g["coverage"] = rs["coverage"]
+    return g
+
+
+def _camera_raster(scene: Scene, camera, H: int, W: int, ss: int) -> dict:
+    """The camera's raster at (H*ss, W*ss) with what ``_samples_at`` needs: tri (Hs*Ws,) i32
+    (-1 empty), bary (Hs*Ws,2), depth (Hs*Ws,) NDC z, the merged mesh, the camera position,
+    the projection (4,4) and coverage (H,W) f32 = covered supersamples / ss^2."""
     V, F, face_obj = merged(scene)
     N = np.concatenate([o.normals for o in scene.objects]).astype(np.float32)
     centre, radius = scene.bounding_sphere()
@@ -136,10 +149,20 @@ def gbuffer(scene: Scene, camera, H: int, W: int, ss: int = 1):
     clip = _camera.to_clip(V, view, proj)
     r = _raster.rasterize(jnp.asarray(clip), jnp.asarray(F), (Hs, Ws))
     tri = np.asarray(r.tri_id).reshape(-1)
-    bary = np.asarray(r.bary).reshape(-1, 2)
-    covered = np.nonzero(tri >= 0)[0]
-    t = tri[covered]
-    b = bary[covered].astype(np.float64)
+    iy, ix = np.divmod(np.nonzero(tri >= 0)[0], Ws)
+    cov = np.bincount((iy // ss) * W + (ix // ss), minlength=H * W).reshape(H, W) / float(ss * ss)
+    return {"tri": tri, "bary": np.asarray(r.bary).reshape(-1, 2), "depth": np.asarray(r.depth).reshape(-1),
+            "V": V, "F": F, "N": N, "face_obj": face_obj, "cam_p": cam_p, "proj": proj, "H": H, "W": W, "ss": ss,
+            "coverage": cov.astype(np.float32)}
+
+
+def _samples_at(rs: dict, covered: np.ndarray) -> dict:
+    """The G-buffer (gbuffer's dict, no coverage) at the covered supersamples ``covered`` (P,),
+    flat indices into the (H*ss, W*ss) raster ``rs`` (_camera_raster)."""
+    V, F, N, cam_p, ss, W = rs["V"], rs["F"], rs["N"], rs["cam_p"], rs["ss"], rs["W"]
+    Ws = W * ss
+    t = rs["tri"][covered]
+    b = rs["bary"][covered].astype(np.float64)
     w0 = 1.0 - b[:, 0] - b[:, 1]
     f = F[t]
     pos = V[f[:, 0]] * w0[:, None] + V[f[:, 1]] * b[:, :1] + V[f[:, 2]] * b[:, 1:]
@@ -153,14 +176,94 @@ def gbuffer(scene: Scene, camera, H: int, W: int, ss: int = 1):
     fc = facing[:, None]
     nrm = np.where(fc < -0.2, -nrm, nrm - np.minimum(fc, 0.0) * view_dir)
     nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-12)
-    geo = face_normals(V, F)[t]
+    geo = _face_normals_at(rs, t)
     geo = np.where(np.einsum("nc,nc->n", geo, nrm)[:, None] < 0, -geo, geo)
     iy, ix = np.divmod(covered, Ws)
     pix = (iy // ss) * W + (ix // ss)
-    cov = np.bincount(pix, minlength=H * W).reshape(H, W) / float(ss * ss)
     return {"pix": pix.astype(np.int32), "sub": covered.astype(np.int32), "pos": pos.astype(np.float32),
-            "nrm": nrm.astype(np.float32), "view": view_dir.astype(np.float32), "obj": face_obj[t].astype(np.int32),
-            "face": t.astype(np.int32), "geo": geo.astype(np.float32), "bary": b.astype(np.float32), "coverage": cov.astype(np.float32)}
+            "nrm": nrm.astype(np.float32), "view": view_dir.astype(np.float32),
+            "obj": rs["face_obj"][t].astype(np.int32), "face": t.astype(np.int32), "geo": geo.astype(np.float32),
+            "bary": b.astype(np.float32)}
+
+
+def _face_normals_at(rs: dict, t: np.ndarray) -> np.ndarray:
+    """(len(t),3) f32 geometric normals of faces ``t`` (face_normals of the whole mesh, once per raster)."""
+    if "fn" not in rs:
+        rs["fn"] = face_normals(rs["V"], rs["F"])
+    return rs["fn"][t]
+
+
+# Adaptive supersampling (RenderSettings.adaptive): a pixel whose ss x ss supersamples all lie on
+# one smooth piece of one object is shaded once, at its centre (the centre supersample when ss is
+# odd), with weight ss^2; silhouettes, folds, creases and light discontinuities keep every sample.
+# The centre of a box equals the box average for shading that varies linearly across the pixel,
+# so the error inside smooth regions is second order in the pixel size (see README Benchmarks).
+ADAPTIVE_DEPTH_REL = 1e-4    # planar-depth residual allowed, relative to the centre's view depth
+ADAPTIVE_DEPTH_SLOPE = 0.25  # ... plus this share of the depth change across the pixel
+ADAPTIVE_COS = 0.9           # face normals within ~25 deg of the centre's (creases split)
+ADAPTIVE_LIGHT_REL = 0.02    # neighbour pixels' irradiance within 2 % (shadow edges split)
+ADAPTIVE_OFF_TERMS = ("cards", "specular", CRUMB)   # sharp view-dependent / marched detail: every sample
+
+
+def _adaptive_split(rs: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Split a raster's covered supersamples for adaptive supersampling (odd ss >= 3).
+
+    Returns (first (P1,) i32 supersample indices to shade now, weight (P1,) f32 subsamples each
+    stands for, rest (U, ss^2 - 1) i32 the other supersamples of the U uniform pixels in the
+    order their centres appear in ``first[:U]``, which come first). A pixel is uniform when all
+    its supersamples are covered by one object, their face normals agree (ADAPTIVE_COS) and
+    their view depths fit a plane (ADAPTIVE_DEPTH_*: no fold or occlusion edge inside it).
+    """
+    H, W, ss = rs["H"], rs["W"], rs["ss"]
+    Ws = W * ss
+    blk = lambda a: a.reshape(H, ss, W, ss, *a.shape[1:]).swapaxes(1, 2).reshape(H * W, ss * ss, *a.shape[1:])  # noqa: E731
+    sub = blk(np.arange(H * ss * Ws, dtype=np.int64))             # (H*W, ss^2) supersample ids per pixel
+    tri = rs["tri"][sub]
+    c = (ss * ss) // 2                                             # the centre supersample
+    full = np.all(tri >= 0, axis=1)
+    cand = np.nonzero(full)[0]
+    tc = tri[cand]
+    ok = np.all(rs["face_obj"][tc] == rs["face_obj"][tc[:, c:c + 1]], axis=1)
+    fn = _face_normals_at(rs, tc.reshape(-1)).reshape(len(cand), ss * ss, 3)
+    ok &= np.all(np.abs(np.einsum("nkc,nc->nk", fn, fn[:, c])) >= ADAPTIVE_COS, axis=1)
+    # linear view depth from NDC z: z_ndc = -P22 + P23 / d (camera.perspective)
+    p22, p23 = float(rs["proj"][2, 2]), float(rs["proj"][2, 3])
+    d = (p23 / (rs["depth"][sub[cand]].astype(np.float64) + p22)).reshape(len(cand), ss, ss)
+    m = ss // 2
+    gy = (d[:, -1, m] - d[:, 0, m]) / (ss - 1)
+    gx = (d[:, m, -1] - d[:, m, 0]) / (ss - 1)
+    oy, ox = np.meshgrid(np.arange(ss) - m, np.arange(ss) - m, indexing="ij")
+    resid = np.abs(d - (d[:, m, m, None, None] + gy[:, None, None] * oy + gx[:, None, None] * ox)).max(axis=(1, 2))
+    ok &= resid <= ADAPTIVE_DEPTH_REL * d[:, m, m] + ADAPTIVE_DEPTH_SLOPE * (np.abs(gx) + np.abs(gy))
+    uni = cand[ok]
+    others = np.ones(len(sub), bool)
+    others[uni] = False
+    rest_all = sub[others].reshape(-1)
+    rest_all = rest_all[rs["tri"][rest_all] >= 0]
+    first = np.concatenate([sub[uni, c], rest_all]).astype(np.int32)
+    weight = np.concatenate([np.full(len(uni), ss * ss, np.float32), np.ones(len(rest_all), np.float32)])
+    rest = np.delete(sub[uni], c, axis=1).astype(np.int32)
+    return first, weight, rest
+
+
+def _light_split(e: np.ndarray, pix: np.ndarray, n_uni: int, H: int, W: int) -> np.ndarray:
+    """Which of the first ``n_uni`` samples (uniform pixels' centres) sit where the irradiance
+    ``e`` (P,3) changes by more than ADAPTIVE_LIGHT_REL against a 4-neighbour pixel (a shadow
+    edge): (n_uni,) bool, True = shade every supersample of that pixel."""
+    lum = e.sum(axis=1).astype(np.float64)
+    img = np.full(H * W, np.nan)
+    cnt = np.bincount(pix, minlength=H * W)
+    img[cnt > 0] = (np.bincount(pix, lum, minlength=H * W)[cnt > 0] / cnt[cnt > 0])
+    img = img.reshape(H, W)
+    floor = 0.05 * float(np.nanmax(img)) if np.any(np.isfinite(img)) else 0.0
+    pad = np.pad(img, 1, constant_values=np.nan)
+    flag = np.zeros((H, W), bool)
+    for dy, dx in ((0, 1), (2, 1), (1, 0), (1, 2)):
+        nb = pad[dy:dy + H, dx:dx + W]
+        den = np.maximum(np.maximum(img, nb), floor)
+        with np.errstate(invalid="ignore"):
+            flag |= np.abs(img - nb) > ADAPTIVE_LIGHT_REL * den
+    return flag.reshape(-1)[pix[:n_uni]]
 
 
 def _interp_vertex_attr(scene: Scene, g: dict, values_per_obj: list[np.ndarray | None], default: float) -> np.ndarray:
@@ -525,6 +628,13 @@ def lobes_of_keys(keys) -> int:
     return n
 
 
+def adaptive_on(st: RenderSettings, terms) -> bool:
+    """Whether build_static shades adaptively (RenderSettings.adaptive): an odd ss >= 3 and none
+    of ADAPTIVE_OFF_TERMS built (card reflections, the specular lobe and the crumb have detail
+    inside a smooth surface that neither the geometry nor the irradiance predicts)."""
+    return bool(st.adaptive) and st.ss >= 3 and st.ss % 2 == 1 and not (set(terms) & set(ADAPTIVE_OFF_TERMS))
+
+
 def build_static(packet, scene: Scene, photo, presets: dict[str, Preset], settings: RenderSettings | str = "final",
                  scale: float = 1.0, max_distance: dict[str, float] | None = None,
                  terms: frozenset[str] | None = None, lobes: int | None = None) -> StaticPhoto:
@@ -546,21 +656,43 @@ def build_static(packet, scene: Scene, photo, presets: dict[str, Preset], settin
         raise LookdevError(f"lobes must be 1 to {len(LOBE_SECTIONS)}, got {lobes}", key="lobes")
     H = max(1, int(round(photo.height * scale)))
     W = max(1, int(round(photo.width * scale)))
-    g = gbuffer(scene, photo.camera, H, W, st.ss)
+    rs = _camera_raster(scene, photo.camera, H, W, st.ss)
+    adaptive = adaptive_on(st, terms)
+    if adaptive:
+        first, weight, rest = _adaptive_split(rs)
+    else:
+        first, weight, rest = np.nonzero(rs["tri"] >= 0)[0], None, None
+    g = _samples_at(rs, first)
     if len(g["pix"]) == 0:
         warn("no object is visible from this camera", key=f"{getattr(photo, 'key', '')}.camera")
     obj_slot = np.array([slots.index(o.slot) for o in scene.objects], np.int32)
     slot = obj_slot[g["obj"]]
     pobjs = list(packet.objects) if packet is not None else [None] * len(scene.objects)
-    pos, geo = g["pos"], g["geo"]
 
-    tex = texture_fields(scene, g, pobjs, pre)
-    jitter = jitter_fields(scene, g)
     nrm = dimpled(g, g["nrm"], slot, slots, pre)
     # projectors ([[photos.projectors]]) are extra lights: diffuse, specular, Gummi and scatter
     # take them with their own scatter / gummi weights; none are there, the list is photo.lights
     lights = list(photo.lights) + list(getattr(photo, "projectors", ()))
-    e_light = direct_light(lights, pos, nrm, geo, scene, st)
+    e_light = direct_light(lights, g["pos"], nrm, g["geo"], scene, st)
+    if adaptive and lights and len(rest):
+        # second pass of adaptive supersampling: every supersample where the light changes fast
+        split = _light_split(np.sum(e_light, axis=0), g["pix"], len(rest), H, W)
+        extra = rest[split].reshape(-1)
+        extra = extra[rs["tri"][extra] >= 0]
+        if len(extra):
+            g2 = _samples_at(rs, extra)
+            nrm2 = dimpled(g2, g2["nrm"], obj_slot[g2["obj"]], slots, pre)
+            e2 = direct_light(lights, g2["pos"], nrm2, g2["geo"], scene, st)
+            weight[:len(rest)][split] = 1.0
+            g = {k: np.concatenate([g[k], g2[k]]) for k in g}
+            nrm = np.concatenate([nrm, nrm2])
+            e_light = [np.concatenate([a, b]) for a, b in zip(e_light, e2)]
+            weight = np.concatenate([weight, np.ones(len(extra), np.float32)])
+            slot = obj_slot[g["obj"]]
+    g["coverage"] = rs["coverage"]
+    pos, geo = g["pos"], g["geo"]
+    tex = texture_fields(scene, g, pobjs, pre)
+    jitter = jitter_fields(scene, g)
     e_diffuse = np.sum(e_light, axis=0).astype(np.float32) if lights else np.zeros((len(pos), 3), np.float32)
     spec_l, spec_e = specular_lights(lights if "specular" in terms else [], e_light, pos)
     gummi_e, gummi_t = gummi_fields(lights if "gummi" in terms else [], pos, nrm, scene, st)
@@ -584,7 +716,8 @@ def build_static(packet, scene: Scene, photo, presets: dict[str, Preset], settin
         jitter=f32(jitter), gummi_e=f32(gummi_e), gummi_t=f32(gummi_t), spec_l=f32(spec_l), spec_e=f32(spec_e),
         cards=cards, groups=groups, height=H, width=W, ss=st.ss, slot_names=tuple(slots),
         terms=tuple(t for t in (*OPTIONAL_TERMS, CRUMB) if t in terms), lobes=lobes, crumb=crumb,
-        behind=_behind(g["coverage"], photo), bounce_e=None if bounce_e is None else f32(bounce_e))
+        behind=_behind(g["coverage"], photo), bounce_e=None if bounce_e is None else f32(bounce_e),
+        weight=None if weight is None else f32(weight))
 
 
 def _behind(cov: np.ndarray, photo):
@@ -609,5 +742,6 @@ def bounce_light(packet, scene: Scene, photo, lights: list, obj_slot: np.ndarray
 def coverage(st: StaticPhoto) -> np.ndarray:
     """(H, W) float32 antialiased fraction of each pixel covered by any geometry the camera sees
     (food and open meshes such as boards alike): covered supersamples / ss^2."""
-    c = np.bincount(np.asarray(st.pix), minlength=st.height * st.width) / float(st.ss * st.ss)
+    w = None if st.weight is None else np.asarray(st.weight, np.float64)
+    c = np.bincount(np.asarray(st.pix), weights=w, minlength=st.height * st.width) / float(st.ss * st.ss)
     return c.reshape(st.height, st.width).astype(np.float32)
