@@ -442,21 +442,24 @@ def _raster(clip, faces, resolution, depth_floor, cull, depth_eps, with_bary):
             local = np.arange(len(tri), dtype=np.int64) - np.repeat(np.cumsum(n_t) - n_t, n_t)
             items = np.stack([tri, local.astype(np.int32)])
         per = max(1, _WINDOW // (k * k))
+        # equal windows, so every window of a class pads to one bucket: one compile per class
+        n_win = -(-items.shape[1] // per)
+        per = -(-items.shape[1] // n_win)
         for i in range(0, items.shape[1], per):
-            work.append((c, items[:, i: i + per]))
+            work.append((c, items[:, i: i + per], _bucket(per, 512)))
 
-    def padded(it):
-        out = np.zeros((2, _bucket(it.shape[1], 512)), np.int32)
+    def padded(it, n=None):
+        out = np.zeros((2, n or _bucket(it.shape[1], 512)), np.int32)
         out[0] = dummy
         out[:, : it.shape[1]] = it
         return jnp.asarray(out)
 
-    per_class = [[w for c, w in work if c == cc] for cc in range(len(_TILES))]
+    per_class = [[w for c, w, _ in work if c == cc] for cc in range(len(_TILES))]
     if all(len(p) <= 1 for p in per_class):
         items = tuple(padded(p[0] if p else np.zeros((2, 0), np.int32)) for p in per_class)
         return _raster_one(table, meta, items, orig_j, floor, eps, clip_j, faces_j,
                            H=H, W=W, with_bary=with_bary)
-    work_j = [(c, padded(it)) for c, it in work]
+    work_j = [(c, padded(it, n)) for c, it, n in work]
     zbuf = jnp.full((H * W + 1,), jnp.inf, jnp.float32)
     for c, it in work_j:
         zbuf = _pass1(table, meta, it, floor, eps, zbuf, k=_TILES[c], H=H, W=W)

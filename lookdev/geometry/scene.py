@@ -139,16 +139,17 @@ def _weld_index(vertices: np.ndarray) -> np.ndarray:
     return ids
 
 
-def smooth_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+def smooth_normals(vertices: np.ndarray, faces: np.ndarray, weld: np.ndarray | None = None) -> np.ndarray:
     """Area-weighted smooth vertex normals (V,3) f32, welded across seams of coincident vertices.
 
     Vertices used by no non-degenerate face get (0,0,1) so nothing downstream sees NaN.
+    ``weld``: the vertices' ``_weld_index`` when the caller has it (one sort per mesh load).
     """
     v = np.asarray(vertices, np.float64)
     f = np.asarray(faces, np.int64)
     # cross product length = 2*area, so summing raw crosses weights by area
     fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
-    weld = _weld_index(v)
+    weld = _weld_index(v) if weld is None else weld
     acc = np.zeros((weld.max() + 1 if len(weld) else 0, 3))
     for k in range(3):
         np.add.at(acc, weld[f[:, k]], fn)
@@ -161,7 +162,8 @@ def smooth_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
 CREASE_DEG = 60.0  # faces meeting at a sharper angle keep their own normals (box edges, wedge cuts)
 
 
-def crease_normals(vertices: np.ndarray, faces: np.ndarray, crease_deg: float = CREASE_DEG):
+def crease_normals(vertices: np.ndarray, faces: np.ndarray, crease_deg: float = CREASE_DEG,
+                   weld: np.ndarray | None = None):
     """Smooth normals that stay sharp across creases, splitting vertices where they must.
 
     Each corner averages (area-weighted, welded across seams) the normals of the faces around
@@ -171,11 +173,11 @@ def crease_normals(vertices: np.ndarray, faces: np.ndarray, crease_deg: float = 
     """
     v = np.asarray(vertices, np.float64)
     f = np.asarray(faces, np.int64)
+    weld = _weld_index(v) if weld is None else weld
     if len(f) > 400_000:  # huge scans are smooth enough; skip the pair expansion
-        return np.arange(len(v)), f, smooth_normals(v, f)
+        return np.arange(len(v)), f, smooth_normals(v, f, weld)
     c = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
     fn = c / np.maximum(np.linalg.norm(c, axis=1, keepdims=True), 1e-30)
-    weld = _weld_index(v)
     cf = np.repeat(np.arange(len(f)), 3)          # corner -> face
     cv = f.reshape(-1)                            # corner -> original vertex
     cw = weld[cv]                                 # corner -> welded vertex
@@ -201,9 +203,9 @@ def crease_normals(vertices: np.ndarray, faces: np.ndarray, crease_deg: float = 
     return index, inv.reshape(-1, 3), n_corner[first_idx].astype(np.float32)
 
 
-def _is_closed(vertices: np.ndarray, faces: np.ndarray) -> bool:
+def _is_closed(vertices: np.ndarray, faces: np.ndarray, weld: np.ndarray | None = None) -> bool:
     """Watertight (every welded edge shared by exactly two faces) and consistently wound."""
-    f = _weld_index(vertices)[np.asarray(faces, np.int64)]
+    f = (_weld_index(vertices) if weld is None else weld)[np.asarray(faces, np.int64)]
     keep = (f[:, 0] != f[:, 1]) & (f[:, 1] != f[:, 2]) & (f[:, 0] != f[:, 2])
     f = f[keep]
     if len(f) == 0:
@@ -279,10 +281,11 @@ def _load_object(obj: Any, index: int, root: Path | None) -> SceneObject:
     if face_areas(v_obj, faces).max(initial=0.0) <= 0.0:
         raise LookdevError("mesh has only degenerate (zero-area) triangles", file=path, key=key)
 
-    closed = _is_closed(v_obj, faces)
+    weld = _weld_index(v_obj)   # one sort for the closed check and the normals
+    closed = _is_closed(v_obj, faces, weld)
     # Normals: area-weighted in object space with creases kept sharp (vertices split there),
     # then inverse-transpose (correct for any affine map).
-    index, faces, n_obj = crease_normals(v_obj, faces)
+    index, faces, n_obj = crease_normals(v_obj, faces, weld=weld)
     n_obj = n_obj.astype(np.float64)
     v_obj_full = v_obj
     v_obj = v_obj[index]
