@@ -143,6 +143,8 @@ def render(packet, photo: str, presets: dict[str, Preset], *, quality="final", s
     settings = {"packet": pk.name, "photo": ph.name, "quality": str(quality), "scale": scale,
                 "presets": {s: (str(p.file) if p.file else p.name) for s, p in presets.items()},
                 "settings": shading.RenderSettings.named(quality).as_dict(), "built": list(st.terms),
+                # adaptive supersampling applied (shading.static.adaptive_on) and the points shaded
+                "adaptive": st.weight is not None, "shaded_points": int(st.pix.shape[0]),
                 "lookdev": __version__}
     return RenderResult(img, shading.coverage(st), settings, time.perf_counter() - t0, dome_radiance(ph))
 
