@@ -11,7 +11,8 @@ Rows (each a fresh ``lookdev`` process, timed from outside with its peak RSS):
 
 The compile cache is pointed at a fresh temporary folder with ``LOOKDEV_COMPILE_CACHE`` so a
 cold run is really cold, whatever the user's own cache holds. The scene for ``render`` is
-written with trimesh and OpenImageIO only (not lookdev), into a temporary folder.
+written with trimesh and OpenImageIO only (not lookdev), into a temporary folder. For a
+before/after of the pictures themselves see ``benchmarks/render_check.py``.
 """
 from __future__ import annotations
 
@@ -95,7 +96,9 @@ def main(argv=None) -> int:
     ap.add_argument("--subdivisions", type=int, default=8, help="icosphere level of the render row (8: 1.3M tris)")
     a = ap.parse_args(argv)
     rows = [r.strip() for r in a.rows.split(",") if r.strip()]
-    print(f"whole-process benchmark on {os.cpu_count()} cores; `lookdev` = {LOOKDEV}")
+    # the load matters on a shared machine: say it (wall times scale with it, CPU times much less)
+    print(f"whole-process benchmark on {os.cpu_count()} cores, load average "
+          f"{' '.join(f'{x:.1f}' for x in os.getloadavg())}; `lookdev` = {LOOKDEV}")
     print("| process | wall s | cpu s | peak MB | exit | notes |")
     print("|---|---|---|---|---|---|")
     with tempfile.TemporaryDirectory(prefix="lookdev-whole-") as tmp:
