@@ -47,7 +47,19 @@ MEDIA = {
     "Wholemilk": ((2.55, 3.21, 3.77), (0.0011, 0.0024, 0.014), "Jensen et al. 2001"),
     "Regular Chocolate Milk": ((1.4585, 2.1289, 2.9527), (0.010063, 0.043125, 0.14375),
                                "Narasimhan et al. 2006"),
+    # milk-like media for issue 13 (diffusion length as large as a small object)
+    "Lowfat Chocolate Milk": ((0.64925, 0.83916, 1.1057), (0.0115, 0.0368, 0.1564), "Narasimhan et al. 2006"),
+    "Regular Soy Milk": ((0.59223, 0.73866, 1.4693), (0.0019167, 0.0095833, 0.065167),
+                         "Narasimhan et al. 2006"),
 }
+
+
+def sigma_tr(name):
+    """Effective transport coefficient sigma_tr = sqrt(3 sigma_a (sigma_a + sigma_s')) per channel
+    (RGB, mm^-1; diffusion theory, Jensen et al. 2001 eq. 7); 1/sigma_tr is the diffusion length."""
+    sp, sa, _ = MEDIA[name]
+    sp, sa = np.asarray(sp, float), np.asarray(sa, float)
+    return np.sqrt(3.0 * sa * (sa + sp))
 
 SURFACE_IOR = 1.3
 NOISE_TARGET = 0.5
@@ -333,6 +345,40 @@ RECIPES = [
              "lights": [sph((-10, 10, -70), 10.0, i=40), dome(0.03)]},
         ],
     },
+    # Issue 13: milk-like media whose diffusion length 1/sigma_tr is as large as the object.
+    # The objects are small (12 and 10 mm) so a path's random walk stays affordable (the
+    # README: Cream / Wholemilk in few-cm objects never converged); cameras move in to ~50 mm.
+    {
+        "name": "chocmilk-pudding",
+        "description": "Small chocolate milk pudding (Lowfat Chocolate Milk, tapered cylinder r=4.5 mm h=6 mm, diffusion length red 6.6 mm, blue 1.3 mm), floating; top softbox and rect backlight fit, sphere-light backlit holdout",
+        "objects": [{"name": "pudding", "slot": "pudding",
+                     "geo": {"shape": "cylinder", "radius": 4.5, "height": 6.0, "round": 1.2, "taper": 0.8,
+                             "voxel": 0.2}}],
+        "slots": {"pudding": {"medium": "Lowfat Chocolate Milk", "roughness": 0.1}},
+        "photos": [
+            {"name": "top-softbox", "role": "fit", "camera": cam((0, 13.5, 34.5)),
+             "lights": [rect((-11, 34, 11), (15, 15), i=10), dome(0.05)]},
+            {"name": "backlit", "role": "fit", "backlit": True, "camera": cam((0, 13.5, 34.5)),
+             "lights": [rect((0, 16.5, -30), (15, 11), i=10), dome(0.03)]},
+            {"name": "rim-left", "role": "holdout", "backlit": True, "camera": cam((-7.5, 10.5, 35)),
+             "lights": [sph((-19, 7.5, -26), 3.0, WARM, i=40), dome(0.04, COOL)]},
+        ],
+    },
+    {
+        "name": "soymilk-jelly",
+        "description": "Soy milk jelly cube (Regular Soy Milk, rounded cube 10 mm, diffusion length red 17 mm, blue 1.8 mm), floating; softbox and distant backlight fit, sphere-light backlit holdout",
+        "objects": [{"name": "jelly", "slot": "jelly",
+                     "geo": {"shape": "slab", "size": (10.0, 10.0, 10.0), "round": 1.5, "voxel": 0.25}}],
+        "slots": {"jelly": {"medium": "Regular Soy Milk", "roughness": 0.08}},
+        "photos": [
+            {"name": "softbox", "role": "fit", "camera": cam((20, 22, 40)),
+             "lights": [rect((-25, 40, 25), (20, 20), i=10), dome(0.05)]},
+            {"name": "sun-back", "role": "fit", "backlit": True, "camera": cam((20, 22, 40)),
+             "lights": [distant((0.2, -0.5, 1.0), i=2.0), dome(0.04)]},
+            {"name": "rim-left", "role": "holdout", "backlit": True, "camera": cam((-15, 20, 45)),
+             "lights": [sph((-30, 20, -30), 4.0, WARM, i=40), dome(0.04, COOL)]},
+        ],
+    },
     {
         "name": "opaque-validation",
         "opaque": True,
@@ -379,8 +425,17 @@ class Quality:
         self.max_depth = 1024
 
 
+def slot_coeffs(slot):
+    """(sigma_s', sigma_a) of a translucent recipe slot, mm^-1 RGB: the slot's own ``coeffs``
+    (fitted media, benchmarks/fit_vs_mitsuba.py) when given, else its measured ``medium``."""
+    if "coeffs" in slot:
+        return tuple(slot["coeffs"])
+    sp, sa, _ = MEDIA[slot["medium"]]
+    return sp, sa
+
+
 def medium_dict(name):
-    sp, sa, _ = MEDIA[name]
+    sp, sa = slot_coeffs(name if isinstance(name, dict) else {"medium": name})
     sp, sa = np.asarray(sp), np.asarray(sa)
     st = sp + sa
     return {"type": "homogeneous",
@@ -392,8 +447,9 @@ def medium_dict(name):
 
 
 def display_albedo(name):
-    """Diffuse-equivalent colour of a medium (guide image for the denoiser only)."""
-    sp, sa, _ = MEDIA[name]
+    """Diffuse-equivalent colour of a medium (a MEDIA name or a recipe slot; guide image for the
+    denoiser only)."""
+    sp, sa = slot_coeffs(name if isinstance(name, dict) else {"medium": name})
     a = np.asarray(sp) / (np.asarray(sp) + np.asarray(sa))
     # diffusion-theory total diffuse reflectance ~ a'/(1+sqrt(3(1-a')))^2-ish, clipped.
     return np.clip(a / (1 + 2.5 * np.sqrt(3 * (1 - a))) ** 2 * 1.5, 0.02, 0.95).tolist()
@@ -431,7 +487,7 @@ def passes_for(recipe):
     interiors = {}
     for s in food_slots(recipe):
         med_bs[s] = {"type": "null"}
-        interiors[s] = medium_dict(slots[s]["medium"])
+        interiors[s] = medium_dict(slots[s])
     refl_bs = {s: _black() for s in boards}
     for s in food_slots(recipe):
         refl_bs[s] = _roughplastic(slots[s]["roughness"], SURFACE_IOR)
@@ -449,8 +505,8 @@ def aux_images(pdir, photo, recipe, spp):
     for s, v in slots.items():
         if v.get("board"):
             bs[s] = _diffuse(v["reflectance"])
-        elif "medium" in v:
-            bs[s] = _diffuse(display_albedo(v["medium"]))
+        elif "medium" in v or "coeffs" in v:
+            bs[s] = _diffuse(display_albedo(v))
         else:
             bs[s] = _diffuse(v["diffuse"])
     d = mb.photo_to_mitsuba_dict(pdir, photo, bsdfs=bs, integrator=aov, spp=spp, with_lights=False)
@@ -757,6 +813,8 @@ def main(argv=None):
     ap.add_argument("--photo-seconds", type=float, default=None,
                     help="time budget per photo before no new sample round starts (default 150)")
     ap.add_argument("--list", action="store_true")
+    ap.add_argument("--media", action="store_true",
+                    help="print each medium's sigma_tr and diffusion length 1/sigma_tr per channel")
     ap.add_argument("--skip-existing", action="store_true", help="keep packets already built")
     ap.add_argument("--reuse", action="store_true",
                     help="keep already rendered photos whose camera and lights are unchanged (role edits, new photos)")
@@ -764,6 +822,13 @@ def main(argv=None):
     if a.list:
         for r in RECIPES:
             print(r["name"], "-", r["description"])
+        return 0
+    if a.media:
+        print(f"{'medium':<24} {'sigma_tr R, G, B (1/mm)':<26} {'1/sigma_tr R, G, B (mm)':<24} red/blue length")
+        for n in MEDIA:
+            st = sigma_tr(n)
+            print(f"{n:<24} {', '.join(f'{x:.3f}' for x in st):<26} "
+                  f"{', '.join(f'{1 / x:.1f}' for x in st):<24} {st[2] / st[0]:.1f}")
         return 0
     out = a.out or (ROOT / ".quick" if a.quick else ROOT)
     out.mkdir(parents=True, exist_ok=True)

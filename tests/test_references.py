@@ -34,6 +34,8 @@ PBRT = {
     "Skimmilk": ((0.70, 1.22, 1.90), (0.0014, 0.0025, 0.0142)),
     "Wholemilk": ((2.55, 3.21, 3.77), (0.0011, 0.0024, 0.014)),
     "Regular Chocolate Milk": ((1.4585, 2.1289, 2.9527), (0.010063, 0.043125, 0.14375)),
+    "Lowfat Chocolate Milk": ((0.64925, 0.83916, 1.1057), (0.0115, 0.0368, 0.1564)),
+    "Regular Soy Milk": ((0.59223, 0.73866, 1.4693), (0.0019167, 0.0095833, 0.065167)),
 }
 
 
@@ -291,3 +293,57 @@ def test_committed_photos_match_their_recipe(pdir: Path):
         kept = build._reusable(pk, truth, pdir, p, 160)
         assert kept is not None, f"{pdir.name}/{p['name']}: packet differs from its recipe"
         assert kept[1]["role"] == p["role"] == truth["photos"][p["name"]]["role"]
+
+
+def _diffusion_lengths(t) -> np.ndarray:
+    """1/sigma_tr per channel (mm), sigma_tr = sqrt(3 sigma_a (sigma_a + sigma_s')) (Jensen et al. 2001)."""
+    sp, sa = np.asarray(t["sigma_s_prime_mm"], float), np.asarray(t["sigma_a_mm"], float)
+    return 1.0 / np.sqrt(3.0 * sa * (sa + sp))
+
+
+def test_media_cover_the_range():
+    """Issue 13: two milk-like packets (a diffusion length at least 0.7 of the food's largest
+    extent), a medium whose red and blue diffusion lengths differ 5x or more, a food on a board."""
+    milk_like, uneven, on_board = set(), set(), set()
+    for pdir in PACKETS:
+        pk, truth = load(pdir)
+        kinds = {t["kind"] for t in truth["slots"].values()}
+        for slot, t in truth["slots"].items():
+            if t["kind"] != "translucent":
+                continue
+            ell = _diffusion_lengths(t)
+            size = max(trimesh.load(inside(pdir, o["mesh"]), force="mesh", process=False).extents.max()
+                       for o in pk["objects"] if o["material"] == slot)
+            if ell.max() >= 0.7 * size:
+                milk_like.add(pdir.name)
+            if ell[0] >= 5.0 * ell[2]:
+                uneven.add(pdir.name)
+            if "board" in kinds:
+                on_board.add(pdir.name)
+    assert len(milk_like) >= 2, milk_like
+    assert uneven and on_board, (uneven, on_board)
+
+
+def test_build_media_match_pbrt(monkeypatch):
+    """references/build.py's media are the independent transcription above (no typo renders)."""
+    monkeypatch.syspath_prepend(str(REF.parent))
+    from references import build
+
+    for name, (sp, sa, _paper) in build.MEDIA.items():
+        assert np.allclose(sp, PBRT[name][0]) and np.allclose(sa, PBRT[name][1]), name
+
+
+def test_build_geometry_reproduces_committed_meshes(monkeypatch):
+    """The recipe geometry (marching cubes, voxel default 0.7 mm unless a recipe names one) still
+    makes the committed triangles: a build.py change did not move an existing packet's mesh."""
+    monkeypatch.syspath_prepend(str(REF.parent))
+    from references import build
+
+    for r in build.RECIPES:
+        if not (REF / r["name"] / "packet.toml").exists():
+            continue
+        for o in r["objects"]:
+            m = build.make_geometry(o["geo"])
+            ref = trimesh.load(REF / r["name"] / "geometry" / f"{o['name']}.ply", force="mesh", process=False)
+            assert m.vertices.shape == ref.vertices.shape and m.faces.shape == ref.faces.shape, o["name"]
+            assert np.allclose(m.vertices, ref.vertices, atol=1e-5), o["name"]
