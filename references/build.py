@@ -361,7 +361,7 @@ RECIPES = [
             {"name": "backlit", "role": "fit", "backlit": True, "camera": cam((0, 13.5, 34.5)),
              "lights": [rect((0, 16.5, -30), (15, 11), i=10), dome(0.03)]},
             {"name": "rim-left", "role": "holdout", "backlit": True, "camera": cam((-7.5, 10.5, 35)),
-             "lights": [sph((-19, 7.5, -26), 3.0, WARM, i=40), dome(0.04, COOL)]},
+             "lights": [sph((-19, 7.5, -26), 4.0, WARM, i=40), dome(0.04, COOL)]},
         ],
     },
     {
