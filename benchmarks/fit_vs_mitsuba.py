@@ -13,7 +13,8 @@ rendering, at equal wall time, on a reference packet (references/<name>).
    index-matched ``null`` boundary, the diffuse board) with one ``homogeneous`` isotropic medium
    per food slot. Unknowns per slot: albedo and extinction, RGB, log-parametrised
    (``albedo = 1 - exp(u)``, ``sigma_t = exp(v)`` mm^-1), from a generic start (albedo 0.95,
-   sigma_t 1 /mm, grey); Adam (lr ``--lr``) on the L2 loss over the photo's mask, every fit
+   sigma_t 1 /mm, grey); Adam (lr ``--lr``) on an L1 loss over the photo's mask (rendered
+   pixels clamped at 1.5x the photo's brightest masked pixel: rare huge samples), every fit
    photo each iteration, 8 spp, a new seed each iteration. **The reflection layer** is known,
    as in the references: the same GGX wet-reflection pass references/build.py renders (its
    roughness and ior 1.3 from the recipe, ``path`` max_depth 2) is rendered once per fit photo
@@ -83,10 +84,14 @@ def run_lookdev(pdir: Path, out: Path, cold: bool) -> dict:
     wall = time.perf_counter() - t0
     if p.returncode not in (0, 1):
         raise SystemExit(f"lookdev fit failed ({p.returncode}):\n{p.stderr[-3000:]}")
-    rep = json.loads((out / "fit.json").read_text())
+    return lookdev_rows(out / "fit.json", wall, " ".join(cmd))
+
+
+def lookdev_rows(fit_json: Path, wall: float, cmd: str) -> dict:
+    rep = json.loads(Path(fit_json).read_text())
     photos = {r["name"]: (r["role"], r["delta_e2000_mean_after"]) for r in rep["photos"]}
     return {"method": "lookdev fit (generic.toml)", "wall_s": wall, "iterations": rep["steps"],
-            "photos": photos, "status": rep.get("status"), "cmd": " ".join(cmd)}
+            "photos": photos, "status": rep.get("status"), "cmd": cmd}
 
 
 def _medium(albedo, sigma_t) -> dict:
@@ -137,7 +142,8 @@ def fit_mitsuba(pdir: Path, recipe: dict, seconds: float, lr: float, spp: int, l
                 for s in food}
         params.keep([f"{m}.{q}.value.value" for s in food for m in keys[s] for q in ("albedo", "sigma_t")])
         m3 = np.repeat(mask[..., None], 3, -1).astype(np.float32)
-        scenes.append((ph, sc, params, keys, mi.TensorXf(vol_target), mi.TensorXf(m3), float(mask.sum())))
+        hi = 1.5 * float(vol_target[mask].max())
+        scenes.append((ph, sc, params, keys, mi.TensorXf(vol_target), mi.TensorXf(m3), float(mask.sum()), hi))
     log(f"  mitsuba: {len(scenes)} fit photos loaded, reflection layers rendered ({time.perf_counter() - t0:.1f} s)",
         flush=True)
     it, last, losses = 0, 0.0, []
@@ -147,7 +153,7 @@ def fit_mitsuba(pdir: Path, recipe: dict, seconds: float, lr: float, spp: int, l
             break
         t_it = time.perf_counter()
         total = 0.0
-        for j, (ph, sc, params, keys, tgt, m3, n) in enumerate(scenes):
+        for j, (ph, sc, params, keys, tgt, m3, n, hi) in enumerate(scenes):
             for s in food:
                 # clipped in the mapping (albedo in [0, 0.999..], sigma_t in [1e-3, 50] /mm), not
                 # by resetting the latent, so Adam's moments stay as they are
@@ -158,7 +164,11 @@ def fit_mitsuba(pdir: Path, recipe: dict, seconds: float, lr: float, spp: int, l
                     params[f"{m}.sigma_t.value.value"] = st
             params.update()
             img = mi.render(sc, params, spp=spp, seed=it * len(scenes) + j)
-            loss = dr.sum(dr.square(img - tgt) * m3, axis=None) / (3.0 * n)
+            # L1 on pixels clamped to 1.5x the photo's brightest masked pixel: chromatic media
+            # make volpath-style estimators throw rare huge samples (references/README.md),
+            # which an L2 loss turns into gradient spikes that drive Adam away
+            img = dr.minimum(img, hi)
+            loss = dr.sum(dr.abs(img - tgt) * m3, axis=None) / (3.0 * n)
             dr.backward(loss)
             total += float(np.asarray(loss).reshape(-1)[0])
         opt.step()
@@ -166,7 +176,9 @@ def fit_mitsuba(pdir: Path, recipe: dict, seconds: float, lr: float, spp: int, l
         last = time.perf_counter() - t_it
         it += 1
         if it % 10 == 0:
-            log(f"  mitsuba: iteration {it}, loss {total:.4g}, {time.perf_counter() - t0:.0f} s", flush=True)
+            now = "; ".join(f"{s} albedo {_fmt(1 - np.exp(_np(opt[f'{s}.u'])))} sigma_t {_fmt(np.exp(_np(opt[f'{s}.v'])))}"
+                            for s in food)
+            log(f"  mitsuba: iteration {it}, loss {total:.4g}, {time.perf_counter() - t0:.0f} s; {now}", flush=True)
     media = {}
     for s in food:
         u = np.clip(np.array(opt[f"{s}.u"]).reshape(-1)[:3], math.log(1e-5), 0.0)
@@ -176,6 +188,14 @@ def fit_mitsuba(pdir: Path, recipe: dict, seconds: float, lr: float, spp: int, l
                     "sigma_s_prime_mm": (alb * st).tolist(), "sigma_a_mm": ((1 - alb) * st).tolist()}
     return {"method": "Mitsuba 3 prbvolpath + Adam", "wall_s": time.perf_counter() - t0, "iterations": it,
             "media": media, "loss_first": losses[0] if losses else None, "loss_last": losses[-1] if losses else None}
+
+
+def _np(x):
+    return np.array(x).reshape(-1)[:3]
+
+
+def _fmt(v):
+    return ", ".join(f"{x:.3g}" for x in v)
 
 
 def _objects_of(recipe, slot):
@@ -214,8 +234,11 @@ def main(argv=None) -> int:
     ap.add_argument("--seconds", type=float, default=None,
                     help="Mitsuba's wall-time budget (default: the time lookdev fit took)")
     ap.add_argument("--skip-lookdev", action="store_true", help="only Mitsuba (needs --seconds)")
+    ap.add_argument("--lookdev-out", type=Path, default=None,
+                    help="reuse the fit.json of an earlier `lookdev fit` run of this command (needs --seconds: "
+                         "the wall time it printed)")
     ap.add_argument("--cold-cache", action="store_true", help="lookdev fit without its JAX compile cache")
-    ap.add_argument("--lr", type=float, default=0.05, help="Adam learning rate (log space)")
+    ap.add_argument("--lr", type=float, default=0.1, help="Adam learning rate (log space)")
     ap.add_argument("--spp", type=int, default=8, help="Mitsuba spp per photo and iteration")
     ap.add_argument("--eval-spp", type=int, default=512, help="volume spp of the evaluation renders")
     ap.add_argument("--out", type=Path, default=Path("/tmp/lookdev-fit-vs-mitsuba"))
@@ -228,7 +251,12 @@ def main(argv=None) -> int:
     out.mkdir(parents=True)
     truth = json.loads((pdir / "truth.json").read_text())
     rows = []
-    if not a.skip_lookdev:
+    if a.lookdev_out is not None:
+        if a.seconds is None:
+            ap.error("--lookdev-out needs --seconds")
+        ld = lookdev_rows(a.lookdev_out / "fit.json", a.seconds, "(reused) " + str(a.lookdev_out))
+        rows.append(ld)
+    elif not a.skip_lookdev:
         print(f"lookdev fit {pdir.name} ...", flush=True)
         ld = run_lookdev(pdir, out / "lookdev", a.cold_cache)
         print(f"  lookdev: {ld['wall_s']:.1f} s, {ld['iterations']} steps, {ld['status']}", flush=True)

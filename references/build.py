@@ -366,7 +366,7 @@ RECIPES = [
     },
     {
         "name": "soymilk-jelly",
-        "description": "Soy milk jelly cube (Regular Soy Milk, rounded cube 10 mm, diffusion length red 17 mm, blue 1.8 mm), floating; softbox and distant backlight fit, sphere-light backlit holdout",
+        "description": "Soy milk jelly cube (Regular Soy Milk, rounded cube 10 mm, diffusion length red 17 mm, blue 1.8 mm), floating; softbox and distant backlight fit, side-back sphere-light holdout",
         "objects": [{"name": "jelly", "slot": "jelly",
                      "geo": {"shape": "slab", "size": (10.0, 10.0, 10.0), "round": 1.5, "voxel": 0.25}}],
         "slots": {"jelly": {"medium": "Regular Soy Milk", "roughness": 0.08}},
@@ -375,7 +375,8 @@ RECIPES = [
              "lights": [rect((-25, 40, 25), (20, 20), i=10), dome(0.05)]},
             {"name": "sun-back", "role": "fit", "backlit": True, "camera": cam((20, 22, 40)),
              "lights": [distant((0.2, -0.5, 1.0), i=2.0), dome(0.04)]},
-            {"name": "rim-left", "role": "holdout", "backlit": True, "camera": cam((-15, 20, 45)),
+            # side-back light (102 deg from the camera): not backlit by the test's 107 deg rule
+            {"name": "rim-left", "role": "holdout", "camera": cam((-15, 20, 45)),
              "lights": [sph((-30, 20, -30), 4.0, WARM, i=40), dome(0.04, COOL)]},
         ],
     },
