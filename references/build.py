@@ -352,8 +352,7 @@ RECIPES = [
         "name": "chocmilk-pudding",
         "description": "Small chocolate milk pudding (Lowfat Chocolate Milk, tapered cylinder r=4.5 mm h=6 mm, diffusion length red 6.6 mm, blue 1.3 mm), floating; top softbox and rect backlight fit, sphere-light backlit holdout",
         "objects": [{"name": "pudding", "slot": "pudding",
-                     "geo": {"shape": "cylinder", "radius": 4.5, "height": 6.0, "round": 1.2, "taper": 0.8,
-                             "voxel": 0.2}}],
+                     "geo": {"shape": "cylinder", "radius": 4.5, "height": 6.0, "round": 1.2, "taper": 0.8}}],
         "slots": {"pudding": {"medium": "Lowfat Chocolate Milk", "roughness": 0.1}},
         "photos": [
             {"name": "top-softbox", "role": "fit", "camera": cam((0, 13.5, 34.5)),
@@ -368,7 +367,7 @@ RECIPES = [
         "name": "soymilk-jelly",
         "description": "Soy milk jelly cube (Regular Soy Milk, rounded cube 10 mm, diffusion length red 17 mm, blue 1.8 mm), floating; softbox and distant backlight fit, side-back sphere-light holdout",
         "objects": [{"name": "jelly", "slot": "jelly",
-                     "geo": {"shape": "slab", "size": (10.0, 10.0, 10.0), "round": 1.5, "voxel": 0.25}}],
+                     "geo": {"shape": "slab", "size": (10.0, 10.0, 10.0), "round": 1.5}}],
         "slots": {"jelly": {"medium": "Regular Soy Milk", "roughness": 0.08}},
         "photos": [
             {"name": "softbox", "role": "fit", "camera": cam((20, 22, 40)),

@@ -334,7 +334,7 @@ def test_build_media_match_pbrt(monkeypatch):
 
 
 def test_build_geometry_reproduces_committed_meshes(monkeypatch):
-    """The recipe geometry (marching cubes, voxel default 0.7 mm unless a recipe names one) still
+    """The recipe geometry (marching cubes at the 0.7 mm voxel) still
     makes the committed triangles: a build.py change did not move an existing packet's mesh."""
     monkeypatch.syspath_prepend(str(REF.parent))
     from references import build
