@@ -13,7 +13,7 @@ rendering, at equal wall time, on a reference packet (references/<name>).
    index-matched ``null`` boundary, the diffuse board) with one ``homogeneous`` isotropic medium
    per food slot. Unknowns per slot: albedo and extinction, RGB, log-parametrised
    (``albedo = 1 - exp(u)``, ``sigma_t = exp(v)`` mm^-1), from a generic start (albedo 0.95,
-   sigma_t 1 /mm, grey); Adam (lr ``--lr``) on an L1 loss over the photo's mask (rendered
+   sigma_t 1 /mm, grey); Adam (lr ``--lr``) on the L2 loss over the photo's mask (rendered
    pixels clamped at 1.5x the photo's brightest masked pixel: rare huge samples), every fit
    photo each iteration, 8 spp, a new seed each iteration. **The reflection layer** is known,
    as in the references: the same GGX wet-reflection pass references/build.py renders (its
@@ -164,11 +164,13 @@ def fit_mitsuba(pdir: Path, recipe: dict, seconds: float, lr: float, spp: int, l
                     params[f"{m}.sigma_t.value.value"] = st
             params.update()
             img = mi.render(sc, params, spp=spp, seed=it * len(scenes) + j)
-            # L1 on pixels clamped to 1.5x the photo's brightest masked pixel: chromatic media
-            # make volpath-style estimators throw rare huge samples (references/README.md),
-            # which an L2 loss turns into gradient spikes that drive Adam away
+            # L2 (unbiased in the mean; an L1 loss fits the median of the skewed 8-spp estimate
+            # and so biases the albedo up: measured, red albedo 0.99 for a true 0.91) on pixels
+            # clamped to 1.5x the photo's brightest masked pixel: chromatic media make
+            # volpath-style estimators throw rare huge samples (references/README.md), which
+            # unclamped turn into gradient spikes that drove Adam away (loss 0.08 -> 3.2)
             img = dr.minimum(img, hi)
-            loss = dr.sum(dr.abs(img - tgt) * m3, axis=None) / (3.0 * n)
+            loss = dr.sum(dr.square(img - tgt) * m3, axis=None) / (3.0 * n)
             dr.backward(loss)
             total += float(np.asarray(loss).reshape(-1)[0])
         opt.step()
@@ -241,6 +243,8 @@ def main(argv=None) -> int:
     ap.add_argument("--lr", type=float, default=0.1, help="Adam learning rate (log space)")
     ap.add_argument("--spp", type=int, default=8, help="Mitsuba spp per photo and iteration")
     ap.add_argument("--eval-spp", type=int, default=512, help="volume spp of the evaluation renders")
+    ap.add_argument("--eval-truth", action="store_true",
+                    help="also render the TRUE media by the same evaluation (the floor of its noise and bias)")
     ap.add_argument("--out", type=Path, default=Path("/tmp/lookdev-fit-vs-mitsuba"))
     a = ap.parse_args(argv)
     pdir = a.packet.resolve()
@@ -269,6 +273,12 @@ def main(argv=None) -> int:
     print(f"  mitsuba: {ms['wall_s']:.1f} s, {ms['iterations']} iterations; evaluating ...", flush=True)
     ms["photos"] = evaluate_mitsuba(pdir, recipe, ms["media"], a.eval_spp, out)
     rows.append(ms)
+    if a.eval_truth:
+        tm = {s: {"sigma_s_prime_mm": t["sigma_s_prime_mm"], "sigma_a_mm": t["sigma_a_mm"]}
+              for s, t in truth["slots"].items() if t["kind"] == "translucent"}
+        (out / "truth").mkdir()
+        rows.append({"method": "(true medium, same evaluation)", "wall_s": 0.0, "iterations": 0,
+                     "photos": evaluate_mitsuba(pdir, recipe, tm, a.eval_spp, out / "truth")})
 
     hdr = f"{'method':<30} {'wall s':>7} {'iters':>6} {'fit dE (worst)':>15} {'holdout dE (worst)':>19}"
     print(f"\n{pdir.name} (mean CIEDE2000 inside the photo mask)\n{hdr}\n{'-' * len(hdr)}")
