@@ -13,7 +13,7 @@ rendering, at equal wall time, on a reference packet (references/<name>).
    index-matched ``null`` boundary, the diffuse board) with one ``homogeneous`` isotropic medium
    per food slot. Unknowns per slot: albedo and extinction, RGB, log-parametrised
    (``albedo = 1 - exp(u)``, ``sigma_t = exp(v)`` mm^-1), from a generic start (albedo 0.95,
-   sigma_t 1 /mm, grey); Adam (lr ``--lr``) on the L2 loss over the photo's mask (rendered
+   sigma_t 1 /mm, grey); Adam (lr ``--lr``) on an L1 loss over the photo's mask (rendered
    pixels clamped at 1.5x the photo's brightest masked pixel: rare huge samples), every fit
    photo each iteration, 8 spp, a new seed each iteration. **The reflection layer** is known,
    as in the references: the same GGX wet-reflection pass references/build.py renders (its
@@ -164,13 +164,12 @@ def fit_mitsuba(pdir: Path, recipe: dict, seconds: float, lr: float, spp: int, l
                     params[f"{m}.sigma_t.value.value"] = st
             params.update()
             img = mi.render(sc, params, spp=spp, seed=it * len(scenes) + j)
-            # L2 (unbiased in the mean; an L1 loss fits the median of the skewed 8-spp estimate
-            # and so biases the albedo up: measured, red albedo 0.99 for a true 0.91) on pixels
-            # clamped to 1.5x the photo's brightest masked pixel: chromatic media make
-            # volpath-style estimators throw rare huge samples (references/README.md), which
-            # unclamped turn into gradient spikes that drove Adam away (loss 0.08 -> 3.2)
+            # L1 on pixels clamped to 1.5x the photo's brightest masked pixel: chromatic media
+            # make volpath-style estimators throw rare huge samples (references/README.md); an
+            # unclamped L2 turned them into gradient spikes that drove Adam away (loss 0.08 ->
+            # 3.2 on chicken-slab). Measured there at 392 s: L1 holdout 5.70, clamped L2 7.21.
             img = dr.minimum(img, hi)
-            loss = dr.sum(dr.square(img - tgt) * m3, axis=None) / (3.0 * n)
+            loss = dr.sum(dr.abs(img - tgt) * m3, axis=None) / (3.0 * n)
             dr.backward(loss)
             total += float(np.asarray(loss).reshape(-1)[0])
         opt.step()
