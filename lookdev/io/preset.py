@@ -33,6 +33,10 @@ Sections this project adds to the core (all optional; see README "Preset extensi
 * ``[bounce]`` amount — how much of the bounce light from the packet's open meshes (a board
   lit by the photo's lights) this material receives (issue #13, extension 3;
   ``lookdev.shading.bounce``). Absent: 0, and the bounce light is not even built.
+* ``[depth_tint]`` amount, distance, color — view-depth tint and edge transmission (issue #13,
+  extension 2; ``lookdev.shading.depth``): the food thinned and tinted where the view ray's path
+  inside it is short, the dome behind seen through (``T = color ** (t / distance)``). Absent: off,
+  not computed (``shading.static.used_terms``).
 * ``[provenance]`` free-form table (source, parent, direction, t, packet, fitted errors, date).
 
 A missing core section switches its component off (amount/strength 0), as the spec says.
@@ -138,6 +142,11 @@ PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec("crumb.plane_normal", 3, -1.0, 1.0, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), core=False, fit=False),
     # bounce light received from open meshes (shading.bounce): fittable (``--params bounce``), not by default
     ParamSpec("bounce.amount", 1, 0.0, 10.0, 1.0, 0.0, core=False),
+    # view-depth tint and edge transmission (issue #13 ext. 2; shading/depth.py): absent = off, not
+    # computed; fittable (``--params depth_tint``), not by default. color: transmittance at distance
+    ParamSpec("depth_tint.amount", 1, 0.0, 1.0, 0.5, 0.0, core=False),
+    ParamSpec("depth_tint.distance", 1, 0.0, INF, 2.0, 2.0, length=1, core=False, lo_open=True),
+    ParamSpec("depth_tint.color", 3, 0.0, 1.0, (0.6, 0.4, 0.3), (0.6, 0.4, 0.3), core=False),
 )
 #: numeric keys that only mean something with a deformation texture (written only with ``crumb.deform``)
 DEFORM_KEYS = ("crumb.deform_amount", "crumb.deform_scale")

@@ -17,7 +17,12 @@ sections 3-4, lighting chapter sections 3-4), each term one call of its module's
                (course notes ch. 2 section 4.4)                                (crumb.crumb_radiance)
     gummi    = gummi.amount * albedo / pi * sum_l w_l E0_l clamp(exp(-falloff t_l), 0, 1) (1 - n.l_l)/2
                                                                                (gummi.gummi_radiance)
-    coated   = (crumb + gummi) * (1 - clip(coat.strength, 0, 1) F_coat) + coat cards  (cards.coat)
+    depth    = only where a preset has [depth_tint] (issue #13 ext. 2; course notes ch. 2, the soup
+               shader's "depth tinting"), else crumb + gummi: with t the view ray's path inside the
+               food, T = depth_tint.color ** (t / depth_tint.distance) per channel, a = amount,
+               depth = (1 - a T) (crumb + gummi) + a T L_behind, L_behind the dome where the ray
+               leaves the scene                                                (depth.depth_tint)
+    coated   = depth * (1 - clip(coat.strength, 0, 1) F_coat) + coat cards     (cards.coat)
     cards    = reflection.strength * F(ior) * card radiance                   (cards.card_reflection)
     specular = specular.strength * GGX lobe of point-like lights               (cards.specular)
     L        = coated + cards + specular
@@ -35,6 +40,7 @@ from . import blend as _blend
 from . import bounce as _bounce
 from . import cards as _cards
 from . import crumb as _crumb
+from . import depth as _depth
 from . import gummi as _gummi
 from . import scatter as _scatter
 from . import textures as _tex
@@ -46,14 +52,14 @@ def stack_params(params_by_slot: dict[str, dict], slot_names: tuple[str, ...]) -
     return {p.key: jnp.stack([jnp.asarray(params_by_slot[s][p.key], jnp.float32) for s in slot_names]) for p in PARAMS}
 
 
-TERMS = ("albedo", "diffuse", "scatter", "base", "crumb", "gummi", "coated", "cards", "specular")
+TERMS = ("albedo", "diffuse", "scatter", "base", "crumb", "gummi", "depth", "coated", "cards", "specular")
 
 
 def shade_terms(params: dict[str, jax.Array], st: StaticPhoto) -> dict[str, jax.Array]:
     """Every term of the model at the shaded points, each (P,3) float32, keyed by ``TERMS``.
 
     Each term is one call of the function that owns it (textures.albedo, scatter.softened_diffuse,
-    scatter.scatter_radiance, blend.smooth_max, crumb.crumb_radiance, gummi.gummi_radiance, cards.coat,
+    scatter.scatter_radiance, blend.smooth_max, crumb.crumb_radiance, gummi.gummi_radiance, depth.depth_tint, cards.coat,
     cards.card_reflection, cards.specular); ``shade_points`` is ``coated + cards + specular``.
     tests/test_terms.py checks each against a direct call, so no copy can drift.
     """
@@ -86,8 +92,12 @@ def shade_terms(params: dict[str, jax.Array], st: StaticPhoto) -> dict[str, jax.
     gummi = jnp.zeros((P, 3), jnp.float32)
     if st.gummi_t.shape[1] > 0:   # a diffuse light of transmitted colour
         gummi = _gummi.gummi_radiance(albedo, gp("gummi.amount"), st.gummi_e, gp("gummi.falloff"), st.gummi_t)
+    body = crumb + gummi
+    if st.depth is not None:   # only where a preset has [depth_tint] (static.used_terms): else untouched
+        body = _depth.depth_tint(body, gp("depth_tint.amount"), gp("depth_tint.distance"), gp("depth_tint.color"),
+                                 st.depth)
     # the oily coat over base + Gummi: its base keeps (1 - F) however strong the coat
-    coated = _cards.coat(st.cards, st.pos, st.nrm, st.view, crumb + gummi, gp("coat.strength"), gp("coat.softness"),
+    coated = _cards.coat(st.cards, st.pos, st.nrm, st.view, body, gp("coat.strength"), gp("coat.softness"),
                          gp("coat.ior"))
     cards = _cards.card_reflection(st.cards, st.pos, st.nrm, st.view, gp("reflection.strength"),
                                    gp("reflection.softness"), gp("reflection.ior"))
@@ -96,7 +106,7 @@ def shade_terms(params: dict[str, jax.Array], st: StaticPhoto) -> dict[str, jax.
         spec = _cards.specular(st.nrm, st.view, st.spec_l, st.spec_e, gp("specular.strength"), gp("specular.roughness"),
                                gp("reflection.ior"))
     return {"albedo": albedo, "diffuse": diffuse, "scatter": scatter, "base": base, "crumb": crumb, "gummi": gummi,
-            "coated": coated, "cards": cards, "specular": spec}
+            "depth": body, "coated": coated, "cards": cards, "specular": spec}
 
 
 def _blurs(params: dict[str, jax.Array], st: StaticPhoto,

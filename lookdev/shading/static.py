@@ -12,6 +12,7 @@ sections 3-4), assembled by ``build_static`` into a ``StaticPhoto`` for ``shade`
     scatter_groups   whole-surface irradiance and splat stencils per scatter grid (scatter)
     cards            reflection cards of the photo (cards.cards_for_photo)
     bounce           light from the open meshes (boards) onto the food (bounce.prepare)
+    depth            the view ray's path inside the food and what lies behind ([depth_tint]; depth.view_depth)
 
 Supersampling: the G-buffer is rasterised at ``ss`` x the resolution and the shaded samples
 are box-averaged by ``model.resolve``, so silhouettes are antialiased like a path tracer's.
@@ -35,6 +36,7 @@ from ..io.preset import LOBE_SECTIONS, Preset
 from . import bounce as _bounce
 from . import cards as _cards
 from . import crumb as _crumb
+from . import depth as _depth
 from . import gummi as _gummi
 from . import scatter as _scatter
 from . import textures as _tex
@@ -43,6 +45,7 @@ from .settings import RenderSettings
 
 OPTIONAL_TERMS = ("scatter", "gummi", "cards", "specular", "bounce")   # terms whose static data is built on demand
 CRUMB = "crumb"   # bread's crumb (issue #18): built on demand too, only where a preset has [crumb]
+DEPTH = "depth_tint"   # view-depth tint (issue #13 ext. 2): built only where a preset has [depth_tint]
 
 
 class ScatterGroup(eqx.Module):
@@ -83,6 +86,8 @@ class StaticPhoto(eqx.Module):
       bounce_e (P,S,3): bounce irradiance from the open meshes per emitting slot, divided by that
       slot's albedo (shading.bounce); None when not built (no ``[bounce]``, no board, or the
       packet / photo says ``bounce = false``), and then ``shade`` adds nothing.
+      depth: depth.DepthData (view path length t (P,), w (P,), open (P,), behind (3,)) where a
+      preset has ``[depth_tint]``; None otherwise, and then ``shade`` runs without the term.
     """
 
     pix: jax.Array
@@ -113,6 +118,7 @@ class StaticPhoto(eqx.Module):
     behind: Any = None   # (H,W,3) f32 (1 - coverage) * dome radiance, None without a dome (background.py)
     crumb: Any = None   # crumb.CrumbData of the torn-face points, None without [crumb] (crumb_fields)
     bounce_e: Any = None     # (P,S,3) or None (see above)
+    depth: Any = None   # depth.DepthData of the shaded points, None without [depth_tint] (depth.view_depth)
 
 
 # --------------------------------------------------------------------------- G-buffer
@@ -122,7 +128,9 @@ def gbuffer(scene: Scene, camera, H: int, W: int, ss: int = 1):
 
     Returns dict of numpy arrays over covered samples: pix (P,) flat index into H*W,
     sub (P,) flat index into the supersampled image, pos (P,3), nrm (P,3) (facing the
-    camera), obj (P,) object index, face (P,), bary (P,2); plus 'coverage' (H,W) in [0,1].
+    camera), obj (P,) object index, face (P,), bary (P,2); plus 'coverage' (H,W) in [0,1],
+    and the raster's 'clip' (V,4) of the merged vertices with its 'near' / 'far' planes (the
+    view-depth peel, depth.view_depth, reuses them so its first layer is this G-buffer's hit).
     """
     V, F, face_obj = merged(scene)
     N = np.concatenate([o.normals for o in scene.objects]).astype(np.float32)
@@ -160,7 +168,8 @@ def gbuffer(scene: Scene, camera, H: int, W: int, ss: int = 1):
     cov = np.bincount(pix, minlength=H * W).reshape(H, W) / float(ss * ss)
     return {"pix": pix.astype(np.int32), "sub": covered.astype(np.int32), "pos": pos.astype(np.float32),
             "nrm": nrm.astype(np.float32), "view": view_dir.astype(np.float32), "obj": face_obj[t].astype(np.int32),
-            "face": t.astype(np.int32), "geo": geo.astype(np.float32), "bary": b.astype(np.float32), "coverage": cov.astype(np.float32)}
+            "face": t.astype(np.int32), "geo": geo.astype(np.float32), "bary": b.astype(np.float32), "coverage": cov.astype(np.float32),
+            "clip": clip, "near": near, "far": far}
 
 
 def _interp_vertex_attr(scene: Scene, g: dict, values_per_obj: list[np.ndarray | None], default: float) -> np.ndarray:
@@ -466,7 +475,8 @@ def scatter_groups(packet, scene: Scene, slots: list[str], obj_slot: np.ndarray,
 
 def used_terms(presets: dict[str, Preset]) -> frozenset[str]:
     """The optional terms whose static data the presets need (of ``OPTIONAL_TERMS``, and
-    ``CRUMB`` where a preset has a ``[crumb]`` section with amount > 0).
+    ``CRUMB`` where a preset has a ``[crumb]`` section with amount > 0, ``DEPTH`` where one has a
+    ``[depth_tint]`` section with amount > 0).
 
     A term whose strength is 0 in every preset contributes exactly 0 (scatter and softening:
     amount / softening 0; Gummi: amount 0; cards and coat: strength 0; specular: strength 0),
@@ -488,6 +498,8 @@ def used_terms(presets: dict[str, Preset]) -> frozenset[str]:
             out.add(CRUMB)
         if v["bounce.amount"] > 0:
             out.add("bounce")
+        if "depth_tint" in p.sections and v["depth_tint.amount"] > 0:
+            out.add(DEPTH)
     return frozenset(out)
 
 
@@ -495,7 +507,7 @@ def terms_of_keys(keys) -> frozenset[str]:
     """The optional terms that fitting ``keys`` (preset keys) can switch on."""
     prefix = {"scatter.": "scatter", "scatter2.": "scatter", "scatter3.": "scatter", "diffuse.softening": "scatter",
               "gummi.": "gummi", "reflection.": "cards", "coat.": "cards", "specular.": "specular", "crumb.": CRUMB,
-              "bounce.": "bounce"}
+              "bounce.": "bounce", "depth_tint.": DEPTH}
     return frozenset(t for k in keys for pre, t in prefix.items() if k.startswith(pre))
 
 
@@ -570,6 +582,15 @@ def build_static(packet, scene: Scene, photo, presets: dict[str, Preset], settin
     bounce = bounce_light(packet, scene, photo, lights, obj_slot, len(slots), st) if "bounce" in terms else None
     groups = scatter_groups(packet, scene, slots, obj_slot, slot, pos, lights, pre, pobjs, st, max_distance, lobes,
                             march=march, bounce=bounce) if "scatter" in terms else ()
+    depth = None
+    if DEPTH in terms and len(pos):
+        cam = photo.camera
+        fwd = np.asarray(cam.look_at, np.float64) - np.asarray(cam.position, np.float64)
+        from .background import dome_radiance
+
+        depth = _depth.view_depth(scene, g["clip"], (H * st.ss, W * st.ss), g["sub"], g["view"],
+                                  fwd / np.linalg.norm(fwd), g["near"], g["far"], dome_radiance(photo),
+                                  layers=st.gummi_layers)
     bounce_e = None
     if bounce is not None:   # food points only: a board does not light itself (planar) here
         food = np.array([o.closed for o in scene.objects], bool)[g["obj"]]
@@ -583,8 +604,8 @@ def build_static(packet, scene: Scene, photo, presets: dict[str, Preset], settin
         tex_brown=f32(tex["tex_brown"]), fleck=f32(tex["fleck"]), pv_scatter=f32(tex["pv_scatter"]),
         jitter=f32(jitter), gummi_e=f32(gummi_e), gummi_t=f32(gummi_t), spec_l=f32(spec_l), spec_e=f32(spec_e),
         cards=cards, groups=groups, height=H, width=W, ss=st.ss, slot_names=tuple(slots),
-        terms=tuple(t for t in (*OPTIONAL_TERMS, CRUMB) if t in terms), lobes=lobes, crumb=crumb,
-        behind=_behind(g["coverage"], photo), bounce_e=None if bounce_e is None else f32(bounce_e))
+        terms=tuple(t for t in (*OPTIONAL_TERMS, CRUMB, DEPTH) if t in terms), lobes=lobes, crumb=crumb,
+        behind=_behind(g["coverage"], photo), bounce_e=None if bounce_e is None else f32(bounce_e), depth=depth)
 
 
 def _behind(cov: np.ndarray, photo):
