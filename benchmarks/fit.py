@@ -1,14 +1,16 @@
 """Benchmark ``lookdev fit`` on the reference packets (references/<name>/packet.toml).
 
     python benchmarks/fit.py [PACKET ...] [--preset materials/generic.toml] [--max-steps 40]
-                             [--resolution 1.0] [--out /tmp/lookdev-fit-bench]
+                             [--resolution 1.0] [--out /tmp/lookdev-fit-bench] [--params KEYS]
 
 Each packet is fitted in its own subprocess (so peak memory is per packet, ru_maxrss) from
 ONE generic start preset for every food slot (a non-food slot, the board in truth.json, is
 bound to materials/reference-slots/board.toml: it is outside every mask and not fitted, the
 binding only makes the pictures show a grey board); prints a table: steps, seconds per step,
 total seconds (compile and static work included), peak RSS, mean CIEDE2000 on fit / holdout
-photos before -> after, and the worst fit and holdout photo.
+photos before -> after, and the worst fit and holdout photo. ``--params`` is ``lookdev fit``'s
+(comma list of keys or sections); a leading ``+`` adds them to the default set, e.g.
+``--params +depth_tint`` fits the default keys and the ``[depth_tint]`` keys.
 """
 from __future__ import annotations
 
@@ -22,7 +24,16 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 
 
-def _one(packet: str, preset: str, max_steps: int, resolution: float, out: str) -> None:
+def _params(spec: str | None):
+    """``--params`` as fit() takes it: None (the default set), or keys; ``+KEYS`` = defaults + KEYS."""
+    if not spec or not spec.startswith("+"):
+        return spec or None
+    from lookdev.fitting.unknowns import DEFAULT_KEYS, select_params
+
+    return tuple(dict.fromkeys(DEFAULT_KEYS + select_params(spec[1:])))
+
+
+def _one(packet: str, preset: str, max_steps: int, resolution: float, out: str, params: str | None = None) -> None:
     import resource
 
     sys.path.insert(0, str(ROOT))
@@ -31,7 +42,8 @@ def _one(packet: str, preset: str, max_steps: int, resolution: float, out: str) 
     truth = json.loads((Path(packet) / "truth.json").read_text()) if (Path(packet) / "truth.json").is_file() else {}
     bind = {s: str(ROOT / "materials" / "reference-slots" / "board.toml")
             for s, t in truth.get("slots", {}).items() if t.get("kind") == "board"}
-    res = fit(packet, preset, bind=bind, max_steps=max_steps, resolution=resolution, out=out, progress=False)
+    res = fit(packet, preset, bind=bind, params=_params(params), max_steps=max_steps, resolution=resolution, out=out,
+              progress=False)
     fitp = [p for p in res.photos if p["role"] == "fit"]
     hold = [p for p in res.photos if p["role"] == "holdout"]
     mean = lambda rows, k: sum(r[k] for r in rows) / len(rows) if rows else float("nan")  # noqa: E731
@@ -52,10 +64,11 @@ def main() -> int:
     ap.add_argument("--max-steps", type=int, default=40)
     ap.add_argument("--resolution", type=float, default=1.0)
     ap.add_argument("--out", default="/tmp/lookdev-fit-bench")
+    ap.add_argument("--params", default=None, help="keys to fit (lookdev fit --params); +KEYS adds to the defaults")
     ap.add_argument("--one", help=argparse.SUPPRESS)
     a = ap.parse_args()
     if a.one:
-        _one(a.one, a.preset, a.max_steps, a.resolution, a.out)
+        _one(a.one, a.preset, a.max_steps, a.resolution, a.out, a.params)
         return 0
     packets = a.packets or sorted(str(p.parent) for p in (ROOT / "references").glob("*/packet.toml"))
     rows = []
@@ -63,7 +76,7 @@ def main() -> int:
     for pk in packets:
         out = str(Path(a.out) / Path(pk).name)
         cmd = [sys.executable, __file__, "--one", pk, "--preset", a.preset, "--max-steps", str(a.max_steps),
-               "--resolution", str(a.resolution), "--out", out]
+               "--resolution", str(a.resolution), "--out", out] + (["--params", a.params] if a.params else [])
         p = subprocess.run(cmd, capture_output=True, text=True, env=env)
         line = [x for x in p.stdout.splitlines() if x.startswith("ROW ")]
         if p.returncode != 0 or not line:
