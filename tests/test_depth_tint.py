@@ -152,7 +152,10 @@ def test_gradients_in_every_key(slab):
 
 
 def test_keys_fittable_bounded_and_checked(tmp_path):
-    assert select_params("depth_tint") == ("depth_tint.amount", "depth_tint.distance", "depth_tint.color")
+    # distance and color reach a pixel only as -ln(color) / distance: the fit keeps distance
+    assert select_params("depth_tint") == ("depth_tint.amount", "depth_tint.color")
+    with pytest.raises(LookdevError):
+        select_params("depth_tint.distance")
     assert (SPECS["depth_tint.amount"].lo, SPECS["depth_tint.amount"].hi) == (0.0, 1.0)
     assert SPECS["depth_tint.distance"].length == 1 and SPECS["depth_tint.color"].hi == 1.0
     with pytest.raises(LookdevError) as e:

@@ -143,9 +143,11 @@ PARAMS: tuple[ParamSpec, ...] = (
     # bounce light received from open meshes (shading.bounce): fittable (``--params bounce``), not by default
     ParamSpec("bounce.amount", 1, 0.0, 10.0, 1.0, 0.0, core=False),
     # view-depth tint and edge transmission (issue #13 ext. 2; shading/depth.py): absent = off, not
-    # computed; fittable (``--params depth_tint``), not by default. color: transmittance at distance
+    # computed; fittable (``--params depth_tint``), not by default. color: transmittance at distance.
+    # Only -ln(color) / distance reaches a pixel (T = color ** (t / distance)), so the pair is one
+    # quantity per channel: the fit keeps distance (the reference length, fit=False) and fits color.
     ParamSpec("depth_tint.amount", 1, 0.0, 1.0, 0.5, 0.0, core=False),
-    ParamSpec("depth_tint.distance", 1, 0.0, INF, 2.0, 2.0, length=1, core=False, lo_open=True),
+    ParamSpec("depth_tint.distance", 1, 0.0, INF, 2.0, 2.0, length=1, core=False, fit=False, lo_open=True),
     ParamSpec("depth_tint.color", 3, 0.0, 1.0, (0.6, 0.4, 0.3), (0.6, 0.4, 0.3), core=False),
 )
 #: numeric keys that only mean something with a deformation texture (written only with ``crumb.deform``)

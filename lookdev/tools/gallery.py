@@ -335,13 +335,14 @@ def contact_sheet(tiles: Sequence[Sequence[np.ndarray]], labels: Sequence[Sequen
 
 
 def one_lobe(preset: Preset) -> Preset:
-    """``preset`` with its extra scatter lobes (``[scatter2]``, ``[scatter3]``) switched off: the
-    seed's one-lobe look (course notes ch. 2 section 3) that the gallery draws beside it."""
+    """``preset`` with its extra scatter lobes (``[scatter2]``, ``[scatter3]``) and its view-depth
+    tint (``[depth_tint]``) switched off: the seed's one-lobe look (course notes ch. 2 section 3)
+    that the gallery draws beside it."""
     import dataclasses
 
     from ..io.preset import LOBE_SECTIONS, PARAMS
 
-    extra = set(LOBE_SECTIONS[1:])
+    extra = set(LOBE_SECTIONS[1:]) | {"depth_tint"}
     vals = dict(preset.values)
     vals.update({p.key: p.off for p in PARAMS if p.section in extra})
     return dataclasses.replace(preset, values=vals, sections=preset.sections - extra)
@@ -349,8 +350,8 @@ def one_lobe(preset: Preset) -> Preset:
 
 def gallery_entries(presets: Sequence[Preset]) -> list[tuple[Preset, str]]:
     """The sheet's tiles in order, (preset, label): each preset, and right after a preset with
-    extra scatter lobes its one-lobe look (label "NAME 1 lobe"), so the lobes' effect reads side
-    by side (issue #13: every extension drawn next to the one-lobe look)."""
+    extra scatter lobes or a ``[depth_tint]`` its one-lobe look (label "NAME 1 lobe"), so the
+    extension's effect reads side by side (issue #13: every extension drawn next to the one-lobe look)."""
     out = []
     for p in presets:
         out.append((p, p.name))
