@@ -107,10 +107,18 @@ def test_board_behind_leaves_the_food_alone(slab):
     sel, want = _front_through(st)
     sel &= food
     np.testing.assert_allclose(np.asarray(st.depth.t)[sel], want[sel], atol=2e-4)
-    assert np.all(np.asarray(st.depth.open)[sel] == 0)            # the board lies behind every such ray
+    assert np.all(np.asarray(st.depth.open)[food] == 0)           # the board lies behind every food ray
     assert np.all(np.asarray(st.depth.w)[~food] == 0)             # the open board has no inside
-    t = jax.jit(shading.shade_terms)(shading.preset_params(presets, st, pkb.units), st)
+    params = shading.preset_params(presets, st, pkb.units)
+    t = jax.jit(shading.shade_terms)(params, st)
     np.testing.assert_array_equal(np.asarray(t["depth"])[sel], np.asarray(t["crumb"] + t["gummi"])[sel])
+    # the term is one direct call of depth.depth_tint (no second copy), and the coat consumes it
+    gp = {k: params[k][st.slot] for k in ("depth_tint.amount", "depth_tint.distance", "depth_tint.color")}
+    direct = depth.depth_tint(t["crumb"] + t["gummi"], gp["depth_tint.amount"], gp["depth_tint.distance"],
+                              gp["depth_tint.color"], st.depth)
+    np.testing.assert_allclose(np.asarray(t["depth"]), np.asarray(direct), rtol=1e-6, atol=1e-7)
+    np.testing.assert_allclose(np.asarray(t["coated"]), np.asarray(t["depth"]), rtol=1e-6, atol=1e-7)  # no coat
+
 
 
 def test_absent_section_is_off_and_bit_identical(slab):
