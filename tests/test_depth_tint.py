@@ -114,8 +114,8 @@ def test_board_behind_leaves_the_food_alone(slab):
     np.testing.assert_array_equal(np.asarray(t["depth"])[sel], np.asarray(t["crumb"] + t["gummi"])[sel])
     # the term is one direct call of depth.depth_tint (no second copy), and the coat consumes it
     gp = {k: params[k][st.slot] for k in ("depth_tint.amount", "depth_tint.distance", "depth_tint.color")}
-    direct = depth.depth_tint(t["crumb"] + t["gummi"], gp["depth_tint.amount"], gp["depth_tint.distance"],
-                              gp["depth_tint.color"], st.depth)
+    direct = depth.depth_tint(t["crumb"], gp["depth_tint.amount"], gp["depth_tint.distance"],
+                              gp["depth_tint.color"], st.depth) + t["gummi"]
     np.testing.assert_allclose(np.asarray(t["depth"]), np.asarray(direct), rtol=1e-6, atol=1e-7)
     np.testing.assert_allclose(np.asarray(t["coated"]), np.asarray(t["depth"]), rtol=1e-6, atol=1e-7)  # no coat
 

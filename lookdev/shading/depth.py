@@ -166,8 +166,9 @@ def depth_tint(body, amount, distance, color, dd: DepthData):
     transmission: the dome behind shows through, tinted by T. Where other geometry lies behind
     (open = 0) the point is left as it is (module docstring).
 
-    body (P,3): the food's radiance below its surface reflections (base + Gummi, before the
-    coat); amount (P,) in [0, 1]; distance (P,) > 0 packet units; color (P,3) in [0, 1];
+    body (P,3): the food's scattered radiance below its surface reflections (``shade_terms``
+    passes the base after the crumb; Gummi, light that already came through the food's thickness
+    from a light, is added after this term, so a backlit thin rim keeps its glow); amount (P,) in [0, 1]; distance (P,) > 0 packet units; color (P,3) in [0, 1];
     dd: DepthData. -> (P,3) float32. With amount 0, ``out == body`` exactly.
     """
     body = jnp.asarray(body, jnp.float32)

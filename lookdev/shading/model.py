@@ -20,8 +20,8 @@ sections 3-4, lighting chapter sections 3-4), each term one call of its module's
     depth    = only where a preset has [depth_tint] (issue #13 ext. 2; course notes ch. 2, the soup
                shader's "depth tinting"), else crumb + gummi: with t the view ray's path inside the
                food, T = depth_tint.color ** (t / depth_tint.distance) per channel, a = amount,
-               depth = (1 - a T) (crumb + gummi) + a T L_behind, L_behind the dome where the ray
-               leaves the scene                                                (depth.depth_tint)
+               depth = (1 - a T) crumb + a T L_behind + gummi, L_behind the dome where the ray
+               leaves the scene (Gummi, light already through the food, is not thinned) (depth.depth_tint)
     coated   = depth * (1 - clip(coat.strength, 0, 1) F_coat) + coat cards     (cards.coat)
     cards    = reflection.strength * F(ior) * card radiance                   (cards.card_reflection)
     specular = specular.strength * GGX lobe of point-like lights               (cards.specular)
@@ -92,10 +92,12 @@ def shade_terms(params: dict[str, jax.Array], st: StaticPhoto) -> dict[str, jax.
     gummi = jnp.zeros((P, 3), jnp.float32)
     if st.gummi_t.shape[1] > 0:   # a diffuse light of transmitted colour
         gummi = _gummi.gummi_radiance(albedo, gp("gummi.amount"), st.gummi_e, gp("gummi.falloff"), st.gummi_t)
-    body = crumb + gummi
+    body = crumb
     if st.depth is not None:   # only where a preset has [depth_tint] (static.used_terms): else untouched
-        body = _depth.depth_tint(body, gp("depth_tint.amount"), gp("depth_tint.distance"), gp("depth_tint.color"),
+        # Gummi is light that came through the food's thickness from a light: not thinned again
+        body = _depth.depth_tint(crumb, gp("depth_tint.amount"), gp("depth_tint.distance"), gp("depth_tint.color"),
                                  st.depth)
+    body = body + gummi
     # the oily coat over base + Gummi: its base keeps (1 - F) however strong the coat
     coated = _cards.coat(st.cards, st.pos, st.nrm, st.view, body, gp("coat.strength"), gp("coat.softness"),
                          gp("coat.ior"))
