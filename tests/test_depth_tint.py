@@ -206,3 +206,12 @@ def test_absorbing_ball_matches_mitsuba(tmp_path, mitsuba_errors):
     assert covered.sum() > 300
     assert cov_on < 0.6, cov_on
     assert cov_off > 20.0, cov_off       # black food without the term: the see-through is everything here
+
+
+def test_gallery_draws_it_beside_the_one_lobe_look():
+    from lookdev.tools.gallery import gallery_entries, one_lobe
+
+    p = _preset(TINT)
+    entries = gallery_entries([p])
+    assert [lb for _, lb in entries] == ["food", "food 1 lobe"]
+    assert "depth_tint" not in one_lobe(p).sections and DEPTH not in shading.used_terms({"f": one_lobe(p)})
