@@ -215,3 +215,18 @@ def test_gallery_draws_it_beside_the_one_lobe_look():
     entries = gallery_entries([p])
     assert [lb for _, lb in entries] == ["food", "food 1 lobe"]
     assert "depth_tint" not in one_lobe(p).sections and DEPTH not in shading.used_terms({"f": one_lobe(p)})
+
+
+def test_gummi_is_not_thinned_again(slab):
+    """Gummi is light that already came through the food from a light: added after the term."""
+    pk, _, cache, _, _ = slab
+    presets = {"food": _preset(TINT, gummi={"amount": 2.0, "falloff": [0.1, 0.2, 0.4]})}
+    st = shading.build_static(pk, cache.scene(pk), pk.photos[0], presets, TINY)
+    params = shading.preset_params(presets, st, pk.units)
+    t = jax.jit(shading.shade_terms)(params, st)
+    gp = [params[k][st.slot] for k in ("depth_tint.amount", "depth_tint.distance", "depth_tint.color")]
+    assert float(jnp.max(t["gummi"])) > 1e-3
+    np.testing.assert_allclose(np.asarray(t["depth"]), np.asarray(depth.depth_tint(t["crumb"], *gp, st.depth) + t["gummi"]),
+                               rtol=1e-6, atol=1e-7)
+    thinned = np.asarray(depth.depth_tint(t["crumb"] + t["gummi"], *gp, st.depth))
+    assert np.abs(thinned - np.asarray(t["depth"])).max() > 1e-4
