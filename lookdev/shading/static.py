@@ -12,6 +12,7 @@ sections 3-4), assembled by ``build_static`` into a ``StaticPhoto`` for ``shade`
     scatter_groups   whole-surface irradiance and splat stencils per scatter grid (scatter)
     cards            reflection cards of the photo (cards.cards_for_photo)
     bounce           light from the open meshes (boards) onto the food (bounce.prepare)
+    depth            the view ray's path inside the food and what lies behind ([depth_tint]; depth.view_depth)
 
 Supersampling: the G-buffer is rasterised at ``ss`` x the resolution and the shaded samples
 are box-averaged by ``model.resolve``, so silhouettes are antialiased like a path tracer's.
@@ -35,6 +36,7 @@ from ..io.preset import LOBE_SECTIONS, Preset
 from . import bounce as _bounce
 from . import cards as _cards
 from . import crumb as _crumb
+from . import depth as _depth
 from . import gummi as _gummi
 from . import scatter as _scatter
 from . import textures as _tex
@@ -43,6 +45,7 @@ from .settings import RenderSettings
 
 OPTIONAL_TERMS = ("scatter", "gummi", "cards", "specular", "bounce")   # terms whose static data is built on demand
 CRUMB = "crumb"   # bread's crumb (issue #18): built on demand too, only where a preset has [crumb]
+DEPTH = "depth_tint"   # view-depth tint (issue #13 ext. 2): built only where a preset has [depth_tint]
 
 
 class ScatterGroup(eqx.Module):
@@ -85,6 +88,8 @@ class StaticPhoto(eqx.Module):
       packet / photo says ``bounce = false``), and then ``shade`` adds nothing.
       weight (P,) or None: how many of the ss^2 supersamples of its pixel each point stands for
       (adaptive supersampling, ``adaptive_on``: ss^2 for a smooth pixel's one centre point); None: 1.
+      depth: depth.DepthData (view path length t (P,), w (P,), open (P,), behind (3,)) where a
+      preset has ``[depth_tint]``; None otherwise, and then ``shade`` runs without the term.
     """
 
     pix: jax.Array
@@ -116,6 +121,7 @@ class StaticPhoto(eqx.Module):
     crumb: Any = None   # crumb.CrumbData of the torn-face points, None without [crumb] (crumb_fields)
     bounce_e: Any = None     # (P,S,3) or None (see above)
     weight: Any = None       # (P,) f32 supersamples each point stands for (adaptive supersampling), None: 1 each
+    depth: Any = None   # depth.DepthData of the shaded points, None without [depth_tint] (depth.view_depth)
 
 
 # --------------------------------------------------------------------------- G-buffer
@@ -125,11 +131,14 @@ def gbuffer(scene: Scene, camera, H: int, W: int, ss: int = 1):
 
     Returns dict of numpy arrays over covered samples: pix (P,) flat index into H*W,
     sub (P,) flat index into the supersampled image, pos (P,3), nrm (P,3) (facing the
-    camera), obj (P,) object index, face (P,), bary (P,2); plus 'coverage' (H,W) in [0,1].
+    camera), obj (P,) object index, face (P,), bary (P,2); plus 'coverage' (H,W) in [0,1],
+    and the raster's 'clip' (V,4) of the merged vertices with its 'near' / 'far' planes (the
+    view-depth peel, depth.view_depth, reuses them so its first layer is this G-buffer's hit).
     """
     rs = _camera_raster(scene, camera, H, W, ss)
     g = _samples_at(rs, np.nonzero(rs["tri"] >= 0)[0])
-    g["coverage"] = rs["coverage"]
+    for k in ("coverage", "clip", "near", "far"):
+        g[k] = rs[k]
     return g
 
 
@@ -153,7 +162,7 @@ def _camera_raster(scene: Scene, camera, H: int, W: int, ss: int) -> dict:
     cov = np.bincount((iy // ss) * W + (ix // ss), minlength=H * W).reshape(H, W) / float(ss * ss)
     return {"tri": tri, "bary": np.asarray(r.bary).reshape(-1, 2), "depth": np.asarray(r.depth).reshape(-1),
             "V": V, "F": F, "N": N, "face_obj": face_obj, "cam_p": cam_p, "proj": proj, "H": H, "W": W, "ss": ss,
-            "coverage": cov.astype(np.float32)}
+            "coverage": cov.astype(np.float32), "clip": clip, "near": near, "far": far}
 
 
 def _samples_at(rs: dict, covered: np.ndarray) -> dict:
@@ -569,7 +578,8 @@ def scatter_groups(packet, scene: Scene, slots: list[str], obj_slot: np.ndarray,
 
 def used_terms(presets: dict[str, Preset]) -> frozenset[str]:
     """The optional terms whose static data the presets need (of ``OPTIONAL_TERMS``, and
-    ``CRUMB`` where a preset has a ``[crumb]`` section with amount > 0).
+    ``CRUMB`` where a preset has a ``[crumb]`` section with amount > 0, ``DEPTH`` where one has a
+    ``[depth_tint]`` section with amount > 0).
 
     A term whose strength is 0 in every preset contributes exactly 0 (scatter and softening:
     amount / softening 0; Gummi: amount 0; cards and coat: strength 0; specular: strength 0),
@@ -591,6 +601,8 @@ def used_terms(presets: dict[str, Preset]) -> frozenset[str]:
             out.add(CRUMB)
         if v["bounce.amount"] > 0:
             out.add("bounce")
+        if "depth_tint" in p.sections and v["depth_tint.amount"] > 0:
+            out.add(DEPTH)
     return frozenset(out)
 
 
@@ -598,7 +610,7 @@ def terms_of_keys(keys) -> frozenset[str]:
     """The optional terms that fitting ``keys`` (preset keys) can switch on."""
     prefix = {"scatter.": "scatter", "scatter2.": "scatter", "scatter3.": "scatter", "diffuse.softening": "scatter",
               "gummi.": "gummi", "reflection.": "cards", "coat.": "cards", "specular.": "specular", "crumb.": CRUMB,
-              "bounce.": "bounce"}
+              "bounce.": "bounce", "depth_tint.": DEPTH}
     return frozenset(t for k in keys for pre, t in prefix.items() if k.startswith(pre))
 
 
@@ -702,6 +714,15 @@ def build_static(packet, scene: Scene, photo, presets: dict[str, Preset], settin
     bounce = bounce_light(packet, scene, photo, lights, obj_slot, len(slots), st) if "bounce" in terms else None
     groups = scatter_groups(packet, scene, slots, obj_slot, slot, pos, lights, pre, pobjs, st, max_distance, lobes,
                             march=march, bounce=bounce) if "scatter" in terms else ()
+    depth = None
+    if DEPTH in terms and len(pos):
+        cam = photo.camera
+        fwd = np.asarray(cam.look_at, np.float64) - np.asarray(cam.position, np.float64)
+        from .background import dome_radiance
+
+        depth = _depth.view_depth(scene, rs["clip"], (H * st.ss, W * st.ss), g["sub"], g["view"],
+                                  fwd / np.linalg.norm(fwd), rs["near"], rs["far"], dome_radiance(photo),
+                                  layers=st.gummi_layers)
     bounce_e = None
     if bounce is not None:   # food points only: a board does not light itself (planar) here
         food = np.array([o.closed for o in scene.objects], bool)[g["obj"]]
@@ -715,9 +736,9 @@ def build_static(packet, scene: Scene, photo, presets: dict[str, Preset], settin
         tex_brown=f32(tex["tex_brown"]), fleck=f32(tex["fleck"]), pv_scatter=f32(tex["pv_scatter"]),
         jitter=f32(jitter), gummi_e=f32(gummi_e), gummi_t=f32(gummi_t), spec_l=f32(spec_l), spec_e=f32(spec_e),
         cards=cards, groups=groups, height=H, width=W, ss=st.ss, slot_names=tuple(slots),
-        terms=tuple(t for t in (*OPTIONAL_TERMS, CRUMB) if t in terms), lobes=lobes, crumb=crumb,
+        terms=tuple(t for t in (*OPTIONAL_TERMS, CRUMB, DEPTH) if t in terms), lobes=lobes, crumb=crumb,
         behind=_behind(g["coverage"], photo), bounce_e=None if bounce_e is None else f32(bounce_e),
-        weight=None if weight is None else f32(weight))
+        weight=None if weight is None else f32(weight), depth=depth)
 
 
 def _behind(cov: np.ndarray, photo):
