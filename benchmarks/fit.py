@@ -22,7 +22,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 
 
-def _one(packet: str, preset: str, max_steps: int, resolution: float, out: str) -> None:
+def _one(packet: str, preset: str, max_steps: int, resolution: float, out: str, lobes=None, bounce=None) -> None:
     import resource
 
     sys.path.insert(0, str(ROOT))
@@ -31,7 +31,9 @@ def _one(packet: str, preset: str, max_steps: int, resolution: float, out: str) 
     truth = json.loads((Path(packet) / "truth.json").read_text()) if (Path(packet) / "truth.json").is_file() else {}
     bind = {s: str(ROOT / "materials" / "reference-slots" / "board.toml")
             for s, t in truth.get("slots", {}).items() if t.get("kind") == "board"}
-    res = fit(packet, preset, bind=bind, max_steps=max_steps, resolution=resolution, out=out, progress=False)
+    res = fit(packet, preset, bind=bind, max_steps=max_steps, resolution=resolution, out=out, progress=False,
+              lobes=lobes, bounce=bounce)
+    new = ("scatter2.", "scatter3.", "bounce.")   # the issue-13 extensions' keys, with standard errors
     fitp = [p for p in res.photos if p["role"] == "fit"]
     hold = [p for p in res.photos if p["role"] == "holdout"]
     mean = lambda rows, k: sum(r[k] for r in rows) / len(rows) if rows else float("nan")  # noqa: E731
@@ -41,7 +43,10 @@ def _one(packet: str, preset: str, max_steps: int, resolution: float, out: str) 
            "fit_before": mean(fitp, "delta_e2000_mean_before"), "fit_after": mean(fitp, "delta_e2000_mean_after"),
            "hold_before": mean(hold, "delta_e2000_mean_before"), "hold_after": mean(hold, "delta_e2000_mean_after"),
            "timings": res.report["timings"], "unconstrained": res.unconstrained,
-           "photos": {p["name"]: [p["role"], p["delta_e2000_mean_after"]] for p in res.photos}}
+           "photos": {p["name"]: [p["role"], p["delta_e2000_mean_after"]] for p in res.photos},
+           "extensions": res.report.get("extensions"),
+           "new_keys": {s: {k: [v, res.stderr[s].get(k)] for k, v in d.items() if k.startswith(new)}
+                        for s, d in res.params.items()}}
     print("ROW " + json.dumps(row), flush=True)
 
 
@@ -52,10 +57,12 @@ def main() -> int:
     ap.add_argument("--max-steps", type=int, default=40)
     ap.add_argument("--resolution", type=float, default=1.0)
     ap.add_argument("--out", default="/tmp/lookdev-fit-bench")
+    ap.add_argument("--lobes", type=int, choices=(1, 2, 3), help="scatter lobes (default: lookdev fit's rule)")
+    ap.add_argument("--bounce", choices=("auto", "on", "off"), default="auto", help="fit bounce.amount (default auto)")
     ap.add_argument("--one", help=argparse.SUPPRESS)
     a = ap.parse_args()
     if a.one:
-        _one(a.one, a.preset, a.max_steps, a.resolution, a.out)
+        _one(a.one, a.preset, a.max_steps, a.resolution, a.out, a.lobes, {"auto": None, "on": True, "off": False}[a.bounce])
         return 0
     packets = a.packets or sorted(str(p.parent) for p in (ROOT / "references").glob("*/packet.toml"))
     rows = []
@@ -63,7 +70,8 @@ def main() -> int:
     for pk in packets:
         out = str(Path(a.out) / Path(pk).name)
         cmd = [sys.executable, __file__, "--one", pk, "--preset", a.preset, "--max-steps", str(a.max_steps),
-               "--resolution", str(a.resolution), "--out", out]
+               "--resolution", str(a.resolution), "--out", out, "--bounce", a.bounce] + \
+            (["--lobes", str(a.lobes)] if a.lobes else [])
         p = subprocess.run(cmd, capture_output=True, text=True, env=env)
         line = [x for x in p.stdout.splitlines() if x.startswith("ROW ")]
         if p.returncode != 0 or not line:
@@ -85,6 +93,9 @@ def main() -> int:
         print(f"{r['packet']:<20} {r['steps']:>5} {sps:>7.2f} {r['seconds']:>8.1f} {r['peak_mb']:>8.0f} {r['result']:<18} "
               f"{r['fit_before']:>9.2f} -> {r['fit_after']:<8.2f} {r['hold_before']:>12.2f} -> {r['hold_after']:<8.2f} "
               f"{worst(r, 'fit'):>9.2f} {worst(r, 'holdout'):>13.2f}")
+    for r in rows:   # which extensions each fit used, the new keys with their standard errors
+        print(f"{r['packet']}: extensions {json.dumps(r.get('extensions'))}; photos {json.dumps(r['photos'])}; "
+              f"new keys (value, s.e.) {json.dumps(r.get('new_keys'))}")
     return 0
 
 

@@ -85,7 +85,8 @@ def cmd_fit(a) -> int:
     res = fit(a.packet, a.preset, bind=_binds(a.bind), params=a.params, solver=a.solver, max_steps=a.max_steps,
               resolution=a.resolution, out=a.output, quality=a.quality,
               coarse={"auto": None, "on": True, "off": False}[a.coarse],
-              max_delta_e=a.max_delta_e, max_holdout_delta_e=a.max_holdout_delta_e,
+              max_delta_e=a.max_delta_e, max_holdout_delta_e=a.max_holdout_delta_e, lobes=a.lobes,
+              bounce={"auto": None, "on": True, "off": False}[a.bounce],
               **({} if a.stop_rtol is None else {"stop_rtol": a.stop_rtol}))
     if a.export:
         from .interchange.files import export_beside
@@ -273,6 +274,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="exit 1 when a holdout photo's mean CIEDE2000 ends above this (default: not checked)")
     f.add_argument("--export", choices=("mtlx", "usd"),
                    help="also write each fitted preset as SLOT.mtlx / SLOT.usda (pip install .[interchange])")
+    f.add_argument("--lobes", type=int, choices=(1, 2, 3),
+                   help="scatter lobes to fit (default 2 with the default keys, 1 with --params; 1 = the seed's "
+                        "one-lobe fit); a lobe the start preset lacks starts from the documented rule")
+    f.add_argument("--bounce", choices=("auto", "on", "off"), default="auto",
+                   help="fit bounce.amount (light from the packet's board): auto = by the default rule")
     f.set_defaults(fn=cmd_fit)
 
     ex = sub.add_parser("export", help="presets to MaterialX (.mtlx) or USD (.usda)",

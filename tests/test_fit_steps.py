@@ -15,7 +15,7 @@ def plan():
 
 
 def test_plan_checks_inputs_and_chooses_levels(plan):
-    assert plan.slots == ("potato",) and plan.keys == unknowns.DEFAULT_KEYS
+    assert plan.slots == ("potato",) and plan.keys == unknowns.default_keys(2)   # the default second lobe
     assert plan.scales == [1.0]            # 160 px photos: no coarse level
     assert plan.warnings == []             # the backlit photo is a fit photo
     assert {p.name for p in plan.fit_photos} == {"key-left", "backlit"}
@@ -29,11 +29,12 @@ def test_plan_checks_inputs_and_chooses_levels(plan):
 def test_unknowns_start_at_the_preset_and_map_back(plan):
     unk = fitter.make_unknowns(plan, {"potato"})
     # potato has its own scatter grid: amount * pre_tint * post_tint is one RGB unknown
-    # (unknowns.PRODUCT_KEY) in place of the three keys' 7 components
-    in_product = {"scatter.amount", "scatter.pre_tint", "scatter.post_tint"}
-    n = sum(SPECS[k].size for k in plan.keys if k not in in_product) + 3
+    # (unknowns.PRODUCT_KEY) in place of the three keys' 7 components, and so is lobe 2's
+    in_product = {k for of in unknowns.PRODUCT_KEYS.values() for k in of}
+    n = sum(SPECS[k].size for k in plan.keys if k not in in_product) + 3 + 3
     assert len(unk.vars) == n and unk.z0.shape == (n,) and unk.unseen == []
     assert [v.comp for v in unk.vars if v.key == unknowns.PRODUCT_KEY] == [0, 1, 2]
+    assert [v.comp for v in unk.vars if v.key == "scatter2.color"] == [0, 1, 2]
     assert not any(v.key in in_product for v in unk.vars)
     start = plan.work["potato"].converted("mm").values
     back = unk.params_at(unk.z0, 1)

@@ -22,8 +22,8 @@ from jax.test_util import check_grads
 
 from lookdev import shading
 from lookdev.extras import synth
-from lookdev.fitting.fitter import fit, plan_fit
-from lookdev.fitting.unknowns import DEFAULT_KEYS, select_params
+from lookdev.fitting.fitter import fit, make_unknowns, plan_fit
+from lookdev.fitting.unknowns import DEFAULT_KEYS, default_keys, select_params
 from lookdev.io import preset as P
 from lookdev.io.errors import LookdevError
 from lookdev.io.packet import load_packet
@@ -199,21 +199,43 @@ def test_library_presets_render_with_the_one_lobe_program(ball):
             np.testing.assert_allclose(np.asarray(shading.shade_jit(prm, on)), img, rtol=1e-6, atol=1e-9, err_msg=f)
 
 
-def test_default_fitted_keys_never_include_extra_lobes(tmp_path):
-    """The rule: extra lobes are fitted only when --params names them; the default set is the
-    one-lobe DEFAULT_KEYS even when the start preset has [scatter2] (kept at its start values)."""
+def test_default_fit_adds_lobe_two_by_its_start_rule(tmp_path):
+    """The rule (issue #13): a default fit has two scatter lobes. A start preset without
+    [scatter2] gets one by unknowns.lobe_start (3 x scatter.distance, warm pre tint, amount 0.25);
+    a start with [scatter2] keeps its values; --lobes 1 is the one-lobe fit (DEFAULT_KEYS);
+    --params alone fits only what it names."""
     assert select_params(None) == DEFAULT_KEYS
     assert not [k for k in DEFAULT_KEYS if k.startswith(("scatter2", "scatter3"))]
+    assert default_keys(2) == DEFAULT_KEYS + ("scatter2.distance", "scatter2.pre_tint", "scatter2.post_tint",
+                                              "scatter2.amount")
     assert select_params("scatter2") == ("scatter2.distance", "scatter2.pre_tint", "scatter2.post_tint",
                                          "scatter2.amount")
     pk = synth.write_packet(tmp_path / "pk", "pk", [synth.SynthObject("ball", trimesh.creation.icosphere(2, radius=10.0), "food")],
                             [synth.SynthPhoto("p", CAM, BACK, size=(16, 16))])
     plan = plan_fit(pk, lobed(scatter2=LOBE2))
-    assert plan.keys == DEFAULT_KEYS and plan.work["food"].values["scatter2.distance"] == 6.0
+    assert plan.keys == default_keys(2) and plan.work["food"].values["scatter2.distance"] == 6.0
+    assert plan.extensions["lobes"] == 2 and plan.extensions["lobe_start"]["food"]["scatter2"] == "start preset"
+    plan = plan_fit(pk, lobed())
+    w = plan.work["food"].values
+    assert "scatter2" in plan.work["food"].sections and "scatter2" not in plan.starts["food"].sections
+    assert w["scatter2.distance"] == pytest.approx(3.0 * w["scatter.distance"])
+    assert w["scatter2.amount"] == 0.25 and tuple(w["scatter2.pre_tint"]) == pytest.approx((1.0, 0.45, 0.2))
+    assert plan.extensions["lobe_start"]["food"]["scatter2"] == "unknowns.lobe_start"
+    assert plan_fit(pk, lobed(), lobes=1).keys == DEFAULT_KEYS
+    assert "scatter2" not in plan_fit(pk, lobed(), lobes=1).work["food"].sections
+    # lobe 2 is fitted as its own product scatter2.color (the same split_product rule as scatter.color)
+    unk = make_unknowns(plan, {"food"})
+    assert [v.comp for v in unk.vars if v.key == "scatter2.color"] == [0, 1, 2]
+    assert not any(v.key in ("scatter2.amount", "scatter2.pre_tint", "scatter2.post_tint") for v in unk.vars)
+    back = unk.params_at(unk.z0, 1)
+    np.testing.assert_allclose(back["scatter2.pre_tint"][0], (1.0, 0.45, 0.2), rtol=1e-5)
+    np.testing.assert_allclose(back["scatter2.post_tint"][0], 1.0, rtol=1e-5)
     # naming scatter2 switches it on from its documented defaults when the start lacks it
     plan = plan_fit(pk, lobed(), params="scatter.distance,scatter2.distance")
     assert "scatter2" in plan.work["food"].sections and plan.work["food"].values["scatter2.amount"] == 1.0
     assert shading.lobes_of_keys(plan.keys) == 2
+    with pytest.raises(LookdevError, match="--lobes"):
+        plan_fit(pk, lobed(), lobes=4)
 
 
 def truth2() -> P.Preset:

@@ -95,8 +95,9 @@ from .outputs import (FORMAT, FitResult, _mean, _mean_de, _status, _progress_lin
 from .residual import BLUR_KEYS, CAUCHY, SCALE, TRACES, _Args, _PhotoData
 from .solve import SOLVERS, STOP_RTOL, STOP_WINDOW, _final, _run_level
 from .uncertainty import _uncertainty, why_unconstrained
-from .unknowns import (DEFAULT_KEYS, PRODUCT_KEY, PRODUCT_OF, Z_EXP, Unknown, _flatten, _from_z_np, _offsets, _to_z,
-                       _unflatten, product_start, select_params, split_product)
+from .unknowns import (DEFAULT_KEYS, DEFAULT_LOBES, LOBES, PRODUCT_KEY, PRODUCT_KEYS, PRODUCT_OF, Z_EXP, Unknown,
+                       _flatten, _from_z_np, _offsets, _to_z, _unflatten, lobe_keys, lobe_start, product_start,
+                       select_params, split_product)
 
 __all__ = ["fit", "FitResult", "FitPlan", "Unknowns", "plan_fit", "level_settings", "build_levels", "visible_slots",
            "make_unknowns", "solve_levels", "photo_rows", "fitted_presets", "fit_report", "backlit", "select_params",
@@ -183,7 +184,7 @@ def _make_args(levels: list[PhotoLevel], base: dict, vars_: list, n_exp: int, lo
     all_slots = levels[0].static.slot_names
     keys: dict[str, tuple[list, list]] = {}
     for i, v in enumerate(vars_):
-        if v.key == PRODUCT_KEY:   # routed to pre/post_tint by split_product (residual._params)
+        if v.key in PRODUCT_KEYS:   # routed to pre/post_tint by split_product (residual._params)
             continue
         zp, fl = keys.setdefault(v.key, ([], []))
         zp.append(i)
@@ -200,7 +201,8 @@ def _make_args(levels: list[PhotoLevel], base: dict, vars_: list, n_exp: int, lo
                  keys=tuple((k, tuple(zp), tuple(fl)) for k, (zp, fl) in keys.items()), loc=tuple(loc),
                  group_a=tuple(i for i, g in enumerate(grp) if g == 0),
                  group_b=tuple(i for i, g in enumerate(grp) if g == 1),
-                 split=tuple((zi, all_slots.index(vars_[zi].slot) * 3 + vars_[zi].comp) for zi, *_ in splits),
+                 split=tuple((zi, all_slots.index(vars_[zi].slot) * 3 + vars_[zi].comp, vars_[zi].key.split(".")[0])
+                             for zi, *_ in splits),
                  split_k=jnp.asarray([[kp, kq] for *_, kp, kq in splits], jnp.float32).reshape(-1, 2))
 
 
@@ -228,13 +230,28 @@ class FitPlan:
     inputs: tuple[Path, ...]
     out: Path | None
     warnings: list[str]
+    # which issue-13 extensions this fit uses (fit.json "extensions"): lobes, their start, bounce
+    extensions: dict = dataclasses.field(default_factory=dict)
+
+
+BOUNCE_START = 0.5   # bounce.amount a default fit starts from where the start preset has no [bounce]
+
+
+BOUNCE_DEFAULT = True   # does a default fit of a packet with a board fit bounce.amount (README "Fit quality")
 
 
 def plan_fit(packet, start, bind=None, params=None, solver: str = "lm", max_steps: int = 40, resolution: float = 1.0,
-             out=None, coarse: bool | None = None, cache=None) -> FitPlan:
+             out=None, coarse: bool | None = None, cache=None, lobes: int | None = None,
+             bounce: bool | None = None) -> FitPlan:
     """Validate the inputs, switch on fitted sections absent in a start preset (their defaults),
     choose the levels (a 0.5x level first when ``coarse``, or for photos of COARSE_MIN_PX or
-    more when None) and warn when no fit photo is backlit. No static data, no solve."""
+    more when None) and warn when no fit photo is backlit. No static data, no solve.
+
+    ``lobes`` (1 to 3): scatter lobes fitted; None means ``DEFAULT_LOBES`` for the default keys
+    (``params`` None) and 1 with ``params``. An extra lobe a start preset lacks starts from
+    ``unknowns.lobe_start``. ``bounce``: fit ``bounce.amount`` (start ``BOUNCE_START`` where the
+    start preset has no ``[bounce]``); None means: when ``BOUNCE_DEFAULT``, ``params`` is None, the
+    packet has an open mesh and does not say ``bounce = false``."""
     from ..io.packet import Packet, load_packet
     from ..tools.rendering import RenderCache
 
@@ -246,6 +263,11 @@ def plan_fit(packet, start, bind=None, params=None, solver: str = "lm", max_step
         raise LookdevError("--resolution must be positive", key="--resolution")
     pk = packet if isinstance(packet, Packet) else load_packet(packet)
     keys = select_params(params)
+    if lobes is None:
+        lobes = DEFAULT_LOBES if params is None else 1
+    if lobes not in (1, 2, 3):
+        raise LookdevError(f"--lobes must be 1, 2 or 3, got {lobes}", key="--lobes")
+    keys += tuple(k for k in lobe_keys(lobes) if k not in keys)
     bind = dict(bind or {})
     check_bound_slots(bind, pk)
     start_p = _as_preset(start)
@@ -261,16 +283,29 @@ def plan_fit(packet, start, bind=None, params=None, solver: str = "lm", max_step
     if not fit_photos:
         raise LookdevError("the packet has no photo with role = \"fit\"", file=pk.file, key="photos")
     slots = tuple(pk.slots)
+    scene = (cache or RenderCache()).scene(pk)
+    if bounce is None:
+        bounce = BOUNCE_DEFAULT and params is None and pk.bounce and any(not o.closed for o in scene.objects)
+    if bounce and "bounce.amount" not in keys:
+        keys += ("bounce.amount",)
     work: dict[str, Preset] = {}
+    lobe_from: dict[str, dict[str, str]] = {}
     for s in slots:
         p = starts[s]
+        add = {}
+        for sec in LOBES[1:lobes]:   # an extra lobe the start lacks: the documented start rule
+            if sec not in p.sections:
+                add.update(lobe_start(sec, float(p.values["scatter.distance"])))
+            lobe_from.setdefault(s, {})[sec] = "start preset" if sec in p.sections else "unknowns.lobe_start"
+        if bounce and "bounce" not in p.sections:
+            add["bounce.amount"] = BOUNCE_START
+        p = with_values(p, add) if add else p
         turn_on = {SPECS[k].section for k in keys} - set(p.sections)
         vals = {q.key: q.default for q in PARAMS if q.section in turn_on}
         work[s] = with_values(p, vals) if vals else p
     small = min(min(p.height, p.width) for p in fit_photos) * resolution
     two = (small >= COARSE_MIN_PX) if coarse is None else bool(coarse) and small * 0.5 >= 8
     scales = [0.5 * resolution, resolution] if two else [resolution]
-    scene = (cache or RenderCache()).scene(pk)
     warnings = []
     food = [o for o in scene.objects if o.closed] or list(scene.objects)
     V = np.concatenate([o.vertices for o in food])
@@ -280,7 +315,9 @@ def plan_fit(packet, start, bind=None, params=None, solver: str = "lm", max_step
         # CIEDE2000 8.5 (scatter and Gummi came out unconstrained); with one backlit fit photo, 1.9
         warnings.append("no fit photo is backlit: scatter and Gummi (translucency) are barely constrained; "
                         "add a photo lit from behind the food for a preset that holds up in backlight")
-    return FitPlan(pk, scene, keys, slots, starts, work, fit_photos, scales, inputs, out, warnings)
+    ext = {"lobes": lobes, "lobe_start": lobe_from if lobes > 1 else {},
+           "bounce": bool(bounce and "bounce.amount" in keys)}
+    return FitPlan(pk, scene, keys, slots, starts, work, fit_photos, scales, inputs, out, warnings, ext)
 
 
 def level_settings(quality, last: bool):
@@ -340,7 +377,9 @@ def make_unknowns(plan: FitPlan, seen: set[str]) -> Unknowns:
     per fit photo marked exposure_uncertain; z0 from the working presets. Where the keys hold
     scatter.amount, pre_tint and post_tint, a slot with its own scatter grid gets the three
     channels of :data:`~lookdev.fitting.unknowns.PRODUCT_KEY` in their place (the split rule of
-    ``unknowns.split_product``); ``separate`` says why a slot keeps the three keys."""
+    ``unknowns.split_product``); an extra lobe's ``SEC.amount``, ``pre_tint``, ``post_tint`` become
+    ``SEC.color`` by the same rule (``unknowns.PRODUCT_KEYS``). ``separate`` says why a slot keeps
+    the three keys (key ``slot`` for lobe 1, ``slot/SEC.color`` for the extra lobes)."""
     pk, slots = plan.packet, plan.slots
     unseen = [s for s in slots if s not in seen]
     vars_: list[Unknown] = []
@@ -354,26 +393,36 @@ def make_unknowns(plan: FitPlan, seen: set[str]) -> Unknowns:
     for si, s in enumerate(slots):
         if s in unseen:
             continue
-        prod = None
-        if all(k in plan.keys for k in PRODUCT_OF):
-            prod = product_start(float(vals_pk[s]["scatter.amount"]), vals_pk[s]["scatter.pre_tint"],
-                                 vals_pk[s]["scatter.post_tint"])
+        prods = {}   # product key -> (c0, c_hi) for the lobes fitted as one colour
+        for pkey, of in PRODUCT_KEYS.items():
+            if not all(k in plan.keys for k in of):
+                continue
+            prod = product_start(float(vals_pk[s][of[0]]), vals_pk[s][of[1]], vals_pk[s][of[2]])
+            why = None
             if s in grouped:
-                separate[s] = ("shares a scatter group: its pre_tint lights the other slots' pixels, so the three "
-                               "keys are fitted separately")
-                prod = None
+                why = ("shares a scatter group: its pre_tint lights the other slots' pixels, so the three "
+                       "keys are fitted separately")
             elif prod is None:
-                separate[s] = "a start value of scatter.amount, pre_tint or post_tint is 0: no split ratio to keep"
+                why = f"a start value of {of[0]}, {of[1].split('.')[1]} or {of[2].split('.')[1]} is 0: no split ratio to keep"
+            if why is None:
+                prods[pkey] = prod
+            elif pkey == PRODUCT_KEY:
+                separate[s] = why
+            else:
+                separate.setdefault(f"{s}/{pkey}", why)
+        in_prod = {k: pkey for pkey in prods for k in PRODUCT_KEYS[pkey]}
         for k in plan.keys:
-            if prod is not None and k in PRODUCT_OF:
-                if k == PRODUCT_OF[0]:   # the product's three channels take the three keys' place
-                    c0, c_hi = prod
+            if k in in_prod:
+                pkey = in_prod[k]
+                sec = pkey.split(".")[0]
+                if k == PRODUCT_KEYS[pkey][0]:   # the product's three channels take the three keys' place
+                    c0, c_hi = prods[pkey]
                     for c in range(3):
-                        pre_i = offs["scatter.pre_tint"][0] + si * 3 + c
-                        post_i = offs["scatter.post_tint"][0] + si * 3 + c
+                        pre_i = offs[f"{sec}.pre_tint"][0] + si * 3 + c
+                        post_i = offs[f"{sec}.post_tint"][0] + si * 3 + c
                         sq = math.sqrt(c0[c])
                         splits.append((len(vars_), pre_i, post_i, float(theta0[pre_i]) / sq, float(theta0[post_i]) / sq))
-                        vars_.append(Unknown(s, PRODUCT_KEY, c, 0.0, float(c_hi[c]), False))
+                        vars_.append(Unknown(s, pkey, c, 0.0, float(c_hi[c]), False))
                         var_idx.append(-1)
                         starts.append(float(c0[c]))
                 continue
@@ -505,8 +554,9 @@ def fitted_presets(plan: FitPlan, unk: Unknowns, unc: dict, rows: list[dict], so
                 se.setdefault(v.key, [0.0, 0.0, 0.0])[v.comp] = float(unc["stderr"][i])
             if i in split_of:   # the tints of the split rule, their errors by the chain rule
                 kp, kq = split_of[i]
+                sec = v.key.split(".")[0]
                 (pre, post), d = split_product(float(vals[i]), kp, kq), 0.5 * float(unc["stderr"][i]) / math.sqrt(max(float(vals[i]), 1e-12))
-                for key, val, k_ in (("scatter.pre_tint", pre, kp), ("scatter.post_tint", post, kq)):
+                for key, val, k_ in ((f"{sec}.pre_tint", pre, kp), (f"{sec}.post_tint", post, kq)):
                     pv.setdefault(key, [0.0, 0.0, 0.0])[v.comp] = float(val)
                     se.setdefault(key, [0.0, 0.0, 0.0])[v.comp] = k_ * d
             if unc["flagged"][i] and v.key not in fl:
@@ -514,13 +564,13 @@ def fitted_presets(plan: FitPlan, unk: Unknowns, unc: dict, rows: list[dict], so
         units = plan.starts[s].units
         f = unit_factor(pk.units, units)  # one packet unit in preset units
         fitted = with_values(plan.work[s].converted(pk.units),
-                             {k: np.asarray(v) for k, v in pv.items() if k != PRODUCT_KEY}).converted(units)
-        spec_of = lambda k: SPECS["scatter.pre_tint" if k == PRODUCT_KEY else k]  # noqa: E731 (colour: no length)
+                             {k: np.asarray(v) for k, v in pv.items() if k not in PRODUCT_KEYS}).converted(units)
+        spec_of = lambda k: SPECS[PRODUCT_KEYS[k][1] if k in PRODUCT_KEYS else k]  # noqa: E731 (colour: no length)
         out_params[s] = {k: _value_out(v, spec_of(k), f) for k, v in pv.items()}
         out_stderr[s] = {k: _value_out(v, spec_of(k), f) for k, v in se.items()}
         # the sanitised value written (clamped exactly into range)
         for k in out_params[s]:
-            if k != PRODUCT_KEY:
+            if k not in PRODUCT_KEYS:
                 out_params[s][k] = list(fitted.values[k]) if SPECS[k].size == 3 else fitted.values[k]
         slot_unc[s] = fl
         flagged_labels += [f"{s}/{k}" for k in fl]
@@ -567,7 +617,7 @@ def fit_report(plan: FitPlan, unk: Unknowns, sol: Solved, unc: dict, rows: list[
         "slots": {s: {"params": params[s], "stderr": stderr[s], "unconstrained": slot_unc[s],
                       "why_unconstrained": why.get(s, {}), "fitted": s not in unk.unseen, "preset": f"{s}.toml",
                       **({"products": _products_entry(unk, s)} if _products_entry(unk, s) else {})} for s in slots},
-        "not_fitted": unk.unseen, "warnings": plan.warnings,
+        "not_fitted": unk.unseen, "warnings": plan.warnings, "extensions": plan.extensions,
         "unconstrained": flagged, "degenerate": unc["degenerate"],
         "why_unconstrained": {f"{s}/{k}": r for s in slots for k, r in why.get(s, {}).items()},
         "photos": rows, "compiles": [r_.traces for r_ in runs],
@@ -580,11 +630,16 @@ SPLIT_RULE = ("scatter.color = scatter.amount * pre_tint * post_tint per channel
 
 
 def _products_entry(unk: Unknowns, slot: str) -> dict | None:
-    if slot in unk.separate:
-        return {PRODUCT_KEY: {"fitted": False, "why": unk.separate[slot]}}
-    if any(v.slot == slot and v.key == PRODUCT_KEY for v in unk.vars):
-        return {PRODUCT_KEY: {"fitted": True, "of": list(PRODUCT_OF), "rule": SPLIT_RULE}}
-    return None
+    out = {}
+    for pkey, of in PRODUCT_KEYS.items():
+        why = unk.separate.get(slot if pkey == PRODUCT_KEY else f"{slot}/{pkey}")
+        if why is not None:
+            out[pkey] = {"fitted": False, "why": why}
+        elif any(v.slot == slot and v.key == pkey for v in unk.vars):
+            sec = pkey.split(".")[0]
+            out[pkey] = {"fitted": True, "of": list(of),
+                         "rule": SPLIT_RULE if pkey == PRODUCT_KEY else SPLIT_RULE.replace("scatter.", f"{sec}.")}
+    return out or None
 
 
 def _seen_by_fit_photos(plan: FitPlan, levels: list[PhotoLevel]) -> dict:
@@ -612,7 +667,8 @@ def fit(packet, start: Preset | str | Path, bind: dict[str, Preset | str | Path]
         params: str | Sequence[str] | None = None, solver: str = "lm", max_steps: int = 40, resolution: float = 1.0,
         out: str | Path | None = None, *, quality: str = "draft", coarse: bool | None = None, progress: bool = True,
         console=None, stop_rtol: float = STOP_RTOL, max_delta_e: float | None = None,
-        max_holdout_delta_e: float | None = None) -> FitResult:
+        max_holdout_delta_e: float | None = None, lobes: int | None = None,
+        bounce: bool | None = None) -> FitResult:
     """Fit the packet's material slots to its ``fit`` photos, starting from ``start`` (every slot)
     or ``bind[slot]``. Writes SLOT.toml, fit.json, PNGs and loss.png into ``out`` when given.
 
@@ -624,10 +680,12 @@ def fit(packet, start: Preset | str | Path, bind: dict[str, Preset | str | Path]
     STOP_WINDOW steps improved by less than this share of itself (0: run every step);
     ``max_delta_e`` / ``max_holdout_delta_e``: thresholds on each fit / holdout photo's mean
     CIEDE2000 after the fit (``lookdev report``'s rule); missing one sets ``exit_status`` 1
-    (the presets are written all the same). None: not checked.
+    (the presets are written all the same). None: not checked. ``lobes`` (1-3) / ``bounce``: the
+    issue-13 extensions fitted (:func:`plan_fit`; None: the default rule); fit.json ``extensions``
+    says which were used.
     """
     t_start = time.perf_counter()
-    plan = plan_fit(packet, start, bind, params, solver, max_steps, resolution, out, coarse)
+    plan = plan_fit(packet, start, bind, params, solver, max_steps, resolution, out, coarse, lobes=lobes, bounce=bounce)
     pk = plan.packet
     con = console
     if progress and con is None:
@@ -675,8 +733,9 @@ def fit(packet, start: Preset | str | Path, bind: dict[str, Preset | str | Path]
 
     def value(slot, key):
         si = plan.slots.index(slot)
-        if key == PRODUCT_KEY:
-            return at["scatter.amount"][si] * at["scatter.pre_tint"][si] * at["scatter.post_tint"][si]
+        if key in PRODUCT_KEYS:
+            a_, pre_, post_ = PRODUCT_KEYS[key]
+            return at[a_][si] * at[pre_][si] * at[post_][si]
         return at[key][si]
     why = why_unconstrained(unk.vars, unc, sol.z, value, _seen_by_fit_photos(plan, sol.levels))
     report = fit_report(plan, unk, sol, unc, rows, out_params, out_stderr, slot_unc, flagged, solver=solver,

@@ -21,14 +21,14 @@ import numpy as np
 
 from ..io.images import srgb_encode
 from ..shading.background import composite
-from .unknowns import PRODUCT_KEY, Z_EXP, from_z, split_product
+from .unknowns import PRODUCT_KEYS, Z_EXP, from_z, split_product
 
 
 CAUCHY = 0.04       # robust scale, sRGB units (~10 8-bit levels)
 
 
 BLUR_KEYS = ("scatter.distance", "scatter.pre_tint", "diffuse.softening_distance", "scatter2.distance",
-             "scatter2.pre_tint", "scatter3.distance", "scatter3.pre_tint", PRODUCT_KEY)
+             "scatter2.pre_tint", "scatter3.distance", "scatter3.pre_tint", *PRODUCT_KEYS)
 
 
 PRIOR = 3e-3   # weak pull toward the start in z: pins directions the photos do not see
@@ -77,8 +77,8 @@ class _Args(eqx.Module):
     loc: tuple = eqx.field(static=True)
     group_a: tuple = eqx.field(static=True)
     group_b: tuple = eqx.field(static=True)
-    # PRODUCT_KEY unknowns: (z position, flat position in the (S, 3) tints) each, and their
-    # (n, 2) split_product coefficients (k_pre, k_post); empty when no product is fitted
+    # PRODUCT_KEYS unknowns: (z position, flat position in the (S, 3) tints, lobe section) each,
+    # and their (n, 2) split_product coefficients (k_pre, k_post); empty when no product is fitted
     split: tuple = eqx.field(static=True, default=())
     split_k: Any = None
 
@@ -94,12 +94,14 @@ def _params(za, zb, a: _Args) -> dict:
         lo, hi = a.lo[sel], a.hi[sel]
         vals = from_z(zz, lo, hi, a.is_log[sel], jnp)
         out[key] = out[key].reshape(-1).at[np.array(flat)].set(vals).reshape(out[key].shape)
-    if a.split:   # scatter.color -> pre_tint, post_tint (unknowns.split_product; group 0, it feeds the blur)
-        zpos = np.array([p for p, _ in a.split])
-        flat = np.array([f for _, f in a.split])
+    # SEC.color -> SEC.pre_tint, SEC.post_tint per lobe (unknowns.split_product; group 0, it feeds the blur)
+    for sec in dict.fromkeys(x[2] for x in a.split):
+        rows = np.array([i for i, x in enumerate(a.split) if x[2] == sec])
+        zpos = np.array([a.split[i][0] for i in rows])
+        flat = np.array([a.split[i][1] for i in rows])
         c = from_z(za[np.array([a.loc[p][1] for p in zpos])], a.lo[zpos], a.hi[zpos], a.is_log[zpos], jnp)
-        pre, post = split_product(c, a.split_k[:, 0], a.split_k[:, 1], jnp)
-        for key, vals in (("scatter.pre_tint", pre), ("scatter.post_tint", post)):
+        pre, post = split_product(c, a.split_k[rows, 0], a.split_k[rows, 1], jnp)
+        for key, vals in ((f"{sec}.pre_tint", pre), (f"{sec}.post_tint", post)):
             out[key] = out[key].reshape(-1).at[flat].set(vals).reshape(out[key].shape)
     return out
 

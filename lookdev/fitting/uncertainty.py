@@ -71,7 +71,8 @@ NEAR_ZERO = 0.02    # a switch (amount, strength, softening; range-capped at 1) 
 # highlight = strength * D(roughness), softening mixes a blur of softening_distance in by softening)
 SCALED_BY = {"gummi.falloff": "gummi.amount", "specular.roughness": "specular.strength",
              "diffuse.softening_distance": "diffuse.softening", "reflection.softness": "reflection.strength",
-             "scatter.distance": "scatter.color"}
+             "scatter.distance": "scatter.color", "scatter2.distance": "scatter2.color",
+             "scatter3.distance": "scatter3.color"}
 
 
 def why_unconstrained(vars_: list[Unknown], unc: dict, z: np.ndarray, value, seen: dict) -> dict:
@@ -83,7 +84,7 @@ def why_unconstrained(vars_: list[Unknown], unc: dict, z: np.ndarray, value, see
     Reasons, first that applies: the value sits at a bound of its range; the term that scales
     it is ~0; no fit photo has the light that shows it; a degenerate direction (named partners);
     else the photos barely move it (sensitivity / standard error against the thresholds)."""
-    from .unknowns import PRODUCT_KEY
+    from .unknowns import PRODUCT_KEYS
 
     by_label = {v.label: i for i, v in enumerate(vars_)}
     partners: dict[int, set] = {}
@@ -106,15 +107,15 @@ def why_unconstrained(vars_: list[Unknown], unc: dict, z: np.ndarray, value, see
         def off(key):
             from ..io.preset import SPECS
 
-            lo = 0.0 if key == PRODUCT_KEY else SPECS[key].lo
+            lo = 0.0 if key in PRODUCT_KEYS else SPECS[key].lo
             return level(key) - lo < NEAR_ZERO
-        if v.key == PRODUCT_KEY:   # [0, c_hi] with c_hi far above the start: only 0 is a bound that shows
+        if v.key in PRODUCT_KEYS:   # [0, c_hi] with c_hi far above the start: only 0 is a bound that shows
             at = val < 1e-3
         else:
             # within 1 % of an end, the range capped at 1 (a strength of 0.5 in [0, 100] is not at 0)
             room = 0.01 * min(v.hi - v.lo, 1.0)
             at = (min(val - v.lo, v.hi - val) < room) if not v.log else zi < math.log(1e-3)
-        if at and (v.log or v.key == PRODUCT_KEY):
+        if at and (v.log or v.key in PRODUCT_KEYS):
             why = f"at its lower bound {v.lo:g} ({val:.3g}): the photos push it to the end of its range"
         elif at:
             up = v.hi - val < val - v.lo

@@ -18,6 +18,16 @@ ratio kept), ``c0 = amount0 pre0 post0``. ``c`` is bounded to ``[0, c0 min(16/pr
 so both tints stay inside their preset range [0, 16]. Where slots share a scatter group,
 each slot's pre_tint lights the others' pixels, so the three keys are fitted separately there
 (only a group-wide scale of pre against post stays hidden; the fit reports it degenerate).
+The extra lobes' products ``scatter2.color`` / ``scatter3.color`` (:data:`PRODUCT_KEYS`) follow
+the same rule with the same functions.
+
+**The default second lobe** (issue #13, extension 1; :func:`default_keys`, :func:`lobe_start`).
+A default fit has :data:`DEFAULT_LOBES` = 2 scatter lobes: where the start preset has no
+``[scatter2]``, the fitter adds one by :func:`lobe_start` (distance ``LOBE_DISTANCE_K`` times
+``scatter.distance``, a warm pre tint, a small amount so the product has a ratio) and fits its
+product ``scatter2.color`` and ``scatter2.distance``. Physical diffusion profiles are sums of a
+few Gaussians, each with its own RGB weight (d'Eon & Luebke 2007, GPU Gems 3 ch. 14); the course
+notes' chicken diffuses red about 12 mm and blue about 2 mm, which one lobe cannot show.
 """
 from __future__ import annotations
 
@@ -44,6 +54,42 @@ PRODUCT_KEY = "scatter.color"   # fit unknown (RGB): amount * pre_tint * post_ti
 
 
 PRODUCT_OF = ("scatter.amount", "scatter.pre_tint", "scatter.post_tint")
+
+
+LOBES = ("scatter", "scatter2", "scatter3")   # io.preset.LOBE_SECTIONS, lobe order
+
+
+#: every lobe's product unknown -> (amount, pre_tint, post_tint) keys it stands for
+PRODUCT_KEYS = {f"{sec}.color": (f"{sec}.amount", f"{sec}.pre_tint", f"{sec}.post_tint") for sec in LOBES}
+
+
+DEFAULT_LOBES = 2   # scatter lobes of a default fit (``--lobes``); measured in README "Fit quality"
+
+
+# the start rule of an added lobe (lobe_start); chosen on chicken-slab (README "Fit quality")
+LOBE_DISTANCE_K = {"scatter2": 3.0, "scatter3": 0.3}
+LOBE_PRE_TINT = {"scatter2": (1.0, 0.45, 0.2), "scatter3": (0.3, 0.6, 1.0)}
+LOBE_AMOUNT = 0.25
+
+
+def lobe_keys(lobes: int) -> tuple[str, ...]:
+    """The keys of the extra lobes 2..``lobes`` a fit adds (distance and the three product keys)."""
+    return tuple(f"{sec}.{n}" for sec in LOBES[1:lobes] for n in ("distance", "pre_tint", "post_tint", "amount"))
+
+
+def default_keys(lobes: int = DEFAULT_LOBES) -> tuple[str, ...]:
+    """The default fitted keys with ``lobes`` scatter lobes (1: :data:`DEFAULT_KEYS`, the seed's)."""
+    return DEFAULT_KEYS + lobe_keys(lobes)
+
+
+def lobe_start(sec: str, scatter_distance: float) -> dict:
+    """Start values of an extra lobe ``sec`` ("scatter2" | "scatter3") a start preset lacks, in the
+    preset's units: distance ``LOBE_DISTANCE_K[sec] * scatter_distance``, pre_tint
+    ``LOBE_PRE_TINT[sec]`` (RGB; lobe 2 warm: red travels far), post_tint white, amount
+    ``LOBE_AMOUNT`` (small, not 0, so ``split_product`` has a ratio to keep)."""
+    return {f"{sec}.distance": float(LOBE_DISTANCE_K[sec] * scatter_distance),
+            f"{sec}.pre_tint": np.asarray(LOBE_PRE_TINT[sec], np.float32),
+            f"{sec}.post_tint": np.ones(3, np.float32), f"{sec}.amount": float(LOBE_AMOUNT)}
 
 
 TINT_HI = 16.0      # the tints' preset range is [0, 16] (io.preset.PARAMS)
