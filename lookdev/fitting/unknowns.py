@@ -67,9 +67,9 @@ DEFAULT_LOBES = 2   # scatter lobes of a default fit (``--lobes``); measured in 
 
 
 # the start rule of an added lobe (lobe_start); chosen on chicken-slab (README "Fit quality")
-LOBE_DISTANCE_K = {"scatter2": 3.0, "scatter3": 0.3}
+LOBE_DISTANCE_K = {"scatter2": 1.5, "scatter3": 0.3}
 LOBE_PRE_TINT = {"scatter2": (1.0, 0.45, 0.2), "scatter3": (0.3, 0.6, 1.0)}
-LOBE_AMOUNT = 0.25
+LOBE_AMOUNT = 0.5
 
 
 def lobe_keys(lobes: int) -> tuple[str, ...]:
