@@ -17,8 +17,10 @@ from lookdev.fitting.fitter import fit
 
 ROOT = Path(__file__).resolve().parents[1]
 PACKET = ROOT / "references" / "chicken-slab"
-RES, STEPS = 0.25, 15     # 40 px photos: the cheapest size that still shows the slab's glow
-MARGIN = 0.3              # measured margin (README "Fit quality"), asserted with slack
+# 80 px photos, the default step limit. Measured (README "Fit quality"): holdout one lobe 5.65, two
+# lobes 4.44 (margin 1.21). At 0.25x and 15 steps the fits stop before lobe 2 pays (5.68 vs 5.95).
+RES = 0.5
+MARGIN = 0.8              # the measured 1.21 with slack
 
 
 def _holdout(res) -> float:
@@ -28,7 +30,7 @@ def _holdout(res) -> float:
 
 @pytest.fixture(scope="module")
 def fits():
-    kw = dict(resolution=RES, max_steps=STEPS, progress=False)
+    kw = dict(resolution=RES, progress=False)
     return {n: fit(PACKET, ROOT / "materials" / "generic.toml", lobes=n, **kw) for n in (1, 2)}
 
 
