@@ -201,7 +201,7 @@ def test_library_presets_render_with_the_one_lobe_program(ball):
 
 def test_default_fit_adds_lobe_two_by_its_start_rule(tmp_path):
     """The rule (issue #13): a default fit has two scatter lobes. A start preset without
-    [scatter2] gets one by unknowns.lobe_start (3 x scatter.distance, warm pre tint, amount 0.25);
+    [scatter2] gets one by unknowns.lobe_start (1.5 x scatter.distance, warm pre tint, amount 0.5);
     a start with [scatter2] keeps its values; --lobes 1 is the one-lobe fit (DEFAULT_KEYS);
     --params alone fits only what it names."""
     assert select_params(None) == DEFAULT_KEYS
@@ -218,8 +218,8 @@ def test_default_fit_adds_lobe_two_by_its_start_rule(tmp_path):
     plan = plan_fit(pk, lobed())
     w = plan.work["food"].values
     assert "scatter2" in plan.work["food"].sections and "scatter2" not in plan.starts["food"].sections
-    assert w["scatter2.distance"] == pytest.approx(3.0 * w["scatter.distance"])
-    assert w["scatter2.amount"] == 0.25 and tuple(w["scatter2.pre_tint"]) == pytest.approx((1.0, 0.45, 0.2))
+    assert w["scatter2.distance"] == pytest.approx(1.5 * w["scatter.distance"])
+    assert w["scatter2.amount"] == 0.5 and tuple(w["scatter2.pre_tint"]) == pytest.approx((1.0, 0.45, 0.2))
     assert plan.extensions["lobe_start"]["food"]["scatter2"] == "unknowns.lobe_start"
     assert plan_fit(pk, lobed(), lobes=1).keys == DEFAULT_KEYS
     assert "scatter2" not in plan_fit(pk, lobed(), lobes=1).work["food"].sections
