@@ -37,8 +37,10 @@ Method
   more jitted program.
 * **Which unknowns.** Every selected key of every slot that some fit-photo pixel (inside the
   mask, fully covered) shows; other slots (a board outside the masks) keep their start values
-  and are listed in ``fit.json`` ``not_fitted``. Extra scatter lobes (``[scatter2]``,
-  ``[scatter3]``) are unknowns only when ``params`` names them (never by default).
+  and are listed in ``fit.json`` ``not_fitted``. A default fit (``params`` None) adds a second
+  scatter lobe (``lobes``, ``unknowns.lobe_start`` where the start lacks ``[scatter2]``) and,
+  where the packet has a board, ``bounce.amount`` (``BOUNCE_DEFAULT``); ``fit.json``
+  ``extensions`` records them. With ``params``, only the keys it names.
 * **Cheap Jacobians.** The data residual has a custom JVP that materialises J in two
   groups (variables feeding a scatter/softening blur, and the rest, whose tangents skip the
   blurs) and returns ``J @ t``; the solver's batched forward mode then costs a matmul.
