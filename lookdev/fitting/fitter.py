@@ -97,7 +97,7 @@ from .outputs import (FORMAT, FitResult, _mean, _mean_de, _status, _progress_lin
 from .residual import BLUR_KEYS, CAUCHY, SCALE, TRACES, _Args, _PhotoData
 from .solve import SOLVERS, STOP_RTOL, STOP_WINDOW, _final, _run_level
 from .uncertainty import _uncertainty, why_unconstrained
-from .unknowns import (DEFAULT_KEYS, DEFAULT_LOBES, LOBES, PRODUCT_KEY, PRODUCT_KEYS, PRODUCT_OF, Z_EXP, Unknown,
+from .unknowns import (DEFAULT_KEYS, DEFAULT_LOBES, LOBES, PRODUCT_KEY, PRODUCT_KEYS, Z_EXP, Unknown,
                        _flatten, _from_z_np, _offsets, _to_z, _unflatten, lobe_keys, lobe_start, product_start,
                        select_params, split_product)
 
@@ -239,8 +239,6 @@ class FitPlan:
 
 
 BOUNCE_START = 0.5   # bounce.amount a default fit starts from where the start preset has no [bounce]
-
-
 BOUNCE_DEFAULT = True   # does a default fit of a packet with a board fit bounce.amount (README "Fit quality")
 
 

@@ -31,7 +31,7 @@ from lookdev.io.atomic import atomic_write_text
 from lookdev.io.errors import LookdevError, warn
 from lookdev.io.units import UNITS
 from lookdev.io.preset import (DEFORM_KEYS, FORMAT, LOBE_SECTIONS, PARAMS, SPECS, TEXT_KEYS, Preset, copy_textures,
-                               load_preset, preset_from_dict)
+                               preset_from_dict)
 
 from . import require
 
