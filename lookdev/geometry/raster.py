@@ -500,15 +500,17 @@ def rasterize_depth(clip, faces, resolution, depth_floor=None, cull=None, depth_
     return _raster(clip, faces, resolution, depth_floor, cull, depth_eps, False).depth
 
 
-def peel(render_fn, max_layers: int):
+def peel(render_fn, max_layers: int, first=None):
     """The depth-peeling loop: ``render_fn(depth_floor)`` returns a tuple whose first item is an
     (H, W) depth (+inf where empty); it is called with None, then with the previous layer's
     depth, until ``max_layers`` layers or a layer with no finite texel. Returns the list of the
-    non-empty layers' tuples (possibly empty). ``depth_peel`` and gummi.peel_layers drive it."""
+    non-empty layers' tuples (possibly empty). ``depth_peel`` and gummi.peel_layers drive it.
+    ``first``: layer 0's tuple when the caller already rendered it (a G-buffer's raster), so it
+    is not rendered again."""
     layers = []
     floor = None
-    for _ in range(int(max_layers)):
-        out = render_fn(floor)
+    for i in range(int(max_layers)):
+        out = first if i == 0 and first is not None else render_fn(floor)
         d = out[0]
         if not bool(np.any(np.isfinite(np.asarray(d)))):
             break

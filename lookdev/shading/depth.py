@@ -62,7 +62,7 @@ def ndc_to_view_depth(z_ndc, near: float, far: float):
 
 
 def view_depth(scene, clip, resolution, sub, view_dirs, forward, near: float, far: float, behind,
-               layers: int = 8) -> DepthData:
+               layers: int = 8, first=None) -> DepthData:
     """Per shaded point, the view path inside the closed object it lies on (module docstring).
 
     scene: geometry.scene.Scene; clip (V,4): the G-buffer's clip coordinates of the merged
@@ -70,7 +70,9 @@ def view_depth(scene, clip, resolution, sub, view_dirs, forward, near: float, fa
     size; sub (P,) i32: each shaded point's flat index into it; view_dirs (P,3) unit
     direction point -> camera; forward (3,) unit camera viewing direction; near, far: the
     G-buffer's clip planes; behind (3,) radiance where the ray leaves the scene; layers: the
-    most depth layers peeled (a ray crossing more surfaces keeps w = 0 past them).
+    most depth layers peeled (a ray crossing more surfaces keeps w = 0 past them); first: the
+    G-buffer's own (depth (Hs,Ws) NDC, tri (Hs,Ws) i32) raster of the same clip, used as layer 0
+    instead of rendering it again (None: rendered here).
     """
     from ..geometry import raster
     from ..geometry.scene import merged
@@ -97,7 +99,7 @@ def view_depth(scene, clip, resolution, sub, view_dirs, forward, near: float, fa
         r = raster.rasterize(clip_j, faces_j, resolution, depth_floor=floor)
         return np.asarray(r.depth), np.asarray(r.tri_id)
 
-    peeled = raster.peel(render, layers)   # (depth NDC (Hs,Ws), tri (Hs,Ws)) per layer, nearest first
+    peeled = raster.peel(render, layers, first)   # (depth NDC (Hs,Ws), tri (Hs,Ws)) per layer, nearest first
     sub = np.asarray(sub, np.int64)
     d = np.stack([ndc_to_view_depth(np.where(np.isfinite(z.reshape(-1)[sub]), z.reshape(-1)[sub], 0.0), near, far)
                   for z, _ in peeled])                                       # (K,P) view depth

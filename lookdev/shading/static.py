@@ -722,7 +722,8 @@ def build_static(packet, scene: Scene, photo, presets: dict[str, Preset], settin
 
         depth = _depth.view_depth(scene, rs["clip"], (H * st.ss, W * st.ss), g["sub"], g["view"],
                                   fwd / np.linalg.norm(fwd), rs["near"], rs["far"], dome_radiance(photo),
-                                  layers=st.gummi_layers)
+                                  layers=st.gummi_layers,   # layer 0 is the camera raster already made
+                                  first=(rs["depth"].reshape(H * st.ss, W * st.ss), rs["tri"].reshape(H * st.ss, W * st.ss)))
     bounce_e = None
     if bounce is not None:   # food points only: a board does not light itself (planar) here
         food = np.array([o.closed for o in scene.objects], bool)[g["obj"]]
