@@ -38,7 +38,7 @@ from typing import Sequence
 import numpy as np
 
 from ..io.errors import LookdevError
-from ..io.preset import PARAMS, SECTIONS, SPECS
+from ..io.preset import LOBE_SECTIONS, PARAMS, SECTIONS, SPECS
 
 
 # every core parameter a photo can show (the issue's list plus the softening distance, the Gummi
@@ -53,10 +53,7 @@ DEFAULT_KEYS = ("diffuse.color", "diffuse.softening", "diffuse.softening_distanc
 PRODUCT_KEY = "scatter.color"   # fit unknown (RGB): amount * pre_tint * post_tint of the first lobe
 
 
-PRODUCT_OF = ("scatter.amount", "scatter.pre_tint", "scatter.post_tint")
-
-
-LOBES = ("scatter", "scatter2", "scatter3")   # io.preset.LOBE_SECTIONS, lobe order
+LOBES = LOBE_SECTIONS   # the scatter lobes' sections, lobe order (one list: io.preset's)
 
 
 #: every lobe's product unknown -> (amount, pre_tint, post_tint) keys it stands for
