@@ -28,10 +28,18 @@ def dome_radiance(photo) -> np.ndarray:
     return out.astype(np.float32)
 
 
+def check_background(background: str) -> str:
+    """``background`` if it is one of BACKGROUNDS, else LookdevError naming ``--background``."""
+    if background not in BACKGROUNDS:
+        from ..io.errors import LookdevError
+
+        raise LookdevError(f"must be one of {', '.join(BACKGROUNDS)}, got {background!r}", key="--background")
+    return background
+
+
 def background_for(photo, background: str = "dome") -> np.ndarray:
     """(3,) float32 radiance behind the food for a ``--background`` choice ("dome" | "transparent" -> 0)."""
-    if background not in BACKGROUNDS:
-        raise ValueError(f"background must be one of {BACKGROUNDS}, got {background!r}")
+    check_background(background)
     return dome_radiance(photo) if background == "dome" else np.zeros(3, np.float32)
 
 

@@ -34,10 +34,9 @@ class RenderResult:
 
     def picture(self, background: str = "dome") -> np.ndarray:
         """(H, W, 3) float32 over the photo's environment ("dome") or over nothing ("transparent")."""
-        from ..shading.background import BACKGROUNDS, behind, composite
+        from ..shading.background import behind, check_background, composite
 
-        if background not in BACKGROUNDS:   # a typo must not silently render "transparent"
-            raise LookdevError(f"must be one of {', '.join(BACKGROUNDS)}, got {background!r}", key="--background")
+        check_background(background)   # a typo must not silently render "transparent"
         bg = self.background if background == "dome" else np.zeros(3, np.float32)
         return np.asarray(composite(self.image, behind(self.coverage, bg)), np.float32)
 
@@ -163,10 +162,9 @@ def render_to_files(packet, photo: str, presets_dir: Path | None = None, bind: d
     Metadata ``lookdev:background`` and ``lookdev:background_rgb`` record which.
     """
     from ..io.images import write_exr, write_png
-    from ..shading.background import BACKGROUNDS, background_for
+    from ..shading.background import background_for, check_background
 
-    if background not in BACKGROUNDS:
-        raise LookdevError(f"must be one of {', '.join(BACKGROUNDS)}, got {background!r}", key="--background")
+    check_background(background)   # before the render, not after it
     pk = _as_packet(packet)
     ph = pk.photo(photo)
     presets = load_presets_for(pk, presets_dir, bind)
