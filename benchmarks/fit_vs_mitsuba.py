@@ -103,10 +103,9 @@ def _medium(albedo, sigma_t) -> dict:
 
 def _load_target(pdir: Path, photo: str):
     """(photo (H, W, 3) float32 lin_rec709, mask (H, W) bool) as lookdev loads them."""
-    from lookdev.io.packet import load_mask, load_packet, load_photo
+    from lookdev.io.packet import load_packet, load_photo_and_mask
     pk = load_packet(pdir)
-    ph = {p.name: p for p in pk.photos}[photo]
-    return load_photo(pk, ph), load_mask(pk, ph)
+    return load_photo_and_mask(pk, pk.photo(photo))
 
 
 def fit_mitsuba(pdir: Path, recipe: dict, seconds: float, lr: float, spp: int, log=print) -> dict:
