@@ -40,10 +40,9 @@ def _one(packet: str, preset: str, max_steps: int, resolution: float, out: str, 
     sys.path.insert(0, str(ROOT))
     from lookdev.fitting.fitter import fit
 
-    truth = json.loads((Path(packet) / "truth.json").read_text()) if (Path(packet) / "truth.json").is_file() else {}
-    bind = {s: str(ROOT / "materials" / "reference-slots" / "board.toml")
-            for s, t in truth.get("slots", {}).items() if t.get("kind") == "board"}
-    res = fit(packet, preset, bind=bind, params=_params(params), max_steps=max_steps, resolution=resolution, out=out,
+    from references import board_binds
+
+    res = fit(packet, preset, bind=board_binds(packet), params=_params(params), max_steps=max_steps, resolution=resolution, out=out,
               progress=False, lobes=lobes, bounce=bounce)
     new = ("scatter2.", "scatter3.", "bounce.", "depth_tint.")   # the issue-13 extensions' keys, with standard errors
     fitp = [p for p in res.photos if p["role"] == "fit"]

@@ -68,14 +68,14 @@ def _recipe(pdir: Path) -> dict:
 
 def run_lookdev(pdir: Path, out: Path, cold: bool) -> dict:
     """``lookdev fit`` from generic.toml, default settings; wall seconds and fit.json's rows."""
-    truth = json.loads((pdir / "truth.json").read_text())
+    from references import board_binds
+
     cmd = [str(Path(sys.executable).parent / "lookdev"), "fit", str(pdir),
            "--preset", str(ROOT / "materials" / "generic.toml"), "-o", str(out)]
     if not Path(cmd[0]).exists():
         cmd[:1] = [sys.executable, "-m", "lookdev.cli"]
-    for s, t in truth["slots"].items():
-        if t["kind"] == "board":
-            cmd += ["--bind", f"{s}={ROOT / 'materials' / 'reference-slots' / 'board.toml'}"]
+    for s, preset in board_binds(pdir).items():
+        cmd += ["--bind", f"{s}={preset}"]
     env = dict(os.environ, JAX_PLATFORMS=os.environ.get("JAX_PLATFORMS", "cpu"))
     if cold:
         env["LOOKDEV_COMPILE_CACHE"] = "off"
