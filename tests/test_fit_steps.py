@@ -66,3 +66,24 @@ def test_level_settings_and_binds():
     b = parse_binds(["food=a.toml", "pk:veg=b.toml"])
     assert b == {"*": {"food": __import__("pathlib").Path("a.toml"), "pk:veg": __import__("pathlib").Path("b.toml")}}
     assert load_preset("materials/generic.toml").name == "generic"
+
+
+def test_an_unseen_slot_is_written_as_its_start():
+    """A slot no fit pixel shows (ketchup-dollop's board) gets no unknowns, so its written preset
+    is its start preset: not plan.work's copy with the fitted sections, lobe 2 and bounce switched
+    on. The food slot beside it does get the default fit's [scatter2] and [bounce]."""
+    plan = fitter.plan_fit("references/ketchup-dollop", "materials/generic.toml",
+                           bind={"board": "materials/reference-slots/board.toml"})
+    assert "board" in plan.slots and plan.extensions["bounce"] and plan.extensions["lobes"] == 2
+    unk = fitter.make_unknowns(plan, {"ketchup"})
+    assert unk.unseen == ["board"]
+    vals = unknowns.from_z(unk.z0, unk.lo, unk.hi, unk.is_log)
+    unc = {"values": vals, "stderr": np.zeros_like(vals), "flagged": np.zeros(len(vals), bool)}
+    presets, params, _, _, _ = fitter.fitted_presets(plan, unk, unc, [], "lm", "successful", "2026-12-16")
+    board, start = presets["board"], plan.starts["board"]
+    assert board.sections == start.sections and "scatter2" not in board.sections and "bounce" not in board.sections
+    assert set(board.values) == set(start.values)
+    for k, v in start.values.items():
+        np.testing.assert_array_equal(np.asarray(board.values[k]), np.asarray(v), err_msg=k)
+    assert params["board"] == {} and "not_fitted" in board.provenance
+    assert {"scatter2", "bounce"} <= presets["ketchup"].sections

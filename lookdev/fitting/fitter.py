@@ -565,8 +565,13 @@ def fitted_presets(plan: FitPlan, unk: Unknowns, unc: dict, rows: list[dict], so
                 fl.append(v.key)
         units = plan.starts[s].units
         f = unit_factor(pk.units, units)  # one packet unit in preset units
-        fitted = with_values(plan.work[s].converted(pk.units),
-                             {k: np.asarray(v) for k, v in pv.items() if k not in PRODUCT_KEYS}).converted(units)
+        if s in unk.unseen:
+            # the start itself: plan.work turned on the fitted sections (and a default fit's
+            # lobe 2 and bounce starts) for every slot, but this one has no unknowns
+            fitted = plan.starts[s]
+        else:
+            fitted = with_values(plan.work[s].converted(pk.units),
+                                 {k: np.asarray(v) for k, v in pv.items() if k not in PRODUCT_KEYS}).converted(units)
         spec_of = lambda k: SPECS[PRODUCT_KEYS[k][1] if k in PRODUCT_KEYS else k]  # noqa: E731 (colour: no length)
         out_params[s] = {k: _value_out(v, spec_of(k), f) for k, v in pv.items()}
         out_stderr[s] = {k: _value_out(v, spec_of(k), f) for k, v in se.items()}
