@@ -1,19 +1,32 @@
+import atexit
 import os
-from pathlib import Path
+import shutil
+import tempfile
 
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
-# One persistent compile cache for the whole run (and for spawned report workers): the same
-# kernels compile once instead of once per test module / process.
-_CACHE = Path(__file__).resolve().parent.parent / ".cache" / "jax"
-os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", str(_CACHE))
-os.environ.setdefault("LOOKDEV_COMPILE_CACHE", str(_CACHE))   # what `lookdev` subprocesses use
+# One persistent compile cache for the whole run, shared by both xdist workers and the `lookdev`
+# subprocesses the tests start, so identical programs (the same fit of the same packet in two
+# tests, the kill -9 reruns) compile once per run. It is always a FRESH folder: a cache from an
+# earlier run (older lookdev, older JAX) or the user's own cache must never answer a test. The
+# pytest process that is not an xdist worker (the controller, or a plain `-p no:xdist` run) makes
+# it at import, before xdist starts the workers, which inherit it through the environment; the
+# process that made it removes it at exit.
+_RUN_CACHE = "LOOKDEV_TEST_RUN_CACHE"
+if os.environ.get("PYTEST_XDIST_WORKER") and os.environ.get(_RUN_CACHE):
+    _CACHE = os.environ[_RUN_CACHE]
+else:
+    _CACHE = tempfile.mkdtemp(prefix="lookdev-test-jax-")   # mode 0700: compile_cache trusts it
+    os.environ[_RUN_CACHE] = _CACHE
+    atexit.register(shutil.rmtree, _CACHE, ignore_errors=True)
+os.environ["JAX_COMPILATION_CACHE_DIR"] = _CACHE
+os.environ["LOOKDEV_COMPILE_CACHE"] = _CACHE    # what in-process `main([...])` and `lookdev` subprocesses use
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.2")
 
 import jax  # noqa: E402
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
-jax.config.update("jax_compilation_cache_dir", os.environ["JAX_COMPILATION_CACHE_DIR"])
+jax.config.update("jax_compilation_cache_dir", _CACHE)
 jax.config.update("jax_persistent_cache_min_compile_time_secs",
                   float(os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"]))
 

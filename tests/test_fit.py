@@ -7,7 +7,6 @@ Sizes are tiny (24-32 px, draft statics) so the file stays fast; the truth image
 from __future__ import annotations
 
 import json
-import math
 
 import numpy as np
 import pytest
@@ -163,18 +162,8 @@ def test_recovery_two_materials(tmp_path):
     assert max(p["delta_e2000_mean_after"] for p in res.photos if p["role"] == "fit") < 0.2
 
 
-def test_bounds_from_absurd_start(sphere):
-    start = P.with_values(truth(), {"diffuse.color": (1.0, 0.0, 1.0), "scatter.distance": 5000.0, "scatter.amount": 100.0,
-                                    "reflection.strength": 100.0})
-    keys = ("diffuse.color", "scatter.distance", "scatter.amount", "reflection.strength")
-    res = fit(sphere, start, params=",".join(keys), max_steps=12, quality=Q, progress=False)
-    assert res.result in ("successful", "max_steps_reached")
-    for k in keys:
-        v = np.asarray(res.params["food"][k], float)
-        assert np.all(np.isfinite(v)) and np.all(v >= P.SPECS[k].lo) and np.all(v <= P.SPECS[k].hi), (k, v)
-    assert np.all(np.isfinite(res.losses)) and min(res.losses) <= res.losses[0]
-    for p in res.photos:
-        assert math.isfinite(p["delta_e2000_mean_after"])
+# The fit from an absurd start (every value at or past its bounds ends finite, in range, never worse
+# than the start) is tests/robustness/test_numerics.py::test_fit_from_an_absurd_start: one fit, not two.
 
 
 @pytest.mark.parametrize("solver", SOLVERS)

@@ -90,10 +90,14 @@ def test_gradients_finite_for_a_grazing_light(packet, base):
 
 
 def test_fit_from_an_absurd_start(base, tmp_path):
+    """Also the fit-bounds check (it was tests/test_fit.py::test_bounds_from_absurd_start, a second
+    fit of the same scenario): starts at and past the bounds (colour 0, amount and reflection
+    strength at their upper bound 100, scatter distance 1000) end finite and inside every bound."""
     start = write_toml(tmp_path / "absurd.toml", _preset_dict(
         name="absurd", diffuse={"color": [0.0, 0.0, 0.0], "softening": 1.0, "softening_distance": 50.0},
         scatter={"distance": 1e3, "pre_tint": [16.0, 0.0, 16.0], "post_tint": [0.0, 0.0, 0.0], "amount": 100.0,
-                 "blend": 1.0}))
+                 "blend": 1.0},
+        reflection={"strength": 100.0, "softness": 0.2, "ior": 1.33}))
     out = tmp_path / "fit"
     rc, so, err = run_cli(["fit", base["packet"], "--preset", start, "-o", out, "--max-steps", "3", "--resolution", "0.5"])
     # docs/robustness.md: from this start, --max-steps 3 stops at the step limit; the best
@@ -116,6 +120,7 @@ def test_fit_from_an_absurd_start(base, tmp_path):
     for ph in rep["photos"]:
         for k in ("delta_e2000_mean_before", "delta_e2000_mean_after"):
             assert ph[k] is None or math.isfinite(ph[k])
+        assert ph["delta_e2000_mean_after"] is not None, ph   # every photo has masked pixels to measure
     # and the fitted preset renders a finite image
     rc, so, err = run_cli(["render", base["packet"], "--photo", "key", "--presets", out, "-o", tmp_path / "r.exr",
                            "--quality", "draft"])
