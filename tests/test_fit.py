@@ -166,18 +166,24 @@ def test_recovery_two_materials(tmp_path):
 # than the start) is tests/robustness/test_numerics.py::test_fit_from_an_absurd_start: one fit, not two.
 
 
+# The small fits below and the CLI ones fit the same unknowns (the diffuse section) of the same
+# packet from the same start: the same compiled programs, compiled once per test run and then
+# loaded from the run's compile cache (tests/conftest.py), whichever xdist worker runs them.
+DIFFUSE_START = {"diffuse.color": (0.4, 0.5, 0.3)}
+
+
 @pytest.mark.parametrize("solver", SOLVERS)
 def test_solvers_tiny(sphere, solver):
-    start = P.with_values(truth(), {"diffuse.color": (0.4, 0.5, 0.3)})
-    res = fit(sphere, start, params="diffuse.color", solver=solver, max_steps=20, quality=Q, progress=False)
+    start = P.with_values(truth(), DIFFUSE_START)
+    res = fit(sphere, start, params="diffuse", solver=solver, max_steps=20, quality=Q, progress=False)
     assert _close(res.params["food"]["diffuse.color"], truth().values["diffuse.color"], 0.01), res.params
     assert res.report["solver"] == solver
 
 
 def test_coarse_to_fine_levels(sphere):
     """Forced coarse level: two levels (0.5x then 1x), one compile each, the fine level continues."""
-    start = P.with_values(truth(), {"diffuse.color": (0.4, 0.5, 0.3)})
-    res = fit(sphere, start, params="diffuse.color", max_steps=10, quality=Q, progress=False, coarse=True)
+    start = P.with_values(truth(), DIFFUSE_START)
+    res = fit(sphere, start, params="diffuse", max_steps=10, quality=Q, progress=False, coarse=True)
     assert res.report["levels"] == [0.5, 1.0] and res.compiles == [1, 1]
     assert len(res.report["steps_per_level"]) == 2 and res.report["steps_per_level"][1] >= 1
     assert _close(res.params["food"]["diffuse.color"], truth().values["diffuse.color"], 0.02), res.params
@@ -185,7 +191,7 @@ def test_coarse_to_fine_levels(sphere):
 
 def test_cli_end_to_end(sphere, tmp_path):
     start = tmp_path / "start.toml"
-    P.save_preset(P.with_values(truth(), {"diffuse.color": (0.4, 0.5, 0.3)}, name="start"), start)
+    P.save_preset(P.with_values(truth(), DIFFUSE_START, name="start"), start)
     out = tmp_path / "out"
     rc = main(["fit", str(sphere), "--preset", str(start), "-o", str(out), "--params", "diffuse", "--max-steps", "20",
                "--export", "mtlx"])
@@ -285,13 +291,15 @@ def test_select_params():
 def test_reference_packet_fits_from_the_generic_preset(tmp_path):
     """The physically based potato-sphere packet (Mitsuba, measured coefficients), at 0.25x
     (40 px) from materials/generic.toml: every photo, the backlit holdout included, ends far
-    closer than it started. Measured here: fit 1.79 / 2.94, holdouts 1.91 / 2.40 (at full size
-    the README's 1.46-1.55 / 1.57-2.28)."""
+    closer than it started. 15 steps: the fit has settled by then (measured 2026-12-16, mean
+    CIEDE2000 after / before: fit 1.40 / 14.1 and 1.67 / 10.9, holdouts 1.55 / 15.1 and
+    2.56 / 12.0, at most 0.21x; 30 steps gave 1.35, 2.12, 1.49, 2.52, the same within 0.45; at
+    full size the README's 1.46-1.55 / 1.57-2.28)."""
     from pathlib import Path
 
     root = Path(__file__).resolve().parent.parent
     res = fit(root / "references" / "potato-sphere", root / "materials" / "generic.toml", resolution=0.25,
-              max_steps=30, out=tmp_path / "out", progress=False)
+              max_steps=15, out=tmp_path / "out", progress=False)
     assert {p["name"]: p["role"] for p in res.photos} == {"key-left": "fit", "backlit": "fit",
                                                           "key-right": "holdout", "rim-left": "holdout"}
     for p in res.photos:
