@@ -5,6 +5,7 @@ Every render here is the real renderer (lookdev.render.render) on tiny 32x32 pac
 is flat grey, so it fails.
 """
 import json
+import os
 import re
 import shutil
 import subprocess
@@ -316,10 +317,12 @@ def test_hostile_names_run_no_script_in_headless_chromium(tmp_path):
 
 
 @pytest.fixture(scope="module")
-def worker_env(tmp_path_factory):
-    """Spawned workers (Dask, process pool) share a persistent XLA cache: the second compiles less."""
+def worker_env():
+    """Spawned workers (Dask, process pool) use the run's fresh compile cache (tests/conftest.py,
+    inherited through JAX_COMPILATION_CACHE_DIR): they load the programs ``batch``'s single-process
+    report compiled, and store every program of their own (min compile time 0) for the next."""
+    assert os.environ["JAX_COMPILATION_CACHE_DIR"] == os.environ["LOOKDEV_TEST_RUN_CACHE"]
     mp = pytest.MonkeyPatch()
-    mp.setenv("JAX_COMPILATION_CACHE_DIR", str(tmp_path_factory.mktemp("xla-cache")))
     mp.setenv("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
     yield
     mp.undo()
