@@ -33,8 +33,9 @@ Method
   however many steps run, and a second fit of the same problem structure reuses the compiled
   code (``TRACES`` counts traces, ``FitResult.compiles`` per level). The compiled programs
   hold no host callback, so JAX's persistent cache keeps them for the next process; the loop
-  prints live progress itself. The final level's Jacobian and before/after images are one
-  more jitted program.
+  prints live progress itself. The final level's Jacobian comes out of the last step's
+  solver state (its linearised residual), and each photo's before/after images are one small
+  jitted program run twice.
 * **Which unknowns.** Every selected key of every slot that some fit-photo pixel (inside the
   mask, fully covered) shows; other slots (a board outside the masks) keep their start values
   and are listed in ``fit.json`` ``not_fitted``. A default fit (``params`` None) adds a second
@@ -95,7 +96,7 @@ from ..io.units import factor as unit_factor
 from .outputs import (FORMAT, FitResult, _mean, _mean_de, _status, _progress_line, _valid_name, _value_out, fit_status,
                       print_summary, write_outputs)
 from .residual import BLUR_KEYS, CAUCHY, SCALE, TRACES, _Args, _PhotoData
-from .solve import SOLVERS, STOP_RTOL, STOP_WINDOW, _final, _run_level
+from .solve import SOLVERS, STOP_RTOL, STOP_WINDOW, _run_level, final_outputs
 from .uncertainty import _uncertainty, why_unconstrained
 from .unknowns import (DEFAULT_KEYS, DEFAULT_LOBES, LOBES, PRODUCT_KEY, PRODUCT_KEYS, Z_EXP, Unknown,
                        _flatten, _from_z_np, _offsets, _to_z, _unflatten, lobe_keys, lobe_start, product_start,
@@ -506,7 +507,7 @@ def final_images(sol: Solved, z_start: np.ndarray):
     if sol.runs[-1].final is not None:   # computed inside the final solve
         J, r, img_before, img_after = sol.runs[-1].final
     else:                                # the solve fell back to its start: evaluate there
-        J, r, img_before, img_after = _final(jnp.asarray(sol.z), sol.args, jnp.asarray(z_start), statics, eidx)
+        J, r, img_before, img_after = final_outputs(sol.z, sol.args, z_start, statics, eidx)
     J, r = np.asarray(J) / SCALE, np.asarray(r) / SCALE   # per-pixel mean units (thresholds)
     return J, r, [np.asarray(x) for x in img_before], [np.asarray(x) for x in img_after]
 

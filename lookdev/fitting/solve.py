@@ -133,16 +133,71 @@ def _finish_impl(solver, z, args, state, aux, result):
     return z, aux
 
 
-def _final_impl(z, args, z_start, statics, exp_index):
-    """The data Jacobian and residual at z and the before / after images of ``statics``."""
-    J, r = _jacobian_impl(z, args)
-    return J, r, _images(z_start, args, statics, exp_index), _images(z, args, statics, exp_index)
+def _state_jacobian_impl(state_arrays, state_rest):
+    """The data Jacobian (m, N) and residual (m,) that the last solver step left in its state, at
+    its current iterate: Gauss-Newton / LM keep the linearised residual (``f_info``), whose
+    custom JVP (residual._data_residual) holds J itself, so materialising it is a small program
+    instead of a second compile of the shade graph's Jacobian."""
+    state = eqx.combine(state_arrays, state_rest.v)
+    info = _f_info(state)
+    r = info.residual
+    n = info.jac.in_structure().shape[0]
+    return info.jac.as_matrix()[:r.shape[0] - n], r[:r.shape[0] - n]
+
+
+def _best_y(state):
+    """BestSoFar's best iterate inside (wrapped) optimistix solver states, or None."""
+    while state is not None:
+        if hasattr(state, "best_y"):
+            return state.best_y
+        state = getattr(state, "state", None)
+    return None
+
+
+def _f_info(state):
+    """The Gauss-Newton-family ``f_info`` inside (wrapped) optimistix solver states, or None."""
+    while state is not None:
+        info = getattr(state, "f_info", None)
+        if info is not None and hasattr(info, "jac"):
+            return info
+        state = getattr(state, "state", None)
+    return None
+
+
+def _image_impl(z, args, static, exp_index):
+    """One photo's (h, w, 3) render at z: one program per photo structure, shared by the
+    before and after images."""
+    return _images(z, args, (static,), (exp_index,))[0]
+
+
+def _images_of(z, args, statics, exp_index):
+    return tuple(_image(z, args, st, e) for st, e in zip(statics, exp_index))
+
+
+def final_outputs(z, args, z_start, statics, exp_index, held=(), rest=None):
+    """(J, r, images before, images after) at the solution z: J (m, N) and r (m,) the data
+    Jacobian and residual, the images (h, w, 3) per photo of ``statics`` at ``z_start`` and z.
+
+    ``held``: (iterate, state arrays) pairs of solver states produced by steps (``rest`` the
+    :class:`_Hold` of the states' other leaves); where one's iterate is z, J and r are read
+    from its linearised residual (bit-identical to a jacfwd at z: the same custom JVP), else
+    they get their own program. Each photo's images are one program run twice.
+    """
+    for z_it, arrays in held:
+        if np.array_equal(np.asarray(z), np.asarray(z_it)) and _f_info(eqx.combine(arrays, rest.v)) is not None:
+            J, r = _state_jacobian(arrays, rest)
+            break
+    else:
+        J, r = _jacobian(jnp.asarray(z), args)
+    return J, r, _images_of(jnp.asarray(z_start), args, statics, exp_index), _images_of(jnp.asarray(z), args, statics,
+                                                                                         exp_index)
 
 
 _init = eqx.filter_jit(_init_impl)
 _step = eqx.filter_jit(_step_impl)
 _finish = eqx.filter_jit(_finish_impl)
-_final = eqx.filter_jit(_final_impl)
+_state_jacobian = eqx.filter_jit(_state_jacobian_impl)
+_image = eqx.filter_jit(_image_impl)
 
 
 def _jacobian_impl(z, args):
@@ -150,6 +205,8 @@ def _jacobian_impl(z, args):
     TRACES["jacobian"] += 1
     return jax.jacfwd(lambda q: _data_residual(q, args))(z), _data_residual(z, args)
 
+
+_jacobian = eqx.filter_jit(_jacobian_impl)
 
 
 @dataclasses.dataclass
@@ -182,21 +239,32 @@ def _run_level(solver_name: str, z0: np.ndarray, args: _Args, max_steps: int,
     # init leaves some scalars weakly typed, the step returns them strong: one type, one compile
     state = jax.tree_util.tree_map(lambda x: jax.lax.convert_element_type(x, x.dtype), state)
     steps, result, best = 0, optx.RESULTS.nonlinear_max_steps_reached, math.inf
+    # (iterate, state arrays) of a state whose f_info (the linearised residual, J inside) is at
+    # the best point so far: optimistix's BestSoFar keeps the step's INPUT iterate as best_y, and
+    # the state that went into that step holds f_info there (not init's, which holds zeros)
+    at_best = None
     while steps < int(max_steps):
+        z_in, state_in = z, state
         z, state, aux, done, res = _step(solver, z, args, state, rest)
         steps += 1
+        if steps > 1 and final is not None:
+            best_y = _best_y(state)
+            if best_y is not None and np.array_equal(np.asarray(best_y), np.asarray(z_in)):
+                at_best = (z_in, state_in)
         this = float(aux["loss"])
         best = min(best, this) if math.isfinite(this) else best
         monitor.record(best, this)
         if bool(done):
             result = res
             break
+    held = [c for c in (at_best, (z, state) if steps else None) if c is not None]   # the last iterate too
     z, aux = _finish(solver, z, args, eqx.combine(state, rest.v), aux, result)
     z = np.asarray(z, np.float32)
     extra = None
     if final is not None:
         z_start, statics, exp_index = final
-        extra = tuple(jax.tree_util.tree_map(np.asarray, _final(jnp.asarray(z), args, z_start, statics, exp_index)))
+        extra = tuple(jax.tree_util.tree_map(np.asarray, final_outputs(z, args, z_start, statics, exp_index,
+                                                                         held, rest)))
     losses = monitor.best_losses()
     name = result_name(result)
     if not np.all(np.isfinite(z)):   # cannot happen with BestSoFar, but never hand NaN on
