@@ -9,13 +9,13 @@ import pytest
 from lookdev.fitting import solve as S
 
 T = jnp.linspace(0.0, 4.0, 200)
-TRUE = jnp.array([2.0, 1.3, 0.3])
-OBS = TRUE[0] * jnp.exp(-TRUE[1] * T) + TRUE[2] + 0.01 * jax.random.normal(jax.random.PRNGKey(0), T.shape)
+TRUE = jnp.array([2.0, 1.3, 0.3, 0.5])
+OBS = TRUE[0] * jnp.exp(-TRUE[1] * T) + TRUE[2] + TRUE[3] * T + 0.01 * jax.random.normal(jax.random.PRNGKey(0), T.shape)
 PRIOR = 3e-3
 
 
 def _data(z, args):
-    return z[0] * jnp.exp(-z[1] * T) + z[2] - OBS
+    return z[0] * jnp.exp(-z[1] * T) + z[2] + z[3] * T - OBS
 
 
 def _residual(z, args):   # the fit's layout: data rows, then the prior rows (residual._residual)
@@ -40,13 +40,14 @@ def toy(monkeypatch):
     monkeypatch.setattr(S, "_data_residual", _data)
     monkeypatch.setattr(S, "_images", _image)
     monkeypatch.setattr(S, "_jacobian", counted)
-    return calls
+    yield calls
+    jax.clear_caches()   # the jitted step / image programs traced the toy: no other test may reuse them
 
 
 @pytest.mark.parametrize("name", ["lm", "gauss-newton"])
 @pytest.mark.parametrize("max_steps", [1, 3, 40])
 def test_the_held_jacobian_is_the_jacobian_at_the_returned_point(toy, name, max_steps):
-    z0 = np.array([1.0, 0.2, 0.0], np.float32)
+    z0 = np.array([1.0, 0.2, 0.0, 0.0], np.float32)
     st = jnp.ones((2, 2, 3), jnp.float32)
     run = S._run_level(name, z0, None, max_steps, None, final=(jnp.asarray(z0), (st,), (-1,)))
     J, r, before, after = run.final
@@ -59,7 +60,7 @@ def test_the_held_jacobian_is_the_jacobian_at_the_returned_point(toy, name, max_
 
 
 def test_without_a_held_state_the_jacobian_has_its_own_program(toy):
-    z = jnp.array([1.5, 1.0, 0.2])
+    z = jnp.array([1.5, 1.0, 0.2, 0.1])
     J, r, before, after = S.final_outputs(z, None, z, (), ())
     np.testing.assert_allclose(np.asarray(J), np.asarray(jax.jacfwd(_data)(z, None)), rtol=1e-6)
     assert toy["jacobian"] == 1 and before == () and after == ()
