@@ -149,6 +149,9 @@ PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec("depth_tint.amount", 1, 0.0, 1.0, 0.5, 0.0, core=False),
     ParamSpec("depth_tint.distance", 1, 0.0, INF, 2.0, 2.0, length=1, core=False, fit=False, lo_open=True),
     ParamSpec("depth_tint.color", 3, 0.0, 1.0, (0.6, 0.4, 0.3), (0.6, 0.4, 0.3), core=False),
+    # rough (GGX) card reflection (issue #13; cards.rough_card_reflection): 0 / absent = the seed's
+    # mirror cards, not computed; > 0 the GGX alpha of the wet layer. Fittable (``--params``), not by default
+    ParamSpec("reflection.roughness", 1, 0.0, 1.0, 0.0, 0.0, core=False),
 )
 #: numeric keys that only mean something with a deformation texture (written only with ``crumb.deform``)
 DEFORM_KEYS = ("crumb.deform_amount", "crumb.deform_scale")
@@ -317,6 +320,8 @@ def to_dict(preset: Preset) -> dict:
                 if p.key in DEFORM_KEYS and "crumb.deform" not in preset.texts:
                     continue   # off without a texture; an older preset's dict stays as it was
                 v = preset.values[p.key]
+                if p.key == "reflection.roughness" and v == 0:
+                    continue   # off: a preset without rough cards is written as before
                 d[p.name] = [_round(x) for x in v] if isinstance(v, tuple) else _round(v)
         for k in SECTION_TEXT_KEYS:
             if k.startswith(sec + ".") and k in preset.texts:

@@ -297,6 +297,67 @@ def specular(normals, view_dirs, light_dirs, light_irradiance, strength, roughne
     return _col(strength) * jnp.sum(w[..., None] * E, axis=1)
 
 
+ROUGH_SAMPLES = 6   # n x n cell centres per rect/disk card in rough_card_reflection (measured: 4 and 16 agree within 0.1 ΔE00)
+
+
+def _area_samples(card: Card, n: int):
+    """(S,3) sample points (cell centres of an n x n grid over the card's plane, disk cells outside
+    the radius dropped by weight 0), (S,) cell areas and (S,3) radiance (the card's image read at
+    each cell's (u, v); plain radiance without one). Rect and disk cards only."""
+    g = (jnp.arange(n, dtype=jnp.float32) + 0.5) / n - 0.5           # in (-1/2, 1/2)
+    if card.shape == "rect":
+        w, h = card.size[0], card.size[1]
+    else:   # disk: the bounding square of the radius
+        w = h = 2.0 * card.size[0]
+    gx, gy = jnp.meshgrid(g * w, g * h, indexing="ij")
+    x, y = gx.reshape(-1), gy.reshape(-1)
+    pts = card.centre[None] + x[:, None] * card.right[None] + y[:, None] * card.up[None]
+    area = jnp.full(x.shape, w * h / (n * n), jnp.float32)
+    if card.shape == "disk":
+        area = jnp.where(x * x + y * y <= card.size[0] ** 2, area, 0.0)
+    L = jnp.broadcast_to(card.radiance[None], pts.shape)
+    if card.image is not None:
+        L = L * _bilinear(card.image, x / w + 0.5, 0.5 - y / h)
+    return pts, area, L
+
+
+@jax.jit
+def rough_card_reflection(cards, positions, normals, view_dirs, strength, softness, ior, roughness):
+    """Rough (GGX) reflection of ``cards``: (N,3) linear RGB; the optional ``[reflection] roughness``
+    (issue #13: the references' wet layer is a GGX dielectric, Walter et al. 2007).
+
+    Each rect or disk card is integrated as an area emitter over ``ROUGH_SAMPLES``^2 cells with
+    the microfacet BRDF of :func:`specular` (GGX D, height-correlated Smith, F(h.v)): per cell the
+    irradiance L * A cos_card cos_n / r^2 feeds ``specular`` with ``strength * F(1)``, so
+    ``strength`` 1 is the physical dielectric of ``ior`` (``card_reflection``'s meaning) and the
+    highlight spreads and dims with ``roughness`` (alpha, clamped to >= 0.02) instead of keeping the
+    card's full radiance at its centre. Sphere and dome cards keep the mirror response
+    (``card_reflection``: F(n.v) * radiance, softness ramp); a rect/disk card's softness and pattern
+    are not used here (the roughness is its falloff). No occlusion between cards and food, as
+    ``card_reflection``. positions, normals (unit), view_dirs (unit, toward the camera): (N,3);
+    strength, softness, ior, roughness: (N,) per point. Differentiable in all four.
+    """
+    p = jnp.asarray(positions, jnp.float32)
+    n = jnp.asarray(normals, jnp.float32)
+    v = jnp.asarray(view_dirs, jnp.float32)
+    alpha = jnp.maximum(jnp.asarray(roughness, jnp.float32), 0.02)
+    mirror = tuple(c for c in cards if c.shape not in ("rect", "disk"))
+    out = card_reflection(mirror, p, n, v, strength, softness, ior)
+    f0 = fresnel(jnp.ones(p.shape[:1], jnp.float32), ior)
+    for c in cards:
+        if c.shape not in ("rect", "disk"):
+            continue
+        s, area, L = _area_samples(c, ROUGH_SAMPLES)
+        d = s[None] - p[:, None]                                    # (N,S,3) point -> cell
+        r2 = jnp.maximum(jnp.sum(d * d, -1), 1e-12)
+        l = d * jax.lax.rsqrt(r2)[..., None]
+        cos_c = jnp.clip(-jnp.sum(l * c.normal, -1), 0.0, None)     # the card emits along its normal
+        cos_n = jnp.clip(jnp.sum(l * n[:, None], -1), 0.0, None)
+        E = (area[None] * cos_c * cos_n / r2)[..., None] * L[None]   # (N,S,3) irradiance per cell
+        out = out + specular(n, v, l, E, jnp.asarray(strength, jnp.float32) * f0, alpha, ior)
+    return out
+
+
 # ------------------------------------------------------------------ cards from a photo
 
 def _get(obj, name, default=None):

@@ -46,6 +46,7 @@ from .settings import RenderSettings
 OPTIONAL_TERMS = ("scatter", "gummi", "cards", "specular", "bounce")   # terms whose static data is built on demand
 CRUMB = "crumb"   # bread's crumb (issue #18): built on demand too, only where a preset has [crumb]
 DEPTH = "depth_tint"   # view-depth tint (issue #13 ext. 2): built only where a preset has [depth_tint]
+ROUGH = "rough_cards"   # GGX card reflection (issue #13): shaded only where a preset has reflection.roughness > 0
 
 
 class ScatterGroup(eqx.Module):
@@ -603,6 +604,8 @@ def used_terms(presets: dict[str, Preset]) -> frozenset[str]:
             out.add("bounce")
         if "depth_tint" in p.sections and v["depth_tint.amount"] > 0:
             out.add(DEPTH)
+        if v["reflection.roughness"] > 0 and v["reflection.strength"] > 0:
+            out.add(ROUGH)
     return frozenset(out)
 
 
@@ -610,7 +613,7 @@ def terms_of_keys(keys) -> frozenset[str]:
     """The optional terms that fitting ``keys`` (preset keys) can switch on."""
     prefix = {"scatter.": "scatter", "scatter2.": "scatter", "scatter3.": "scatter", "diffuse.softening": "scatter",
               "gummi.": "gummi", "reflection.": "cards", "coat.": "cards", "specular.": "specular", "crumb.": CRUMB,
-              "bounce.": "bounce", "depth_tint.": DEPTH}
+              "bounce.": "bounce", "depth_tint.": DEPTH, "reflection.roughness": ROUGH}
     return frozenset(t for k in keys for pre, t in prefix.items() if k.startswith(pre))
 
 
@@ -737,7 +740,7 @@ def build_static(packet, scene: Scene, photo, presets: dict[str, Preset], settin
         tex_brown=f32(tex["tex_brown"]), fleck=f32(tex["fleck"]), pv_scatter=f32(tex["pv_scatter"]),
         jitter=f32(jitter), gummi_e=f32(gummi_e), gummi_t=f32(gummi_t), spec_l=f32(spec_l), spec_e=f32(spec_e),
         cards=cards, groups=groups, height=H, width=W, ss=st.ss, slot_names=tuple(slots),
-        terms=tuple(t for t in (*OPTIONAL_TERMS, CRUMB, DEPTH) if t in terms), lobes=lobes, crumb=crumb,
+        terms=tuple(t for t in (*OPTIONAL_TERMS, CRUMB, DEPTH, ROUGH) if t in terms), lobes=lobes, crumb=crumb,
         behind=_behind(g["coverage"], photo), bounce_e=None if bounce_e is None else f32(bounce_e),
         weight=None if weight is None else f32(weight), depth=depth)
 
