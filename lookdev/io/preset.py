@@ -150,8 +150,8 @@ PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec("depth_tint.distance", 1, 0.0, INF, 2.0, 2.0, length=1, core=False, fit=False, lo_open=True),
     ParamSpec("depth_tint.color", 3, 0.0, 1.0, (0.6, 0.4, 0.3), (0.6, 0.4, 0.3), core=False),
     # rough (GGX) card reflection (issue #13; cards.rough_card_reflection): 0 / absent = the seed's
-    # mirror cards, not computed; > 0 the GGX alpha of the wet layer. Fittable (``--params``), not by default
-    ParamSpec("reflection.roughness", 1, 0.0, 1.0, 0.0, 0.0, core=False),
+    # mirror cards, not computed; > 0 the GGX alpha of the wet layer. Set, not fitted (README "Fit quality")
+    ParamSpec("reflection.roughness", 1, 0.0, 1.0, 0.0, 0.0, core=False, fit=False),
 )
 #: numeric keys that only mean something with a deformation texture (written only with ``crumb.deform``)
 DEFORM_KEYS = ("crumb.deform_amount", "crumb.deform_scale")
