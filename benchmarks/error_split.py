@@ -3,7 +3,8 @@
     python benchmarks/error_split.py references/chicken-slab --preset materials/lobes/chicken-two-lobe.toml
            [--bind ketchup=FILE] [--erode 4] [--spp 64] [--quality draft] [--png-dir /tmp/error-split]
 
-The references are the sum of two path-traced passes (references/README.md, ``references/build.py``):
+For the packets of ``references/build.py`` (the recipe named as the packet's folder). The
+references are the sum of two path-traced passes (references/README.md, ``references/build.py``):
 a volume pass (index-matched boundary) and a GGX reflection pass (``roughplastic``, black base,
 ``path`` max_depth 2). This script renders that reflection pass again for each photo of the
 packet (Mitsuba 3, ``--spp`` samples, cheap: surface only), and splits lookdev's render of the
@@ -51,7 +52,10 @@ def reflection_pass(packet_dir: Path, photo: str, spp: int, seed: int = 3) -> np
     from references import build as rb
     from lookdev.extras import mitsuba_bridge as mb
 
-    recipe = {r["name"]: r for r in rb.RECIPES}[packet_dir.name]
+    recipes = {r["name"]: r for r in rb.RECIPES}
+    if packet_dir.name not in recipes:   # the reflection pass is rebuilt from the packet's recipe
+        raise SystemExit(f"{packet_dir}: not a packet of references/build.py (recipes: {', '.join(recipes)})")
+    recipe = recipes[packet_dir.name]
     (refl,) = [p for p in rb.passes_for(recipe) if p[0] == "reflection"]
     _, bs, inter, integ, _ = refl
     d = mb.photo_to_mitsuba_dict(packet_dir, photo, bsdfs=bs, interiors=inter, integrator=integ, spp=spp)
@@ -153,7 +157,13 @@ def main() -> int:
     from lookdev.io.preset import load_preset
     from references import board_binds
 
-    pk = load_packet(a.packet)
+    from lookdev.io.errors import LookdevError
+
+    try:
+        pk = load_packet(a.packet)
+    except LookdevError as e:
+        print(f"error_split: {e}", file=sys.stderr)
+        return 2
     binds = dict(board_binds(a.packet))
     binds.update(dict(b.split("=", 1) for b in a.bind))
     presets = {s: load_preset(binds.get(s, a.preset)) for s in pk.slots}
