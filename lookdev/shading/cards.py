@@ -297,7 +297,7 @@ def specular(normals, view_dirs, light_dirs, light_irradiance, strength, roughne
     return _col(strength) * jnp.sum(w[..., None] * E, axis=1)
 
 
-ROUGH_SAMPLES = 6   # n x n cell centres per rect/disk card in rough_card_reflection (measured: 4 and 16 agree within 0.1 ΔE00)
+ROUGH_SAMPLES = 6   # n x n cells per rect/disk card (chicken-slab rim-back vs Mitsuba, ΔE00: 4: 0.96, 6: 0.85, 8 and 16: 0.84)
 
 
 def _area_samples(card: Card, n: int):
