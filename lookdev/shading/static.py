@@ -604,7 +604,7 @@ def used_terms(presets: dict[str, Preset]) -> frozenset[str]:
             out.add("bounce")
         if "depth_tint" in p.sections and v["depth_tint.amount"] > 0:
             out.add(DEPTH)
-        if v["reflection.roughness"] > 0 and v["reflection.strength"] > 0:
+        if v["reflection.roughness"] > 0:   # also at strength 0: a fit may raise the strength
             out.add(ROUGH)
     return frozenset(out)
 
