@@ -89,6 +89,39 @@ def lobe_start(sec: str, scatter_distance: float) -> dict:
             f"{sec}.post_tint": np.ones(3, np.float32), f"{sec}.amount": float(LOBE_AMOUNT)}
 
 
+# the default view-depth tint (issue #13, extension 2; depth_start, README "Fit quality"): a default
+# fit adds [depth_tint] where the start preset has none, with its reach tied to the object's size
+DEFAULT_DEPTH_TINT = True
+DEPTH_REACH = 0.1          # depth_tint.distance = DEPTH_REACH * the slot's object size (object_size)
+DEPTH_COLOR_HI = math.exp(-1.0)   # fitted colour bound: T(distance) <= 1/e per channel
+DEPTH_START_COLOR = (0.3, 0.15, 0.05)   # red passes furthest: a thin edge turns cool
+DEPTH_AMOUNT = 0.5
+
+
+def object_size(scene, slot: str) -> float | None:
+    """The size of ``slot``'s food (packet units): the smallest bounding-box extent of each of its
+    closed objects, the least over them (a slab's thickness, a sphere's diameter; of a cluster,
+    the smallest piece). None where the slot has no closed object."""
+    ext = [float(np.min(np.ptp(np.asarray(o.vertices, np.float64), axis=0)))
+           for o in scene.objects if o.slot == slot and o.closed and len(o.vertices)]
+    return min(ext) if ext else None
+
+
+def depth_start(size: float) -> dict:
+    """Start values of ``[depth_tint]`` a start preset lacks (the fit's default), in the units of
+    ``size``: ``distance = DEPTH_REACH * size``, colour ``DEPTH_START_COLOR``, amount
+    ``DEPTH_AMOUNT``. The fit keeps ``distance`` (only ``-ln(color) / distance`` reaches a pixel)
+    and bounds ``color`` to ``DEPTH_COLOR_HI`` (1/e), so every channel's reach (the length over
+    which the view path's transmittance falls by 1/e) is at most ``DEPTH_REACH * size``: the term
+    can thin the edges and small pieces but not act as a colour change over a body as thick as
+    the object (at its size, T <= e^-10)."""
+    return {"depth_tint.amount": float(DEPTH_AMOUNT), "depth_tint.distance": float(DEPTH_REACH * size),
+            "depth_tint.color": np.asarray(DEPTH_START_COLOR, np.float32)}
+
+
+DEPTH_KEYS = ("depth_tint.amount", "depth_tint.color")   # the fitted keys of a default [depth_tint]
+
+
 TINT_HI = 16.0      # the tints' preset range is [0, 16] (io.preset.PARAMS)
 
 

@@ -1,0 +1,103 @@
+"""The default fit's view-depth tint (issue #13, extension 2; ``unknowns.depth_start``).
+
+A default fit adds ``[depth_tint]`` where the start preset has none, with ``distance`` tied to
+the food's size (``DEPTH_REACH`` times its smallest bounding-box extent) and ``color`` bounded
+to 1/e, so no channel's reach exceeds that distance. The rule is there so the term cannot act as
+a colour change over a body as thick as the object (README "Fit quality": unbounded, the
+potato-sphere fit did, and its backlit holdout got worse). Checked on a rendered ball: at the
+most see-through the fit can reach, only a rim of the picture changes; with the unbounded
+colour the potato fit took, most of the ball does.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import trimesh
+
+from lookdev import shading
+from lookdev.extras.synth import SynthObject, SynthPhoto, write_packet
+from lookdev.fitting import unknowns
+from lookdev.fitting.fitter import make_unknowns, plan_fit
+from lookdev.io.packet import load_packet
+from lookdev.io.preset import load_preset, preset_from_dict, with_values
+from lookdev.tools.metrics import delta_e2000
+from lookdev.tools.rendering import RenderCache
+
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+GENERIC = ROOT / "materials" / "generic.toml"
+RADIUS = 15.0   # the potato-sphere reference's size: a 30 mm ball
+CAM = {"position": [0.0, 0.0, 110.0], "look_at": [0.0, 0.0, 0.0], "up": [0.0, 1.0, 0.0], "fov_y_deg": 18.0}
+LIGHTS = [{"kind": "rect", "position": [40.0, 40.0, 60.0], "look_at": [0.0, 0.0, 0.0], "up": [0.0, 1.0, 0.0],
+           "size": [40.0, 40.0], "color": [1.0, 1.0, 1.0], "intensity": 2.0},
+          {"kind": "dome", "color": [0.2, 0.5, 1.0], "intensity": 0.5}]
+# the unbounded potato-sphere fit with --params +depth_tint (README "Fit quality"): amount, color
+POTATO_UNBOUNDED = {"depth_tint.amount": 0.25, "depth_tint.distance": 2.0, "depth_tint.color": (0.782, 0.982, 0.881)}
+
+
+@pytest.fixture(scope="module")
+def ball(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("ball")
+    mesh = trimesh.creation.icosphere(subdivisions=4, radius=RADIUS)
+    return load_packet(write_packet(tmp / "ball", "ball", [SynthObject("ball", mesh, "food")],
+                                    [SynthPhoto("p", CAM, LIGHTS, size=(64, 64))]))
+
+
+def test_default_fit_adds_a_bounded_depth_tint(ball):
+    plan = plan_fit(ball, GENERIC)
+    assert {"depth_tint.amount", "depth_tint.color"} <= set(plan.keys)
+    assert "depth_tint.distance" not in plan.keys           # the reference length, never fitted
+    assert plan.extensions["depth_tint"] == {"food": "unknowns.depth_start"}
+    w = plan.work["food"].values
+    assert w["depth_tint.distance"] == pytest.approx(unknowns.DEPTH_REACH * 2 * RADIUS, rel=1e-3)
+    unk = make_unknowns(plan, {"food"})
+    his = [v.hi for v in unk.vars if v.key == "depth_tint.color"]
+    assert his == pytest.approx([math.exp(-1.0)] * 3)
+    # a start preset's own [depth_tint] is fitted from its values within the key's full range
+    own = with_values(load_preset(GENERIC), {"depth_tint.amount": 0.5, "depth_tint.distance": 2.0,
+                                             "depth_tint.color": (0.6, 0.4, 0.3)})
+    p2 = plan_fit(ball, own)
+    assert p2.extensions["depth_tint"] == {"food": "start preset"}
+    assert [v.hi for v in make_unknowns(p2, {"food"}).vars if v.key == "depth_tint.color"] == [1.0] * 3
+    # --params (explicit keys) and depth_tint=False leave it out: the preset renders without the term
+    for p in (plan_fit(ball, GENERIC, params="diffuse.color"), plan_fit(ball, GENERIC, depth_tint=False)):
+        assert not any(k.startswith("depth_tint.") for k in p.keys) and "depth_tint" not in p.work["food"].sections
+
+
+TINY = shading.RenderSettings(ss=1, grid=20, surface_samples=1500, gummi_res=64, gummi_layers=4,
+                              lights=shading.Quality.draft())
+
+
+def _changed_share(pk, values) -> float:
+    """Share of the ball's covered pixels whose colour the term moves by more than 1 CIEDE2000
+    (the same static data, the term built; without the section it is off: amount 0)."""
+    from lookdev.shading.background import behind, composite, dome_radiance
+    from lookdev.shading.static import DEPTH
+
+    base = preset_from_dict({"format": "lookdev-material/1", "name": "food", "diffuse": {"color": [0.6, 0.5, 0.4]}})
+    on_p = with_values(base, values)
+    st = shading.build_static(pk, RenderCache().scene(pk), pk.photos[0], {"food": on_p}, TINY,
+                              terms=shading.used_terms({"food": on_p}) | {DEPTH})
+    cov = np.asarray(shading.coverage(st))
+    bg = behind(cov, dome_radiance(pk.photos[0]))
+    pic = [np.asarray(composite(shading.shade_jit(shading.preset_params({"food": p}, st, pk.units), st), bg))
+           for p in (base, on_p)]
+    return float((delta_e2000(pic[0], pic[1])[cov >= 0.999] > 1.0).mean())
+
+
+def test_the_bound_keeps_the_tint_on_the_rim(ball):
+    """At the fit's bounds (amount 1, every channel at 1/e per distance) the tint reaches only the
+    ball's rim; the unbounded potato fit changed most of the ball (a whole-body colour change)."""
+    plan = plan_fit(ball, GENERIC)
+    unk = make_unknowns(plan, {"food"})
+    hi = tuple(v.hi for v in unk.vars if v.key == "depth_tint.color")
+    amount_hi = max(v.hi for v in unk.vars if v.key == "depth_tint.amount")
+    edge = {"depth_tint.amount": amount_hi, "depth_tint.distance": plan.work["food"].values["depth_tint.distance"],
+            "depth_tint.color": hi}
+    bounded, unbounded = _changed_share(ball, edge), _changed_share(ball, POTATO_UNBOUNDED)
+    # measured (64 px ball, 30 mm): bounded 0.10, unbounded 0.96
+    assert 0.01 < bounded < 0.3, bounded     # it does act, on the rim
+    assert unbounded > 0.7, unbounded
