@@ -101,3 +101,48 @@ def test_the_bound_keeps_the_tint_on_the_rim(ball):
     # measured (64 px ball, 30 mm): bounded 0.10, unbounded 0.96
     assert 0.01 < bounded < 0.3, bounded     # it does act, on the rim
     assert unbounded > 0.7, unbounded
+
+
+# ---------------------------------------------------------------- against a path-traced milk-like
+
+JELLY = ROOT / "references" / "soymilk-jelly"
+JELLY_FIT = ROOT / "materials" / "lobes" / "soymilk-depth-tint.toml"   # the default fit, full resolution
+# measured (draft quality, full 160 px, this test): see the assertions
+RIM_MARGIN = 0.7   # measured: outer 3 px 5.69 -> 4.62, whole mask 3.09 -> 2.92
+
+
+def _without_depth_tint(preset):
+    import dataclasses
+
+    from lookdev.io.preset import PARAMS
+
+    vals = dict(preset.values)
+    vals.update({p.key: p.off for p in PARAMS if p.section == "depth_tint"})
+    return dataclasses.replace(preset, values=vals, sections=preset.sections - {"depth_tint"})
+
+
+def test_default_fit_draws_the_see_through_rim_of_the_path_traced_jelly():
+    """The held-out photo of references/soymilk-jelly (a milk-like gel path traced by Mitsuba 3,
+    index-matched: at the silhouette the view crosses little medium and the dome shows through):
+    the default fit's preset, its [depth_tint] on, against the same preset with the term
+    switched off. The outer 3 px of the mask must improve by RIM_MARGIN, the whole mask too."""
+    from scipy.ndimage import binary_erosion
+
+    from lookdev.io.packet import load_photo_and_mask
+    from lookdev.tools.rendering import render
+
+    pk = load_packet(JELLY)
+    (ph,) = [p for p in pk.photos if p.role == "holdout"]
+    photo, mask = load_photo_and_mask(pk, ph)
+    rim = mask & ~binary_erosion(mask, np.ones((3, 3), bool), iterations=3)
+    fitted = load_preset(JELLY_FIT)
+    assert "depth_tint" in fitted.sections
+    cache = RenderCache()
+    err = {}
+    for name, p in (("on", fitted), ("off", _without_depth_tint(fitted))):
+        de = delta_e2000(photo, render(pk, ph.name, {"jelly": p}, quality="draft",
+                                       cache=cache).picture())
+        err[name] = (float(de[rim].mean()), float(de[mask].mean()))
+    print(err)
+    assert err["on"][0] < err["off"][0] - RIM_MARGIN, err
+    assert err["on"][1] < err["off"][1], err

@@ -28,6 +28,14 @@ A default fit has :data:`DEFAULT_LOBES` = 2 scatter lobes: where the start prese
 product ``scatter2.color`` and ``scatter2.distance``. Physical diffusion profiles are sums of a
 few Gaussians, each with its own RGB weight (d'Eon & Luebke 2007, GPU Gems 3 ch. 14); the course
 notes' chicken diffuses red about 12 mm and blue about 2 mm, which one lobe cannot show.
+
+**The default view-depth tint** (issue #13, extension 2; :func:`depth_start`). Where the start
+preset has no ``[depth_tint]``, a default fit adds it with ``distance`` = ``DEPTH_REACH`` (0.1)
+times the food's size (:func:`object_size`) and fits ``amount`` and ``color``, the colour bounded
+to ``DEPTH_COLOR_HI`` = 1/e: every channel's reach (where ``T`` falls to 1/e) is then at most a
+tenth of the object, so the term thins edges and small pieces and cannot act as a colour change
+over the whole body (unbounded it did on potato-sphere: README "Fit quality", where 0.1 and 0.25
+are compared).
 """
 from __future__ import annotations
 

@@ -143,7 +143,7 @@ PARAMS: tuple[ParamSpec, ...] = (
     # bounce light received from open meshes (shading.bounce): fittable (``--params bounce``), not by default
     ParamSpec("bounce.amount", 1, 0.0, 10.0, 1.0, 0.0, core=False),
     # view-depth tint and edge transmission (issue #13 ext. 2; shading/depth.py): absent = off, not
-    # computed; fittable (``--params depth_tint``), not by default. color: transmittance at distance.
+    # computed; fittable (``--params depth_tint``); a default fit adds it (fitting.unknowns.depth_start). color: transmittance at distance.
     # Only -ln(color) / distance reaches a pixel (T = color ** (t / distance)), so the pair is one
     # quantity per channel: the fit keeps distance (the reference length, fit=False) and fits color.
     ParamSpec("depth_tint.amount", 1, 0.0, 1.0, 0.5, 0.0, core=False),
