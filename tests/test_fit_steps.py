@@ -15,7 +15,7 @@ def plan():
 
 
 def test_plan_checks_inputs_and_chooses_levels(plan):
-    assert plan.slots == ("potato",) and plan.keys == unknowns.default_keys(2)   # the default second lobe
+    assert plan.slots == ("potato",) and plan.keys == unknowns.default_keys(2) + unknowns.DEPTH_KEYS   # the default second lobe and depth tint
     assert plan.scales == [1.0]            # 160 px photos: no coarse level
     assert plan.warnings == []             # the backlit photo is a fit photo
     assert {p.name for p in plan.fit_photos} == {"key-left", "backlit"}

@@ -23,7 +23,7 @@ from jax.test_util import check_grads
 from lookdev import shading
 from lookdev.extras import synth
 from lookdev.fitting.fitter import fit, make_unknowns, plan_fit
-from lookdev.fitting.unknowns import DEFAULT_KEYS, default_keys, select_params
+from lookdev.fitting.unknowns import DEFAULT_KEYS, DEPTH_KEYS, default_keys, select_params
 from lookdev.io import preset as P
 from lookdev.io.errors import LookdevError
 from lookdev.io.packet import load_packet
@@ -213,7 +213,7 @@ def test_default_fit_adds_lobe_two_by_its_start_rule(tmp_path):
     pk = synth.write_packet(tmp_path / "pk", "pk", [synth.SynthObject("ball", trimesh.creation.icosphere(2, radius=10.0), "food")],
                             [synth.SynthPhoto("p", CAM, BACK, size=(16, 16))])
     plan = plan_fit(pk, lobed(scatter2=LOBE2))
-    assert plan.keys == default_keys(2) and plan.work["food"].values["scatter2.distance"] == 6.0
+    assert plan.keys == default_keys(2) + DEPTH_KEYS and plan.work["food"].values["scatter2.distance"] == 6.0
     assert plan.extensions["lobes"] == 2 and plan.extensions["lobe_start"]["food"]["scatter2"] == "start preset"
     plan = plan_fit(pk, lobed())
     w = plan.work["food"].values
@@ -221,7 +221,7 @@ def test_default_fit_adds_lobe_two_by_its_start_rule(tmp_path):
     assert w["scatter2.distance"] == pytest.approx(1.5 * w["scatter.distance"])
     assert w["scatter2.amount"] == 0.5 and tuple(w["scatter2.pre_tint"]) == pytest.approx((1.0, 0.45, 0.2))
     assert plan.extensions["lobe_start"]["food"]["scatter2"] == "unknowns.lobe_start"
-    assert plan_fit(pk, lobed(), lobes=1).keys == DEFAULT_KEYS
+    assert plan_fit(pk, lobed(), lobes=1).keys == DEFAULT_KEYS + DEPTH_KEYS   # the default depth tint (ext. 2)
     assert "scatter2" not in plan_fit(pk, lobed(), lobes=1).work["food"].sections
     # lobe 2 is fitted as its own product scatter2.color (the same split_product rule as scatter.color)
     unk = make_unknowns(plan, {"food"})
