@@ -87,6 +87,7 @@ def cmd_fit(a) -> int:
               coarse={"auto": None, "on": True, "off": False}[a.coarse],
               max_delta_e=a.max_delta_e, max_holdout_delta_e=a.max_holdout_delta_e, lobes=a.lobes,
               bounce={"auto": None, "on": True, "off": False}[a.bounce],
+              depth_tint={"auto": None, "on": True, "off": False}[a.depth_tint],
               **({} if a.stop_rtol is None else {"stop_rtol": a.stop_rtol}))
     if a.export:
         from .interchange.files import export_beside
@@ -279,6 +280,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "one-lobe fit); a lobe the start preset lacks starts from the documented rule")
     f.add_argument("--bounce", choices=("auto", "on", "off"), default="auto",
                    help="fit bounce.amount (light from the packet's board): auto = by the default rule")
+    f.add_argument("--depth-tint", choices=("auto", "on", "off"), default="auto",
+                   help="fit the view-depth tint (thin edges see through): auto = on with the default keys, "
+                        "its reach a tenth of the food's size (README Fit quality); off = the fit without it")
     f.set_defaults(fn=cmd_fit)
 
     ex = sub.add_parser("export", help="presets to MaterialX (.mtlx) or USD (.usda)",
