@@ -87,3 +87,7 @@ def test_an_unseen_slot_is_written_as_its_start():
         np.testing.assert_array_equal(np.asarray(board.values[k]), np.asarray(v), err_msg=k)
     assert params["board"] == {} and "not_fitted" in board.provenance
     assert {"scatter2", "bounce"} <= presets["ketchup"].sections
+    # and fit.json's extensions name only the fitted slot
+    ext = fitter._seen_extensions(plan.extensions, unk.unseen)
+    assert "board" in plan.extensions["lobe_start"] and ext["lobe_start"].keys() == {"ketchup"}
+    assert ext["depth_tint"].keys() <= {"ketchup"} and ext["bounce"] is True and ext["lobes"] == 2

@@ -616,6 +616,13 @@ def fitted_presets(plan: FitPlan, unk: Unknowns, unc: dict, rows: list[dict], so
     return out_presets, out_params, out_stderr, slot_unc, flagged_labels
 
 
+def _seen_extensions(ext: dict, unseen: list[str]) -> dict:
+    """``plan.extensions`` less the slots no fit pixel shows: they are written as their start
+    (``fitted_presets``), so no lobe or tint started for them."""
+    return {k: ({s: v for s, v in val.items() if s not in unseen} if isinstance(val, dict) else val)
+            for k, val in ext.items()}
+
+
 def fit_report(plan: FitPlan, unk: Unknowns, sol: Solved, unc: dict, rows: list[dict], params: dict, stderr: dict,
                slot_unc: dict, flagged: list[str], *, solver: str, max_steps: int, resolution: float, quality,
                date: str, seconds: float, timings: dict, why: dict | None = None, max_delta_e: float | None = None,
@@ -644,7 +651,7 @@ def fit_report(plan: FitPlan, unk: Unknowns, sol: Solved, unc: dict, rows: list[
         "slots": {s: {"params": params[s], "stderr": stderr[s], "unconstrained": slot_unc[s],
                       "why_unconstrained": why.get(s, {}), "fitted": s not in unk.unseen, "preset": f"{s}.toml",
                       **({"products": _products_entry(unk, s)} if _products_entry(unk, s) else {})} for s in slots},
-        "not_fitted": unk.unseen, "warnings": plan.warnings, "extensions": plan.extensions,
+        "not_fitted": unk.unseen, "warnings": plan.warnings, "extensions": _seen_extensions(plan.extensions, unk.unseen),
         "unconstrained": flagged, "degenerate": unc["degenerate"],
         "why_unconstrained": {f"{s}/{k}": r for s in slots for k, r in why.get(s, {}).items()},
         "photos": rows, "compiles": [r_.traces for r_ in runs],
