@@ -135,7 +135,7 @@ def test_kill_9_leaves_only_complete_files_and_a_rerun_finishes(base, tmp_path, 
     out = tmp_path / "out"
     if command == "fit":
         argv = ["fit", base["packet"], "--preset", base["preset"], "-o", out, "--max-steps", "3", "--resolution", "0.5",
-                "--lobes", "1"]   # the seed's one lobe: this test is about the files, not the model
+                "--lobes", "1", "--depth-tint", "off"]   # the seed's look: this test is about the files, not the model
         # at 0.5x the half-size photos are not exactly a render of the start preset (start loss ~0.03):
         # 3 steps end at max_steps (loss ~0.004), "did not converge", exit 1, best parameters written
         ok = 0  # --max-steps 3 stops at the step limit: a fitted preset is written, so exit 0
