@@ -34,7 +34,7 @@ def _params(spec: str | None):
 
 
 def _one(packet: str, preset: str, max_steps: int, resolution: float, out: str, params: str | None = None,
-         lobes=None, bounce=None) -> None:
+         lobes=None, bounce=None, depth_tint=None) -> None:
     import resource
 
     sys.path.insert(0, str(ROOT))
@@ -43,7 +43,7 @@ def _one(packet: str, preset: str, max_steps: int, resolution: float, out: str, 
     from references import board_binds
 
     res = fit(packet, preset, bind=board_binds(packet), params=_params(params), max_steps=max_steps, resolution=resolution, out=out,
-              progress=False, lobes=lobes, bounce=bounce)
+              progress=False, lobes=lobes, bounce=bounce, depth_tint=depth_tint)
     new = ("scatter2.", "scatter3.", "bounce.", "depth_tint.")   # the issue-13 extensions' keys, with standard errors
     fitp = [p for p in res.photos if p["role"] == "fit"]
     hold = [p for p in res.photos if p["role"] == "holdout"]
@@ -72,11 +72,13 @@ def main() -> int:
                     "default keys (then one lobe unless --lobes says more)")
     ap.add_argument("--lobes", type=int, choices=(1, 2, 3), help="scatter lobes (default: lookdev fit's rule)")
     ap.add_argument("--bounce", choices=("auto", "on", "off"), default="auto", help="fit bounce.amount (default auto)")
+    ap.add_argument("--depth-tint", choices=("auto", "on", "off"), default="auto",
+                    help="fit the bounded view-depth tint (default auto: lookdev fit's rule)")
     ap.add_argument("--one", help=argparse.SUPPRESS)
     a = ap.parse_args()
     if a.one:
         _one(a.one, a.preset, a.max_steps, a.resolution, a.out, a.params, a.lobes,
-             {"auto": None, "on": True, "off": False}[a.bounce])
+             {"auto": None, "on": True, "off": False}[a.bounce], {"auto": None, "on": True, "off": False}[a.depth_tint])
         return 0
     packets = a.packets or sorted(str(p.parent) for p in (ROOT / "references").glob("*/packet.toml"))
     rows = []
@@ -84,7 +86,7 @@ def main() -> int:
     for pk in packets:
         out = str(Path(a.out) / Path(pk).name)
         cmd = [sys.executable, __file__, "--one", pk, "--preset", a.preset, "--max-steps", str(a.max_steps),
-               "--resolution", str(a.resolution), "--out", out, "--bounce", a.bounce] + \
+               "--resolution", str(a.resolution), "--out", out, "--bounce", a.bounce, "--depth-tint", a.depth_tint] + \
             (["--lobes", str(a.lobes)] if a.lobes else []) + (["--params", a.params] if a.params else [])
         p = subprocess.run(cmd, capture_output=True, text=True, env=env)
         line = [x for x in p.stdout.splitlines() if x.startswith("ROW ")]
