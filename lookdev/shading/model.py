@@ -101,16 +101,14 @@ def shade_terms(params: dict[str, jax.Array], st: StaticPhoto) -> dict[str, jax.
     # the oily coat over base + Gummi: its base keeps (1 - F) however strong the coat
     coated = _cards.coat(st.cards, st.pos, st.nrm, st.view, body, gp("coat.strength"), gp("coat.softness"),
                          gp("coat.ior"))
+    cards = _cards.card_reflection(st.cards, st.pos, st.nrm, st.view, gp("reflection.strength"),
+                                   gp("reflection.softness"), gp("reflection.ior"))
     if ROUGH in st.terms:   # GGX cards (reflection.roughness > 0 in some preset; slots at 0 keep mirror cards)
         rough = gp("reflection.roughness")
         cards = jnp.where((rough > 0)[:, None],
                           _cards.rough_card_reflection(st.cards, st.pos, st.nrm, st.view, gp("reflection.strength"),
                                                        gp("reflection.softness"), gp("reflection.ior"), rough),
-                          _cards.card_reflection(st.cards, st.pos, st.nrm, st.view, gp("reflection.strength"),
-                                                 gp("reflection.softness"), gp("reflection.ior")))
-    else:
-        cards = _cards.card_reflection(st.cards, st.pos, st.nrm, st.view, gp("reflection.strength"),
-                                       gp("reflection.softness"), gp("reflection.ior"))
+                          cards)
     spec = jnp.zeros((P, 3), jnp.float32)
     if st.spec_l.shape[1] > 0:
         spec = _cards.specular(st.nrm, st.view, st.spec_l, st.spec_e, gp("specular.strength"), gp("specular.roughness"),
