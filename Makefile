@@ -34,8 +34,12 @@ apt:
 
 dev: $(VENV)/.dev apt
 
+# The suite is compile-bound (each fit test compiles its own XLA programs): LLVM's opt level 0
+# for the tests' compiles (the same HLO programs, XLA's own passes unchanged; measured on
+# test_lobes' two-lobe fit: 38.2 -> 33.3 s) keeps `make test` inside CI's 15 minutes on 2 cores.
+# `make demo`, the CLI and the benchmarks keep XLA's default level.
 test: dev
-	$(VENV)/bin/pytest -n 2 --durations=15 tests
+	XLA_FLAGS="$(XLA_FLAGS) --xla_backend_optimization_level=0" $(VENV)/bin/pytest -n 2 --durations=15 tests
 
 demo: install
 	$(VENV)/bin/lookdev fit references/potato-sphere --preset materials/generic.toml -o out/demo/fit
