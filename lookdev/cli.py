@@ -77,6 +77,9 @@ def cmd_presets_check(a) -> int:
     return 0 if presets_check(files) else 2
 
 
+_AUTO = {"auto": None, "on": True, "off": False}   # --coarse / --bounce / --depth-tint -> fit()'s None | bool
+
+
 def cmd_fit(a) -> int:
     """``lookdev fit``: exit 0 when fitted presets were written (also at the step limit), 1 when a
     threshold asked for (--max-delta-e, --max-holdout-delta-e) is missed (presets still written)."""
@@ -84,10 +87,10 @@ def cmd_fit(a) -> int:
 
     res = fit(a.packet, a.preset, bind=_binds(a.bind), params=a.params, solver=a.solver, max_steps=a.max_steps,
               resolution=a.resolution, out=a.output, quality=a.quality,
-              coarse={"auto": None, "on": True, "off": False}[a.coarse],
+              coarse=_AUTO[a.coarse],
               max_delta_e=a.max_delta_e, max_holdout_delta_e=a.max_holdout_delta_e, lobes=a.lobes,
-              bounce={"auto": None, "on": True, "off": False}[a.bounce],
-              depth_tint={"auto": None, "on": True, "off": False}[a.depth_tint],
+              bounce=_AUTO[a.bounce],
+              depth_tint=_AUTO[a.depth_tint],
               **({} if a.stop_rtol is None else {"stop_rtol": a.stop_rtol}))
     if a.export:
         from .interchange.files import export_beside
