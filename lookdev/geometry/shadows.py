@@ -123,21 +123,33 @@ def _depth_numpy(q, faces, proj, res):
     O(covered texels), not O(F * res^2)."""
     H = W = int(res)
     persp = proj[3, 2] != 0
+    clip = False
     if persp:
         # near distance from the matrix: z_ndc = -1 at d = near
         A, B = proj[2, 2], proj[2, 3]
         near = B / (A - 1.0)
-        T = _clip_near(q, faces, near * (1 - 1e-9))
-    else:
-        T = q[faces]
-    if len(T) == 0:
+        clip = bool(np.any(-q[faces.reshape(-1), 2] < near * (1 - 1e-9)))
+    if len(faces) == 0:
         return np.full((H, W), np.inf, np.float32)
-    X = np.concatenate([T.reshape(-1, 3), np.ones((T.shape[0] * 3, 1))], 1) @ proj.T
+    if clip:   # triangles cross the near plane: clip them, then project the new corners
+        T = _clip_near(q, faces, near * (1 - 1e-9))
+        if len(T) == 0:
+            return np.full((H, W), np.inf, np.float32)
+        P, idx3 = T.reshape(-1, 3), None
+    else:
+        # nothing to clip: project each vertex once and gather the corners (the same numbers
+        # as projecting every corner, with a sixth of the work on a closed mesh)
+        P, idx3 = q, faces
+    X = np.concatenate([P, np.ones((len(P), 1))], 1) @ proj.T
     w = X[:, 3]
-    sx = ((X[:, 0] / w + 1) * 0.5 * W).reshape(-1, 3)
-    sy = ((1 - X[:, 1] / w) * 0.5 * H).reshape(-1, 3)
-    dv = (-T[..., 2])                                                # (T,3) view depth
+    sx = (X[:, 0] / w + 1) * 0.5 * W
+    sy = (1 - X[:, 1] / w) * 0.5 * H
+    dv = -P[:, 2]                                                    # view depth
     u = 1.0 / dv if persp else dv                                    # affine in screen space
+    if idx3 is None:
+        sx, sy, u = sx.reshape(-1, 3), sy.reshape(-1, 3), u.reshape(-1, 3)
+    else:
+        sx, sy, u = sx[idx3], sy[idx3], u[idx3]                      # (T,3)
     # signed area; drop degenerate
     area = (sx[:, 1] - sx[:, 0]) * (sy[:, 2] - sy[:, 0]) - (sx[:, 2] - sx[:, 0]) * (sy[:, 1] - sy[:, 0])
     x0 = np.ceil(sx.min(1) - 0.5).astype(np.int64)
