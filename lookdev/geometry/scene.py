@@ -112,11 +112,24 @@ class Scene:
 
 # ----------------------------------------------------------------------------- geometry helpers
 
-def face_areas(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """(F,) f64 triangle areas."""
-    v = np.asarray(vertices, np.float64)
-    f = np.asarray(faces)
-    c = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+def face_cross(v: np.ndarray, f: np.ndarray) -> np.ndarray:
+    """(F,3) cross products (v1 - v0) x (v2 - v0) of faces ``f`` (F,3) over vertices ``v`` (V,3),
+    in v's dtype; length = twice the area, direction = the winding's normal.
+
+    The same products and differences as ``np.cross`` (bit-identical), written out per
+    component: np.cross moves axes and allocates temporaries, ~3x slower on 1.3M faces."""
+    a = v[f[:, 1]] - v[f[:, 0]]
+    b = v[f[:, 2]] - v[f[:, 0]]
+    out = np.empty(a.shape, np.result_type(a, b))
+    out[:, 0] = a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1]
+    out[:, 1] = a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2]
+    out[:, 2] = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
+    return out
+
+
+def face_areas(vertices: np.ndarray, faces: np.ndarray, cross: np.ndarray | None = None) -> np.ndarray:
+    """(F,) f64 triangle areas (``cross``: face_cross of the f64 vertices when the caller has it)."""
+    c = face_cross(np.asarray(vertices, np.float64), np.asarray(faces)) if cross is None else cross
     return 0.5 * np.linalg.norm(c, axis=1)
 
 
@@ -139,20 +152,25 @@ def _weld_index(vertices: np.ndarray) -> np.ndarray:
     return ids
 
 
-def smooth_normals(vertices: np.ndarray, faces: np.ndarray, weld: np.ndarray | None = None) -> np.ndarray:
+def smooth_normals(vertices: np.ndarray, faces: np.ndarray, weld: np.ndarray | None = None,
+                   cross: np.ndarray | None = None) -> np.ndarray:
     """Area-weighted smooth vertex normals (V,3) f32, welded across seams of coincident vertices.
 
     Vertices used by no non-degenerate face get (0,0,1) so nothing downstream sees NaN.
-    ``weld``: the vertices' ``_weld_index`` when the caller has it (one sort per mesh load).
+    ``weld``: the vertices' ``_weld_index`` when the caller has it (one sort per mesh load);
+    ``cross``: face_cross of the f64 vertices, likewise.
     """
     v = np.asarray(vertices, np.float64)
     f = np.asarray(faces, np.int64)
     # cross product length = 2*area, so summing raw crosses weights by area
-    fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    fn = face_cross(v, f) if cross is None else cross
     weld = _weld_index(v) if weld is None else weld
-    acc = np.zeros((weld.max() + 1 if len(weld) else 0, 3))
-    for k in range(3):
-        np.add.at(acc, weld[f[:, k]], fn)
+    nw = int(weld.max()) + 1 if len(weld) else 0
+    # corners in the order (all faces' corner 0, then 1, then 2): bincount adds in that order,
+    # as the np.add.at loop over corners did (the same sums), at a fraction of its cost
+    cw = weld[f.T.reshape(-1)]
+    acc = np.stack([np.bincount(cw, weights=np.tile(fn[:, j], 3), minlength=nw) for j in range(3)], 1) \
+        if len(f) else np.zeros((nw, 3))
     n = acc[weld]
     ln = np.linalg.norm(n, axis=1, keepdims=True)
     out = np.where(ln > 1e-30, n / np.maximum(ln, 1e-30), np.array([0.0, 0.0, 1.0]))
@@ -163,7 +181,7 @@ CREASE_DEG = 60.0  # faces meeting at a sharper angle keep their own normals (bo
 
 
 def crease_normals(vertices: np.ndarray, faces: np.ndarray, crease_deg: float = CREASE_DEG,
-                   weld: np.ndarray | None = None):
+                   weld: np.ndarray | None = None, cross: np.ndarray | None = None):
     """Smooth normals that stay sharp across creases, splitting vertices where they must.
 
     Each corner averages (area-weighted, welded across seams) the normals of the faces around
@@ -175,8 +193,8 @@ def crease_normals(vertices: np.ndarray, faces: np.ndarray, crease_deg: float = 
     f = np.asarray(faces, np.int64)
     weld = _weld_index(v) if weld is None else weld
     if len(f) > 400_000:  # huge scans are smooth enough; skip the pair expansion
-        return np.arange(len(v)), f, smooth_normals(v, f, weld)
-    c = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+        return np.arange(len(v)), f, smooth_normals(v, f, weld, cross)
+    c = face_cross(v, f) if cross is None else cross
     fn = c / np.maximum(np.linalg.norm(c, axis=1, keepdims=True), 1e-30)
     cf = np.repeat(np.arange(len(f)), 3)          # corner -> face
     cv = f.reshape(-1)                            # corner -> original vertex
@@ -278,14 +296,15 @@ def _load_object(obj: Any, index: int, root: Path | None) -> SceneObject:
                            key=f"{okey}.transform")
     v_world = v_h[:, :3] / w
 
-    if face_areas(v_obj, faces).max(initial=0.0) <= 0.0:
+    cross = face_cross(v_obj, faces)   # one cross product for the area check and the normals
+    if face_areas(v_obj, faces, cross).max(initial=0.0) <= 0.0:
         raise LookdevError("mesh has only degenerate (zero-area) triangles", file=path, key=key)
 
     weld = _weld_index(v_obj)   # one sort for the closed check and the normals
     closed = _is_closed(v_obj, faces, weld)
     # Normals: area-weighted in object space with creases kept sharp (vertices split there),
     # then inverse-transpose (correct for any affine map).
-    index, faces, n_obj = crease_normals(v_obj, faces, weld=weld)
+    index, faces, n_obj = crease_normals(v_obj, faces, weld=weld, cross=cross)
     n_obj = n_obj.astype(np.float64)
     v_obj_full = v_obj
     v_obj = v_obj[index]
@@ -383,7 +402,7 @@ def face_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """(F,3) f32 unit geometric normals from the winding ((0,0,1) for degenerate faces)."""
     v = np.asarray(vertices, np.float64)
     f = np.asarray(faces, np.int64)
-    c = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    c = face_cross(v, f)
     ln = np.linalg.norm(c, axis=1, keepdims=True)
     return np.where(ln > 1e-30, c / np.maximum(ln, 1e-30), np.array([0.0, 0.0, 1.0])).astype(np.float32)
 
@@ -427,7 +446,7 @@ def surface_samples(obj: SceneObject, n: int | None = None, density: float | Non
     nn = b0[:, None] * nrm[f[:, 0]] + b1[:, None] * nrm[f[:, 1]] + b2[:, None] * nrm[f[:, 2]]
     ln = np.linalg.norm(nn, axis=1, keepdims=True)
     # fall back to the geometric normal where smooth normals cancel
-    gn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    gn = face_cross(v, f)
     gn /= np.maximum(np.linalg.norm(gn, axis=1, keepdims=True), 1e-30)
     nn = np.where(ln > 1e-8, nn / np.maximum(ln, 1e-30), gn)
     w = np.full(n, total / n, np.float32)
