@@ -100,6 +100,16 @@ def _concrete(a, name):
     return np.asarray(a)
 
 
+def to_device(a, dtype=None) -> jax.Array:
+    """A host array on the default device, as ``jnp.asarray(a, dtype)`` gives it, without the
+    per-shape ``stage`` / ``convert_element_type`` program that jnp.asarray compiles for each
+    new shape (some 20 tiny XLA compiles, ~1 s, in a cold 1.3M-triangle render). The dtype
+    conversion runs in numpy (the same round-to-nearest as XLA's)."""
+    if isinstance(a, jax.Array) and (dtype is None or a.dtype == dtype):
+        return a
+    return jax.device_put(np.asarray(a, dtype))
+
+
 def _clip_polygon(poly: np.ndarray) -> np.ndarray:
     """Clip a convex polygon (n,4) in clip space against z + w >= 0 and w >= tiny."""
     for plane in (lambda p: p[:, 2] + p[:, 3], lambda p: p[:, 3] - 1e-12):
@@ -412,19 +422,19 @@ def _raster(clip, faces, resolution, depth_floor, cull, depth_eps, with_bary):
     ex_ok = np.arange(Ep) < n_ex
     orig = np.concatenate([np.arange(Fp, dtype=np.int32), _pad_bucket(ex_id, Ep, -1)])
     orig[F:Fp] = -1
-    clip_j, faces_j = jnp.asarray(cp), jnp.asarray(fp)
+    clip_j, faces_j = to_device(cp), to_device(fp)
 
-    table, meta, cls, ntiles = _tri_setup(clip_j, faces_j, jnp.asarray(ex), jnp.asarray(ex_ok),
+    table, meta, cls, ntiles = _tri_setup(clip_j, faces_j, to_device(ex), to_device(ex_ok),
                                           H=H, W=W, cull=cull)
     if depth_floor is None:
-        floor = jnp.full((H * W + 1,), -jnp.inf, jnp.float32)
+        floor = to_device(np.full((H * W + 1,), -np.inf, np.float32))
     else:
         df = jnp.asarray(depth_floor, jnp.float32)
         if df.shape != (H, W):
             raise LookdevError(f"depth_floor must be (H, W) = {(H, W)}, got {df.shape}")
         floor = jnp.concatenate([df.reshape(-1), jnp.full((1,), -jnp.inf, jnp.float32)])
-    eps = jnp.float32(depth_eps)
-    orig_j = jnp.asarray(orig)
+    eps = to_device(np.float32(depth_eps))
+    orig_j = to_device(orig)
     dummy = F  # a padding face: degenerate, never covers
 
     # work items per tile class: (tri, local tile number); windows bound the memory per launch
@@ -452,7 +462,7 @@ def _raster(clip, faces, resolution, depth_floor, cull, depth_eps, with_bary):
         out = np.zeros((2, n or _bucket(it.shape[1], 512)), np.int32)
         out[0] = dummy
         out[:, : it.shape[1]] = it
-        return jnp.asarray(out)
+        return to_device(out)
 
     per_class = [[w for c, w, _ in work if c == cc] for cc in range(len(_TILES))]
     if all(len(p) <= 1 for p in per_class):
@@ -460,10 +470,10 @@ def _raster(clip, faces, resolution, depth_floor, cull, depth_eps, with_bary):
         return _raster_one(table, meta, items, orig_j, floor, eps, clip_j, faces_j,
                            H=H, W=W, with_bary=with_bary)
     work_j = [(c, padded(it, n)) for c, it, n in work]
-    zbuf = jnp.full((H * W + 1,), jnp.inf, jnp.float32)
+    zbuf = to_device(np.full((H * W + 1,), np.inf, np.float32))
     for c, it in work_j:
         zbuf = _pass1(table, meta, it, floor, eps, zbuf, k=_TILES[c], H=H, W=W)
-    tbuf = jnp.full((H * W + 1,), -1, jnp.int32)
+    tbuf = to_device(np.full((H * W + 1,), -1, np.int32))
     for c, it in work_j:
         tbuf = _pass2(table, meta, it, floor, eps, orig_j, zbuf, tbuf, k=_TILES[c], H=H, W=W)
     return _finish_jit(clip_j, faces_j, tbuf, zbuf, H=H, W=W, with_bary=with_bary)

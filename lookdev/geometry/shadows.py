@@ -32,6 +32,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .camera import look_at_view
+from .raster import to_device
 
 # Receiver-plane extrapolation is clamped to this depth slope (texels of depth per texel):
 # at grazing angles the tangent plane runs off to infinity; cos(theta) is ~0 there anyway.
@@ -235,8 +236,8 @@ class ShadowMap:
         p = np.asarray(points, np.float32).reshape(-1, 3)
         n = np.asarray(normals, np.float32).reshape(-1, 3)
         out = np.ones(len(p), np.float32)
-        args = (jnp.asarray(self.depth, jnp.float32), jnp.asarray(self.view, jnp.float32),
-                jnp.asarray([self.l, self.r, self.b, self.t, self.far], jnp.float32))
+        args = (to_device(self.depth, np.float32), to_device(self.view, np.float32),
+                to_device([self.l, self.r, self.b, self.t, self.far], np.float32))
         for a in range(0, len(p), _VIS_CHUNK):   # power-of-two buckets: a few compiles per map size
             k = min(_VIS_CHUNK, len(p) - a)
             size = max(_VIS_MIN, 1 << (k - 1).bit_length())

@@ -157,7 +157,7 @@ def _camera_raster(scene: Scene, camera, H: int, W: int, ss: int) -> dict:
     Hs, Ws = H * ss, W * ss
     view, proj = _camera.camera_matrices(camera.position, camera.look_at, camera.up, camera.fov_y_deg, Hs, Ws, near, far)
     clip = _camera.to_clip(V, view, proj)
-    r = _raster.rasterize(jnp.asarray(clip), jnp.asarray(F), (Hs, Ws))
+    r = _raster.rasterize(clip, F, (Hs, Ws))   # host arrays: rasterize bins them in numpy
     tri = np.asarray(r.tri_id).reshape(-1)
     iy, ix = np.divmod(np.nonzero(tri >= 0)[0], Ws)
     cov = np.bincount((iy // ss) * W + (ix // ss), minlength=H * W).reshape(H, W) / float(ss * ss)
@@ -733,9 +733,10 @@ def build_static(packet, scene: Scene, photo, presets: dict[str, Preset], settin
         bounce_e = np.zeros((len(pos), len(slots), 3), np.float32)
         bounce_e[food] = bounce.at(pos[food], nrm[food], geo[food])
 
-    f32 = lambda a: jnp.asarray(a, jnp.float32)  # noqa: E731
+    # to_device: jnp.asarray would compile a tiny XLA program per new array shape
+    f32 = lambda a: _raster.to_device(a, np.float32)  # noqa: E731
     return StaticPhoto(
-        pix=jnp.asarray(g["pix"]), slot=jnp.asarray(slot), obj=jnp.asarray(g["obj"]), pos=f32(pos), nrm=f32(nrm),
+        pix=_raster.to_device(g["pix"]), slot=_raster.to_device(slot), obj=_raster.to_device(g["obj"]), pos=f32(pos), nrm=f32(nrm),
         view=f32(g["view"]), e_diffuse=f32(e_diffuse), tex_cell=f32(tex["tex_cell"]), tex_noise=f32(tex["tex_noise"]),
         tex_brown=f32(tex["tex_brown"]), fleck=f32(tex["fleck"]), pv_scatter=f32(tex["pv_scatter"]),
         jitter=f32(jitter), gummi_e=f32(gummi_e), gummi_t=f32(gummi_t), spec_l=f32(spec_l), spec_e=f32(spec_e),
@@ -749,7 +750,7 @@ def _behind(cov: np.ndarray, photo):
     from .background import behind, dome_radiance
 
     b = behind(cov, dome_radiance(photo))
-    return None if b is None else jnp.asarray(b, jnp.float32)
+    return None if b is None else _raster.to_device(b, np.float32)
 
 
 def bounce_light(packet, scene: Scene, photo, lights: list, obj_slot: np.ndarray, n_slots: int,
