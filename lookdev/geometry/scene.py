@@ -257,9 +257,27 @@ def _ply_vertex_props(mesh) -> dict[str, np.ndarray]:
     return {}
 
 
-def _load_object(obj: Any, index: int, root: Path | None) -> SceneObject:
+def _read_mesh(path: Path, key: str):
+    """(vertices (V,3) f64, faces (F,3) i64, the trimesh mesh or None) of a mesh file: the
+    plain binary PLYs (x y z, triangles) by io.ply without importing trimesh, the rest by
+    trimesh (process=False: vertices kept as stored)."""
+    from ..io.ply import read_simple_ply
+
+    fast = read_simple_ply(path) if path.suffix.lower() == ".ply" else None
+    if fast is not None:
+        return fast[0], fast[1], None
     import trimesh
 
+    try:
+        mesh = trimesh.load(str(path), force="mesh", process=False)
+    except Exception as exc:  # trimesh raises many types for bad files
+        raise LookdevError(f"cannot read mesh: {exc}", file=path, key=key) from None
+    if not isinstance(mesh, trimesh.Trimesh) or len(mesh.vertices) == 0 or len(mesh.faces) == 0:
+        raise LookdevError("mesh is empty (no triangles)", file=path, key=key)
+    return np.asarray(mesh.vertices, np.float64), np.asarray(mesh.faces, np.int64), mesh
+
+
+def _load_object(obj: Any, index: int, root: Path | None) -> SceneObject:
     okey = getattr(obj, "key", "") or f"objects[{index}]"
     key = f"{okey}.mesh"
     path = Path(obj.mesh)
@@ -267,15 +285,7 @@ def _load_object(obj: Any, index: int, root: Path | None) -> SceneObject:
         path = Path(root) / path
     if not path.is_file():
         raise LookdevError("mesh file not found", file=path, key=key)
-    try:
-        mesh = trimesh.load(str(path), force="mesh", process=False)
-    except Exception as exc:  # trimesh raises many types for bad files
-        raise LookdevError(f"cannot read mesh: {exc}", file=path, key=key) from None
-    if not isinstance(mesh, trimesh.Trimesh) or len(mesh.vertices) == 0 or len(mesh.faces) == 0:
-        raise LookdevError("mesh is empty (no triangles)", file=path, key=key)
-
-    v_obj = np.asarray(mesh.vertices, np.float64)
-    faces = np.asarray(mesh.faces, np.int64)
+    v_obj, faces, mesh = _read_mesh(path, key)
     if not np.all(np.isfinite(v_obj)):
         raise LookdevError("mesh has non-finite vertex positions", file=path, key=key)
     if faces.min() < 0 or faces.max() >= len(v_obj):
@@ -320,7 +330,7 @@ def _load_object(obj: Any, index: int, root: Path | None) -> SceneObject:
         uv = np.asarray(vis_uv, np.float32)[index]
 
     primvars: dict[str, np.ndarray] = {}
-    for name, arr in _ply_vertex_props(mesh).items():
+    for name, arr in (_ply_vertex_props(mesh) if mesh is not None else {}).items():
         if name.lower() in _STANDARD_PLY_PROPS:
             continue
         arr = np.asarray(arr)
