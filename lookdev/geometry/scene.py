@@ -225,19 +225,22 @@ def _is_closed(vertices: np.ndarray, faces: np.ndarray, weld: np.ndarray | None 
     """Watertight (every welded edge shared by exactly two faces) and consistently wound."""
     f = (_weld_index(vertices) if weld is None else weld)[np.asarray(faces, np.int64)]
     keep = (f[:, 0] != f[:, 1]) & (f[:, 1] != f[:, 2]) & (f[:, 0] != f[:, 2])
-    f = f[keep]
+    if not keep.all():   # (no copy of a million-face mesh without degenerate faces)
+        f = f[keep]
     if len(f) == 0:
         return False
-    a = np.concatenate([f[:, 0], f[:, 1], f[:, 2]])   # directed edges a -> b
-    b = np.concatenate([f[:, 1], f[:, 2], f[:, 0]])
+    a = f.T.reshape(-1)                               # directed edges a -> b
+    b = f[:, [1, 2, 0]].T.reshape(-1)
     n = int(f.max()) + 1
     # one int64 key per edge: sorting scalars is far faster than unique over (E,2) rows
-    und = np.sort(np.minimum(a, b) * n + np.maximum(a, b))
+    und = np.minimum(a, b) * n + np.maximum(a, b)
+    und.sort()   # in place: these are fresh arrays
     starts = np.flatnonzero(np.r_[True, und[1:] != und[:-1], True])
     if not np.all(np.diff(starts) == 2):
         return False
     # consistent winding: each directed edge appears exactly once
-    directed = np.sort(a * n + b)
+    directed = a * n + b
+    directed.sort()
     return bool(np.all(directed[1:] != directed[:-1]))
 
 
