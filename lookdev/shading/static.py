@@ -228,7 +228,7 @@ def _adaptive_split(rs: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     Ws = W * ss
     blk = lambda a: a.reshape(H, ss, W, ss, *a.shape[1:]).swapaxes(1, 2).reshape(H * W, ss * ss, *a.shape[1:])  # noqa: E731
     sub = blk(np.arange(H * ss * Ws, dtype=np.int64))             # (H*W, ss^2) supersample ids per pixel
-    tri = rs["tri"][sub]
+    tri = blk(rs["tri"])                                           # == rs["tri"][sub], without the gather
     c = (ss * ss) // 2                                             # the centre supersample
     full = np.all(tri >= 0, axis=1)
     cand = np.nonzero(full)[0]
@@ -238,7 +238,7 @@ def _adaptive_split(rs: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     ok &= np.all(np.abs(np.einsum("nkc,nc->nk", fn, fn[:, c])) >= ADAPTIVE_COS, axis=1)
     # linear view depth from NDC z: z_ndc = -P22 + P23 / d (camera.perspective)
     p22, p23 = float(rs["proj"][2, 2]), float(rs["proj"][2, 3])
-    d = (p23 / (rs["depth"][sub[cand]].astype(np.float64) + p22)).reshape(len(cand), ss, ss)
+    d = (p23 / (blk(rs["depth"])[cand].astype(np.float64) + p22)).reshape(len(cand), ss, ss)
     m = ss // 2
     gy = (d[:, -1, m] - d[:, 0, m]) / (ss - 1)
     gx = (d[:, m, -1] - d[:, m, 0]) / (ss - 1)
