@@ -95,7 +95,7 @@ from ..io.preset import INF, PARAMS, SPECS, Preset, check_bound_slots, load_pres
 from ..io.units import factor as unit_factor
 from .outputs import (FORMAT, FitResult, _mean, _mean_de, _status, _progress_line, _valid_name, _value_out, fit_status,
                       print_summary, write_outputs)
-from .residual import BLUR_KEYS, CAUCHY, SCALE, TRACES, _Args, _PhotoData
+from .residual import CAUCHY, SCALE, TRACES, _Args, _PhotoData, feeds_blur
 from .solve import SOLVERS, STOP_RTOL, STOP_WINDOW, _run_level, final_outputs
 from .uncertainty import _uncertainty, why_unconstrained
 from .unknowns import (DEFAULT_KEYS, DEFAULT_LOBES, LOBES, PRODUCT_KEY, PRODUCT_KEYS, Z_EXP, Unknown,
@@ -186,7 +186,6 @@ def _make_args(levels: list[PhotoLevel], base: dict, vars_: list, n_exp: int, lo
         tgt = np.asarray(srgb_encode(jnp.asarray(pl.target_lin.reshape(-1, 3)[idx]), clip=False), np.float32)
         w = SCALE / math.sqrt(3.0 * len(idx) * len(fits))
         data.append(_PhotoData(pl.static, jnp.asarray(idx), jnp.asarray(tgt), jnp.float32(w), pl.exp_index))
-    slots = list(dict.fromkeys(v.slot for v in vars_))
     all_slots = levels[0].static.slot_names
     keys: dict[str, tuple[list, list]] = {}
     for i, v in enumerate(vars_):
@@ -195,18 +194,21 @@ def _make_args(levels: list[PhotoLevel], base: dict, vars_: list, n_exp: int, lo
         zp, fl = keys.setdefault(v.key, ([], []))
         zp.append(i)
         fl.append(all_slots.index(v.slot) * SPECS[v.key].size + max(v.comp, 0))
-    grp = [0 if v.key in BLUR_KEYS else 1 for v in vars_] + [1] * n_exp
-    loc, counts = [], [0, 0]
+    statics = [pl.static for pl in fits]
+    # Jacobian groups (residual._data_residual): what feeds a blur, then the rest and the
+    # exposures; a product (SEC.color) feeds a blur as its pre_tint does
+    grp = [0 if feeds_blur(PRODUCT_KEYS[v.key][1] if v.key in PRODUCT_KEYS else v.key, all_slots.index(v.slot),
+                           statics) else 1 for v in vars_] + [1] * n_exp
+    order = (0, 1)
+    loc, counts = [], [0] * len(order)
     for g in grp:
         loc.append((g, counts[g]))
         counts[g] += 1
-    del slots
     return _Args(base={k: jnp.asarray(v, jnp.float32) for k, v in base.items()},
                  lo=jnp.asarray(lo, jnp.float32), hi=jnp.asarray(hi, jnp.float32), is_log=jnp.asarray(is_log),
                  z_ref=jnp.asarray(z_ref, jnp.float32), photos=tuple(data),
                  keys=tuple((k, tuple(zp), tuple(fl)) for k, (zp, fl) in keys.items()), loc=tuple(loc),
-                 group_a=tuple(i for i, g in enumerate(grp) if g == 0),
-                 group_b=tuple(i for i, g in enumerate(grp) if g == 1),
+                 groups=tuple(tuple(i for i, g in enumerate(grp) if g == k) for k in range(len(order))),
                  split=tuple((zi, all_slots.index(vars_[zi].slot) * 3 + vars_[zi].comp, vars_[zi].key.split(".")[0])
                              for zi, *_ in splits),
                  split_k=jnp.asarray([[kp, kq] for *_, kp, kq in splits], jnp.float32).reshape(-1, 2))

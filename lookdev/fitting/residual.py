@@ -27,8 +27,25 @@ from .unknowns import PRODUCT_KEYS, Z_EXP, from_z, split_product
 CAUCHY = 0.04       # robust scale, sRGB units (~10 8-bit levels)
 
 
-BLUR_KEYS = ("scatter.distance", "scatter.pre_tint", "diffuse.softening_distance", "scatter2.distance",
-             "scatter2.pre_tint", "scatter3.distance", "scatter3.pre_tint", *PRODUCT_KEYS)
+# Keys whose tangents pass through a scatter / softening blur (see _data_residual): the blur
+# distances always (each feeds one blur: its lobe's, or the softening pass, of its slot's grid); a
+# lobe's pre_tint only where its slot shares a grid with another slot (on a grid of its own the
+# tint is applied after the blur, shading.model._blurs); bounce.amount and diffuse.color where a
+# grid has bounce light (it is added to every blur's input there).
+BLUR_KEYS = ("scatter.distance", "diffuse.softening_distance", "scatter2.distance", "scatter3.distance")
+SHARED_GRID_KEYS = ("scatter.pre_tint", "scatter2.pre_tint", "scatter3.pre_tint")
+BOUNCE_KEYS = ("bounce.amount", "diffuse.color")
+
+
+def feeds_blur(key: str, slot: int, statics) -> bool:
+    """Whether the fitted ``key`` of slot index ``slot`` reaches a blur's input or distance in
+    any of ``statics`` (shading.StaticPhoto), as ``shading.model._blurs`` computes it."""
+    if key in BLUR_KEYS:
+        return True
+    groups = [g for st in statics for g in st.groups]
+    if key in SHARED_GRID_KEYS:
+        return any(len(g.slots) > 1 and slot in g.slots for g in groups)
+    return key in BOUNCE_KEYS and any(g.bounce_e is not None for g in groups)
 
 
 PRIOR = 3e-3   # weak pull toward the start in z: pins directions the photos do not see
@@ -63,8 +80,9 @@ class _Args(eqx.Module):
     """Everything the residual needs besides z. Static metadata (tuples) routes z to parameters:
 
     keys: ((key, z positions, flat positions in the (S, size) stacked array), ...);
-    loc: per z index (group, index within the group); group 0 holds the variables that feed a
-    scatter/softening blur (``BLUR_KEYS``), group 1 all others and the exposures.
+    loc: per z index (group, index within the group); ``groups``: the z indices of each group,
+    in order: those that feed a scatter / softening blur (``feeds_blur``), then all the others
+    and the exposures (``fitter._make_args``).
     """
 
     base: dict                # key -> (S,) | (S,3) f32 stacked values (unfitted keys stay at these)
@@ -75,53 +93,71 @@ class _Args(eqx.Module):
     photos: tuple
     keys: tuple = eqx.field(static=True)
     loc: tuple = eqx.field(static=True)
-    group_a: tuple = eqx.field(static=True)
-    group_b: tuple = eqx.field(static=True)
+    groups: tuple = eqx.field(static=True)
     # PRODUCT_KEYS unknowns: (z position, flat position in the (S, 3) tints, lobe section) each,
     # and their (n, 2) split_product coefficients (k_pre, k_post); empty when no product is fitted
     split: tuple = eqx.field(static=True, default=())
     split_k: Any = None
 
 
-def _params(za, zb, a: _Args) -> dict:
-    """Stacked shading parameters (key -> (S,) | (S,3)) from the two variable groups."""
+def _take(zs, a: _Args, zpos):
+    """z at the positions ``zpos`` from the variable groups ``zs`` (one array per group). A key
+    whose positions lie in one group indexes only that group, so the other groups' tangents stay
+    symbolic zeros (what makes the custom JVP's per-group Jacobians cheap)."""
+    gs = [a.loc[p][0] for p in zpos]
+    if all(g == gs[0] for g in gs):
+        return zs[gs[0]][np.array([a.loc[p][1] for p in zpos])]
+    parts, order = [], []
+    for g in dict.fromkeys(gs):
+        sel = [i for i, gi in enumerate(gs) if gi == g]
+        parts.append(zs[g][np.array([a.loc[zpos[i]][1] for i in sel])])
+        order += sel
+    return jnp.concatenate(parts)[np.argsort(np.array(order))]
+
+
+def _params(zs, a: _Args) -> dict:
+    """Stacked shading parameters (key -> (S,) | (S,3)) from the variable groups ``zs``."""
     out = dict(a.base)
     for key, zpos, flat in a.keys:
-        g = a.loc[zpos[0]][0]
-        src = za if g == 0 else zb
-        zz = src[np.array([a.loc[p][1] for p in zpos])]
+        zz = _take(zs, a, zpos)
         sel = np.array(zpos)
         lo, hi = a.lo[sel], a.hi[sel]
         vals = from_z(zz, lo, hi, a.is_log[sel], jnp)
         out[key] = out[key].reshape(-1).at[np.array(flat)].set(vals).reshape(out[key].shape)
-    # SEC.color -> SEC.pre_tint, SEC.post_tint per lobe (unknowns.split_product; group 0, it feeds the blur)
+    # SEC.color -> SEC.pre_tint, SEC.post_tint per lobe (unknowns.split_product)
     for sec in dict.fromkeys(x[2] for x in a.split):
         rows = np.array([i for i, x in enumerate(a.split) if x[2] == sec])
         zpos = np.array([a.split[i][0] for i in rows])
         flat = np.array([a.split[i][1] for i in rows])
-        c = from_z(za[np.array([a.loc[p][1] for p in zpos])], a.lo[zpos], a.hi[zpos], a.is_log[zpos], jnp)
+        c = from_z(_take(zs, a, [int(p) for p in zpos]), a.lo[zpos], a.hi[zpos], a.is_log[zpos], jnp)
         pre, post = split_product(c, a.split_k[rows, 0], a.split_k[rows, 1], jnp)
         for key, vals in ((f"{sec}.pre_tint", pre), (f"{sec}.post_tint", post)):
             out[key] = out[key].reshape(-1).at[flat].set(vals).reshape(out[key].shape)
     return out
 
 
-def _exposure(zb, a: _Args, exp_index: int):
+def _exposure(zs, a: _Args, exp_index: int):
     if exp_index < 0:
         return 1.0
-    return jnp.exp2(Z_EXP * jnp.tanh(zb[a.loc[exp_index][1]] / Z_EXP))
+    g, i = a.loc[exp_index]
+    return jnp.exp2(Z_EXP * jnp.tanh(zs[g][i] / Z_EXP))
 
 
-def _data(za, zb, a: _Args):
-    """(m,) data residual over the fit photos (robust, sRGB, weighted)."""
+def _split(z, a: _Args) -> tuple:
+    """z (N,) into its groups (one array each, ``a.groups`` order)."""
+    return tuple(z[np.array(g, np.int32)] for g in a.groups)
+
+
+def _data(zs, a: _Args):
+    """(m,) data residual over the fit photos (robust, sRGB, weighted); ``zs`` z by group."""
     from .. import shading
 
-    params = _params(za, zb, a)
+    params = _params(zs, a)
     rs = []
     for ph in a.photos:
         # like the photo: the render over what the camera sees behind it (edge pixels mix both)
         img = composite(shading.shade(params, ph.static), ph.static.behind).reshape(-1, 3)
-        pred = img[ph.idx] * _exposure(zb, a, ph.exp_index)
+        pred = img[ph.idx] * _exposure(zs, a, ph.exp_index)
         d = srgb_encode(pred, clip=False) - ph.target
         rs.append((robust(d) * ph.weight).reshape(-1))
     return jnp.concatenate(rs)
@@ -139,9 +175,9 @@ def _data_residual(z, a: _Args):
     """The data residual with a Jacobian-materialising JVP rule.
 
     Plain forward mode (``jacfwd`` inside the solver) would push every basis tangent through
-    the scatter blurs. Here the rule builds J in two groups: the few variables that feed a
-    blur (group 0), and the rest (group 1), whose tangents then skip the blurs (symbolic
-    zeros); the tangent returned is ``J @ t``, so batching over tangents costs a matmul.
+    every scatter blur. Here the rule builds J by groups (``a.groups``): the few variables that
+    feed a blur, and the rest, whose tangents then skip the blurs (symbolic zeros); the tangent
+    returned is ``J @ t``, so batching over tangents costs a matmul.
     The arrays of ``a`` are explicit arguments (a closure over tracers would leak); their
     tangents are taken as zero (nothing differentiates with respect to the data).
     """
@@ -151,8 +187,7 @@ def _data_residual(z, a: _Args):
 
 def _data_cj_impl(hold, z, dyn):
     a = eqx.combine(dyn, hold.v)
-    ia, ib = np.array(a.group_a, np.int32), np.array(a.group_b, np.int32)
-    return _data(z[ia], z[ib], a)
+    return _data(_split(z, a), a)
 
 
 _data_cj = jax.custom_jvp(_data_cj_impl, nondiff_argnums=(0,))
@@ -163,14 +198,13 @@ def _data_cj_jvp(hold, primals, tangents):
     z, dyn = primals
     t = tangents[0]
     a = eqx.combine(dyn, hold.v)
-    ia, ib = np.array(a.group_a, np.int32), np.array(a.group_b, np.int32)
-    za, zb = z[ia], z[ib]
-    r = _data(za, zb, a)
+    zs = _split(z, a)
+    r = _data(zs, a)
     cols = jnp.zeros((r.shape[0], z.shape[0]), r.dtype)
-    if len(ia):
-        cols = cols.at[:, ia].set(jax.jacfwd(lambda q: _data(q, zb, a))(za))
-    if len(ib):
-        cols = cols.at[:, ib].set(jax.jacfwd(lambda q: _data(za, q, a))(zb))
+    for g, idx in enumerate(a.groups):
+        if idx:
+            with_g = lambda q, g=g: _data(zs[:g] + (q,) + zs[g + 1:], a)  # noqa: E731
+            cols = cols.at[:, np.array(idx, np.int32)].set(jax.jacfwd(with_g)(zs[g]))
     return r, cols @ t
 
 
@@ -185,9 +219,8 @@ def _images(z, a: _Args, statics: tuple, exp_index: tuple[int, ...]):
     from .. import shading
 
     TRACES["images"] += 1
-    ia, ib = np.array(a.group_a, np.int32), np.array(a.group_b, np.int32)
-    za, zb = z[ia], z[ib]
-    params = _params(za, zb, a)
-    return tuple(composite(shading.shade(params, st), st.behind) * _exposure(zb, a, e)
+    zs = _split(z, a)
+    params = _params(zs, a)
+    return tuple(composite(shading.shade(params, st), st.behind) * _exposure(zs, a, e)
                  for st, e in zip(statics, exp_index))
 

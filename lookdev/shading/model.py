@@ -44,7 +44,7 @@ from . import depth as _depth
 from . import gummi as _gummi
 from . import scatter as _scatter
 from . import textures as _tex
-from .static import ROUGH, StaticPhoto
+from .static import JITTER, ROUGH, StaticPhoto
 
 
 def stack_params(params_by_slot: dict[str, dict], slot_names: tuple[str, ...]) -> dict[str, jax.Array]:
@@ -68,7 +68,7 @@ def shade_terms(params: dict[str, jax.Array], st: StaticPhoto) -> dict[str, jax.
     P = st.pos.shape[0]
     albedo = _tex.albedo(gp("diffuse.color"), st.tex_cell, gp("texture.cellular_color"), st.tex_noise,
                          gp("texture.noise_color"), st.tex_brown, gp("browning.amount"), gp("browning.color"),
-                         st.jitter, gp("jitter.hue"), gp("jitter.value"))
+                         st.jitter if JITTER in st.terms else None, gp("jitter.hue"), gp("jitter.value"))
     e_direct = st.e_diffuse
     if st.bounce_e is not None:   # board light adds to the direct light (None: the seed's program)
         e_direct = e_direct + _bounce.bounce_irradiance(st.bounce_e, params["diffuse.color"], gp("bounce.amount"))
@@ -150,24 +150,39 @@ def _blurs(params: dict[str, jax.Array], st: StaticPhoto,
             e_b = _bounce.bounce_irradiance(grp.bounce_e, params["diffuse.color"],
                                             params["bounce.amount"][grp.sample_slot])
             e_sc, e_so = e_sc + e_b, e_so + e_b
-        e_in = [e_sc * (params[f"{sec}.pre_tint"][grp.sample_slot] * grp.sample_amount[:, None]) for sec in secs]
+        # A grid of one slot has one pre_tint per lobe: the blur is linear, so blur(pre * E) =
+        # pre * blur(E) and the tint is applied after it. Same image to float rounding, and the
+        # fit's derivatives in the tints (and in scatter.color) then skip the blur.
+        own = len(grp.slots) == 1
+        if own:
+            e_in = [e_sc * grp.sample_amount[:, None]] * len(secs)
+        else:
+            e_in = [e_sc * (params[f"{sec}.pre_tint"][grp.sample_slot] * grp.sample_amount[:, None]) for sec in secs]
         for si in grp.slots:
             mine = (sl[grp.pix] == si)[:, None]
             for li, sec in enumerate(secs):
                 # distances in voxels: the geometry's layout has voxel = 1 (see build_static)
                 if li == 0 and grp.march is not None:   # the crumb reads lobe 1's grid inside the loaf too
                     m_idx, m_w, rows = grp.march
-                    s_term, m_term = _scatter.scatter_and_read(grp.geom, e_in[li], params[f"{sec}.distance"][si] / grp.voxel,
-                                                               jnp.ones(3), params[f"{sec}.post_tint"][si], m_idx, m_w)
-                    # the lobe's tints divided out again (exact: they are per slot), so the crumb's
-                    # own colour is crumb.color; amount / pi stay the crumb's (crumb_radiance)
                     tint = params[f"{sec}.pre_tint"][si] * params[f"{sec}.post_tint"][si]
                     ok = tint > 1e-6
-                    m_term = jnp.where(ok, m_term / jnp.where(ok, tint, 1.0), 0.0)
+                    if own:   # untinted grid: the crumb reads it as is, the lobe gets its tints after
+                        s_term, m_term = _scatter.scatter_and_read(grp.geom, e_in[li], params[f"{sec}.distance"][si] / grp.voxel,
+                                                                   jnp.ones(3), jnp.ones(3), m_idx, m_w)
+                        s_term = s_term * tint
+                        m_term = jnp.where(ok, m_term, 0.0)
+                    else:
+                        s_term, m_term = _scatter.scatter_and_read(grp.geom, e_in[li], params[f"{sec}.distance"][si] / grp.voxel,
+                                                                   jnp.ones(3), params[f"{sec}.post_tint"][si], m_idx, m_w)
+                        # the lobe's tints divided out again (exact: they are per slot), so the crumb's
+                        # own colour is crumb.color; amount / pi stay the crumb's (crumb_radiance)
+                        m_term = jnp.where(ok, m_term / jnp.where(ok, tint, 1.0), 0.0)
                     e_march = e_march.at[rows].set(jnp.where((m_slot[rows] == si)[:, None], m_term, e_march[rows]))
                 else:
                     s_term = _scatter.scatter(grp.geom, e_in[li], params[f"{sec}.distance"][si] / grp.voxel,
                                               jnp.ones(3), params[f"{sec}.post_tint"][si])
+                    if own:
+                        s_term = s_term * params[f"{sec}.pre_tint"][si]
                 scat[li] = scat[li].at[grp.pix].set(jnp.where(mine, s_term, scat[li][grp.pix]))
             so_term = _scatter.scatter(grp.geom, e_so, params["diffuse.softening_distance"][si] / grp.voxel,
                                        jnp.ones(3), jnp.ones(3))

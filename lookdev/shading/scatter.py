@@ -282,6 +282,40 @@ def axis_operator(length: int, var_vox):
     return h[np.abs(i[:, None] - i[None, :])]
 
 
+def _blur_matrix_impl(grid, var_vox):
+    nx, ny, nz = grid.shape[:3]
+    A = axis_operator(max(nx, ny, nz), var_vox)  # shorter axes use its top-left block
+    Ax, Ay, Az = A[:nx, :nx], A[:ny, :ny], A[:nz, :nz]
+    g = jnp.einsum("ai,ijkc->ajkc", Ax, grid)
+    g = jnp.einsum("bj,ajkc->abkc", Ay, g)
+    return jnp.einsum("ck,abkd->abcd", Az, g)
+
+
+_blur_matrix = jax.custom_jvp(_blur_matrix_impl)
+
+
+def _blur_matrix_jvp(primals, tangents):
+    """The blur's JVP: linear in the grid's tangent, and for the variance the derivative grid
+    d blur / d var (one pass at the primal point) times its tangent. Under a batch of tangents
+    (the fit's forward-mode Jacobian) that grid is computed once, not once per tangent: the
+    same numbers as differentiating through the three products, at a third of the cost for a
+    batch of three (symbolic zero tangents skip their part)."""
+    grid, var = primals
+    g_dot, v_dot = tangents
+    out = _blur_matrix_impl(grid, var)
+    t = None
+    if not isinstance(v_dot, jax.custom_derivatives.SymbolicZero):
+        d_var = jax.jvp(lambda v: _blur_matrix_impl(grid, v), (var,), (jnp.ones_like(var),))[1]
+        t = d_var * v_dot
+    if not isinstance(g_dot, jax.custom_derivatives.SymbolicZero):
+        tg = _blur_matrix_impl(g_dot, var)
+        t = tg if t is None else t + tg
+    return out, jnp.zeros_like(out) if t is None else t
+
+
+_blur_matrix.defjvp(_blur_matrix_jvp, symbolic_zeros=True)
+
+
 @functools.partial(jax.jit, static_argnames=("method",))
 def iir_gaussian_var(grid, var_vox, method: str = "matrix"):
     """Recursive Gaussian of variance ``var_vox`` (voxel^2, scalar, may be traced) along the
@@ -299,12 +333,7 @@ def iir_gaussian_var(grid, var_vox, method: str = "matrix"):
                            key="scatter")
     var_vox = jnp.asarray(var_vox, jnp.float32)
     if method == "matrix":
-        nx, ny, nz = grid.shape[:3]
-        A = axis_operator(max(nx, ny, nz), var_vox)  # shorter axes use its top-left block
-        Ax, Ay, Az = A[:nx, :nx], A[:ny, :ny], A[:nz, :nz]
-        g = jnp.einsum("ai,ijkc->ajkc", Ax, grid)
-        g = jnp.einsum("bj,ajkc->abkc", Ay, g)
-        return jnp.einsum("ck,abkd->abcd", Az, g)
+        return _blur_matrix(grid, var_vox)
     if method != "scan":
         raise LookdevError(f"unknown IIR method {method!r}", key="scatter")
     B, a, t = _coefficients(var_vox)

@@ -47,6 +47,7 @@ OPTIONAL_TERMS = ("scatter", "gummi", "cards", "specular", "bounce")   # terms w
 CRUMB = "crumb"   # bread's crumb (issue #18): built on demand too, only where a preset has [crumb]
 DEPTH = "depth_tint"   # view-depth tint (issue #13 ext. 2): built only where a preset has [depth_tint]
 ROUGH = "rough_cards"   # GGX card reflection (issue #13): shaded only where a preset has reflection.roughness > 0
+JITTER = "jitter"   # per-object hue / value jitter: applied only where a preset has jitter.hue or jitter.value > 0
 
 
 class ScatterGroup(eqx.Module):
@@ -580,12 +581,14 @@ def scatter_groups(packet, scene: Scene, slots: list[str], obj_slot: np.ndarray,
 def used_terms(presets: dict[str, Preset]) -> frozenset[str]:
     """The optional terms whose static data the presets need (of ``OPTIONAL_TERMS``, and
     ``CRUMB`` where a preset has a ``[crumb]`` section with amount > 0, ``DEPTH`` where one has a
-    ``[depth_tint]`` section with amount > 0).
+    ``[depth_tint]`` section with amount > 0, ``JITTER`` where one has a jitter amount).
 
     A term whose strength is 0 in every preset contributes exactly 0 (scatter and softening:
     amount / softening 0; Gummi: amount 0; cards and coat: strength 0; specular: strength 0),
     so leaving its static data out renders bit-identically and saves its build (Gummi's
-    thickness maps, the scatter grids' whole-surface irradiance, the cards).
+    thickness maps, the scatter grids' whole-surface irradiance, the cards). The jitter at zero
+    amounts returns the albedo exactly (textures.apply_jitter), so skipping it is bit-identical
+    too, and saves its Oklab round trip (and a fit's derivatives through it) at every point.
     """
     out = set()
     for p in presets.values():
@@ -606,6 +609,8 @@ def used_terms(presets: dict[str, Preset]) -> frozenset[str]:
             out.add(DEPTH)
         if v["reflection.roughness"] > 0:   # also at strength 0: a fit may raise the strength
             out.add(ROUGH)
+        if v["jitter.hue"] != 0 or v["jitter.value"] != 0:
+            out.add(JITTER)
     return frozenset(out)
 
 
@@ -613,7 +618,8 @@ def terms_of_keys(keys) -> frozenset[str]:
     """The optional terms that fitting ``keys`` (preset keys) can switch on."""
     prefix = {"scatter.": "scatter", "scatter2.": "scatter", "scatter3.": "scatter", "diffuse.softening": "scatter",
               "gummi.": "gummi", "reflection.": "cards", "coat.": "cards", "specular.": "specular", "crumb.": CRUMB,
-              "bounce.": "bounce", "depth_tint.": DEPTH, "reflection.roughness": ROUGH}
+              "bounce.": "bounce", "depth_tint.": DEPTH, "reflection.roughness": ROUGH,
+              "jitter.": JITTER}
     return frozenset(t for k in keys for pre, t in prefix.items() if k.startswith(pre))
 
 
@@ -740,7 +746,7 @@ def build_static(packet, scene: Scene, photo, presets: dict[str, Preset], settin
         tex_brown=f32(tex["tex_brown"]), fleck=f32(tex["fleck"]), pv_scatter=f32(tex["pv_scatter"]),
         jitter=f32(jitter), gummi_e=f32(gummi_e), gummi_t=f32(gummi_t), spec_l=f32(spec_l), spec_e=f32(spec_e),
         cards=cards, groups=groups, height=H, width=W, ss=st.ss, slot_names=tuple(slots),
-        terms=tuple(t for t in (*OPTIONAL_TERMS, CRUMB, DEPTH, ROUGH) if t in terms), lobes=lobes, crumb=crumb,
+        terms=tuple(t for t in (*OPTIONAL_TERMS, CRUMB, DEPTH, ROUGH, JITTER) if t in terms), lobes=lobes, crumb=crumb,
         behind=_behind(g["coverage"], photo), bounce_e=None if bounce_e is None else f32(bounce_e),
         weight=None if weight is None else f32(weight), depth=depth)
 

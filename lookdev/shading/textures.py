@@ -231,11 +231,14 @@ def albedo(color, cell, cell_color, noise, noise_color, brown, brown_amount, bro
     """The textured albedo (P,3) of ``shade``: ``color`` (P,3) darkened by the cellular and noise
     fields (P,) in [0,1] times their colour amounts (P,), mixed toward ``brown_color`` (P,3) by
     ``brown_amount * brown`` (P,), then jittered per object (``apply_jitter`` with ``jitter_hv``
-    (P,2) = jitter_numbers of each point's object; ``hue``, ``value`` (P,))."""
+    (P,2) = jitter_numbers of each point's object; ``hue``, ``value`` (P,)). ``jitter_hv`` None:
+    no jitter (what zero amounts give exactly; static.JITTER says when it is built)."""
     a = color * (1.0 - cell_color[:, None] * cell[:, None])
     a = a * (1.0 - noise_color[:, None] * noise[:, None])
     b = (brown_amount * brown)[:, None]
     a = a * (1.0 - b) + brown_color * b
+    if jitter_hv is None:
+        return a
     return apply_jitter(a, jitter_hv[:, 0], jitter_hv[:, 1], hue, value)
 
 
