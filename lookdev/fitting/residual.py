@@ -21,7 +21,7 @@ import numpy as np
 
 from ..io.images import srgb_encode
 from ..shading.background import composite
-from .unknowns import PRODUCT_KEYS, Z_EXP, from_z, split_product
+from .unknowns import Z_EXP, from_z, split_product
 
 
 CAUCHY = 0.04       # robust scale, sRGB units (~10 8-bit levels)
