@@ -43,7 +43,8 @@ def test_blur_jvp_batched_is_plain_forward_mode():
 
 
 def _args(packet, scale):
-    plan = fitter.plan_fit(packet, "materials/generic.toml", fitter_binds(packet))
+    # the board drawn grey, as the benchmarks bind it (references.board_binds)
+    plan = fitter.plan_fit(packet, "materials/generic.toml", {"board": "materials/reference-slots/board.toml"})
     levels = fitter.build_levels(plan.packet, plan.scene, plan.fit_photos,
                                  {s: plan.work[s].converted(plan.packet.units) for s in plan.slots},
                                  fitter.level_settings("draft", True), scale, None, {}, plan.keys)
@@ -62,11 +63,6 @@ def pl_static_without_bounce(args):
     return st.__class__(**{**{f: getattr(st, f) for f in st.__dataclass_fields__},
                            "groups": tuple(g.__class__(**{**{f: getattr(g, f) for f in g.__dataclass_fields__},
                                                           "bounce_e": None}) for g in st.groups)})
-
-
-def fitter_binds(packet):
-    from references import board_binds
-    return board_binds(packet)
 
 
 @pytest.fixture(scope="module")
