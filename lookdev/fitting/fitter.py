@@ -199,8 +199,7 @@ def _make_args(levels: list[PhotoLevel], base: dict, vars_: list, n_exp: int, lo
     # exposures; a product (SEC.color) feeds a blur as its pre_tint does
     grp = [0 if feeds_blur(PRODUCT_KEYS[v.key][1] if v.key in PRODUCT_KEYS else v.key, all_slots.index(v.slot),
                            statics) else 1 for v in vars_] + [1] * n_exp
-    order = (0, 1)
-    loc, counts = [], [0] * len(order)
+    loc, counts = [], [0, 0]
     for g in grp:
         loc.append((g, counts[g]))
         counts[g] += 1
@@ -208,7 +207,7 @@ def _make_args(levels: list[PhotoLevel], base: dict, vars_: list, n_exp: int, lo
                  lo=jnp.asarray(lo, jnp.float32), hi=jnp.asarray(hi, jnp.float32), is_log=jnp.asarray(is_log),
                  z_ref=jnp.asarray(z_ref, jnp.float32), photos=tuple(data),
                  keys=tuple((k, tuple(zp), tuple(fl)) for k, (zp, fl) in keys.items()), loc=tuple(loc),
-                 groups=tuple(tuple(i for i, g in enumerate(grp) if g == k) for k in range(len(order))),
+                 groups=tuple(tuple(i for i, g in enumerate(grp) if g == k) for k in (0, 1)),
                  split=tuple((zi, all_slots.index(vars_[zi].slot) * 3 + vars_[zi].comp, vars_[zi].key.split(".")[0])
                              for zi, *_ in splits),
                  split_k=jnp.asarray([[kp, kq] for *_, kp, kq in splits], jnp.float32).reshape(-1, 2))

@@ -297,15 +297,16 @@ _blur_matrix = jax.custom_jvp(_blur_matrix_impl)
 def _blur_matrix_jvp(primals, tangents):
     """The blur's JVP: linear in the grid's tangent, and for the variance the derivative grid
     d blur / d var (one pass at the primal point) times its tangent. Under a batch of tangents
-    (the fit's forward-mode Jacobian) that grid is computed once, not once per tangent: the
-    same numbers as differentiating through the three products, at a third of the cost for a
-    batch of three (symbolic zero tangents skip their part)."""
+    (the fit's forward-mode Jacobian) that grid is computed once per batch, not once per
+    tangent: the same numbers as differentiating through the three products (symbolic zero
+    tangents skip their part)."""
     grid, var = primals
     g_dot, v_dot = tangents
-    out = _blur_matrix_impl(grid, var)
     t = None
-    if not isinstance(v_dot, jax.custom_derivatives.SymbolicZero):
-        d_var = jax.jvp(lambda v: _blur_matrix_impl(grid, v), (var,), (jnp.ones_like(var),))[1]
+    if isinstance(v_dot, jax.custom_derivatives.SymbolicZero):
+        out = _blur_matrix_impl(grid, var)
+    else:
+        out, d_var = jax.jvp(lambda v: _blur_matrix_impl(grid, v), (var,), (jnp.ones_like(var),))
         t = d_var * v_dot
     if not isinstance(g_dot, jax.custom_derivatives.SymbolicZero):
         tg = _blur_matrix_impl(g_dot, var)
