@@ -162,27 +162,22 @@ def _blurs(params: dict[str, jax.Array], st: StaticPhoto,
             mine = (sl[grp.pix] == si)[:, None]
             for li, sec in enumerate(secs):
                 # distances in voxels: the geometry's layout has voxel = 1 (see build_static)
+                dist = params[f"{sec}.distance"][si] / grp.voxel
+                tint = params[f"{sec}.pre_tint"][si] * params[f"{sec}.post_tint"][si]
+                post = jnp.ones(3) if own else params[f"{sec}.post_tint"][si]   # own grid: both tints after
                 if li == 0 and grp.march is not None:   # the crumb reads lobe 1's grid inside the loaf too
                     m_idx, m_w, rows = grp.march
-                    tint = params[f"{sec}.pre_tint"][si] * params[f"{sec}.post_tint"][si]
+                    s_term, m_term = _scatter.scatter_and_read(grp.geom, e_in[li], dist, jnp.ones(3), post, m_idx, m_w)
+                    # the crumb's own colour is crumb.color, so it reads the grid without the lobe's
+                    # tints (on a shared grid divided out again: exact, they are per slot); amount /
+                    # pi stay the crumb's (crumb_radiance)
                     ok = tint > 1e-6
-                    if own:   # untinted grid: the crumb reads it as is, the lobe gets its tints after
-                        s_term, m_term = _scatter.scatter_and_read(grp.geom, e_in[li], params[f"{sec}.distance"][si] / grp.voxel,
-                                                                   jnp.ones(3), jnp.ones(3), m_idx, m_w)
-                        s_term = s_term * tint
-                        m_term = jnp.where(ok, m_term, 0.0)
-                    else:
-                        s_term, m_term = _scatter.scatter_and_read(grp.geom, e_in[li], params[f"{sec}.distance"][si] / grp.voxel,
-                                                                   jnp.ones(3), params[f"{sec}.post_tint"][si], m_idx, m_w)
-                        # the lobe's tints divided out again (exact: they are per slot), so the crumb's
-                        # own colour is crumb.color; amount / pi stay the crumb's (crumb_radiance)
-                        m_term = jnp.where(ok, m_term / jnp.where(ok, tint, 1.0), 0.0)
+                    m_term = jnp.where(ok, m_term if own else m_term / jnp.where(ok, tint, 1.0), 0.0)
                     e_march = e_march.at[rows].set(jnp.where((m_slot[rows] == si)[:, None], m_term, e_march[rows]))
                 else:
-                    s_term = _scatter.scatter(grp.geom, e_in[li], params[f"{sec}.distance"][si] / grp.voxel,
-                                              jnp.ones(3), params[f"{sec}.post_tint"][si])
-                    if own:
-                        s_term = s_term * params[f"{sec}.pre_tint"][si]
+                    s_term = _scatter.scatter(grp.geom, e_in[li], dist, jnp.ones(3), post)
+                if own:
+                    s_term = s_term * tint
                 scat[li] = scat[li].at[grp.pix].set(jnp.where(mine, s_term, scat[li][grp.pix]))
             so_term = _scatter.scatter(grp.geom, e_so, params["diffuse.softening_distance"][si] / grp.voxel,
                                        jnp.ones(3), jnp.ones(3))
