@@ -73,6 +73,8 @@ def _timed(cmd: list[str], env: dict, cwd: Path = ROOT) -> dict:
     if r.returncode != 0:
         sys.stderr.write(r.stdout[-3000:] + r.stderr[-3000:])
     return {"wall_s": wall, "cpu_s": (after.ru_utime + after.ru_stime) - (before.ru_utime + before.ru_stime),
+            # kernel time apart: page faults of fresh memory are a large, load-dependent share on these VMs
+            "sys_s": after.ru_stime - before.ru_stime,
             "peak_mb": after.ru_maxrss / 1024.0, "rc": r.returncode, "stdout": r.stdout, "stderr": r.stderr}
 
 
@@ -110,7 +112,8 @@ def main(argv=None) -> int:
             res = _timed([LOOKDEV, "render", str(pk), "--photo", "key", "--presets", str(pk / "presets"),
                           "-o", str(tmp / "big.exr")], _env(tmp / "cache-render"))
             ntri = 20 * 4 ** a.subdivisions
-            _print_row(f"render {ntri:,} tris @ 1024² (cold)", res, f"packet written in {made:.0f} s, not counted")
+            _print_row(f"render {ntri:,} tris @ 1024² (cold)", res,
+                       f"of the CPU s {res['sys_s']:.1f} in the kernel; packet written in {made:.0f} s, not counted")
         if "fit" in rows:
             cache = tmp / "cache-fit"
             for label in ("cold", "warm"):

@@ -52,7 +52,28 @@ _COUNT = _number(int, 1)
 _COUNT0 = _number(int, 0)
 
 
+def _numpy_small_pages() -> None:
+    """Stop numpy asking for transparent huge pages (madvise) on its large arrays, unless the
+    user set ``NUMPY_MADVISE_HUGEPAGE`` (numpy's own switch, which then wins).
+
+    Why: a render allocates and frees hundreds of MB of million-row temporaries; on this
+    project's VMs every fresh 2 MB huge page costs far more than the 4 kB pages it replaces
+    (a cold 1.3M-triangle render spent 6-7 s of 19 s CPU in the kernel, 1.1-1.7 s without;
+    README Benchmarks, issue #14 third pass). Values are unchanged: only the page size differs."""
+    if "NUMPY_MADVISE_HUGEPAGE" in os.environ:
+        return
+    try:
+        from numpy._core.multiarray import _set_madvise_hugepage
+    except ImportError:   # numpy < 2
+        try:
+            from numpy.core.multiarray import _set_madvise_hugepage
+        except ImportError:
+            return
+    _set_madvise_hugepage(False)
+
+
 def cmd_render(a) -> int:
+    _numpy_small_pages()
     from .tools.rendering import render_to_files
 
     res = render_to_files(a.packet, a.photo, presets_dir=a.presets, bind=_binds(a.bind), exr=a.output,
