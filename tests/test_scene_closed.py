@@ -16,9 +16,18 @@ def _cases():
     split = trimesh.Trimesh(box.vertices[box.faces].reshape(-1, 3), np.arange(len(box.faces) * 3).reshape(-1, 3),
                             process=False)
     plane = trimesh.Trimesh([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], [[0, 1, 2], [0, 2, 3]], process=False)
+    # two closed tetrahedra sharing one edge: that edge has four faces, two each way
+    tv = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]], float)
+    tf = np.array([[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]])
+    tet = trimesh.Trimesh(tv, tf, process=False)
+    assert tet.is_watertight and tet.is_winding_consistent
+    tv2 = np.array([[0, 0, 0], [1, 0, 0], [0, -1, 0], [0, 0, -1]], float)   # shares the edge 0-1
+    bowtie = trimesh.Trimesh(np.r_[tv, tv2], np.r_[tf, tf + 4], process=False)
+    doubled = trimesh.Trimesh(sphere.vertices, np.r_[sphere.faces, sphere.faces[:1]], process=False)
     return {"box": (box, True), "sphere": (sphere, True), "holed": (holed, False),
             "flipped": (trimesh.Trimesh(sphere.vertices, flipped, process=False), False),
-            "seamed box": (split, True), "plane": (plane, False)}
+            "seamed box": (split, True), "plane": (plane, False), "tetrahedron": (tet, True),
+            "edge with four faces": (bowtie, False), "a face twice": (doubled, False)}
 
 
 @pytest.mark.parametrize("name", list(_cases()))

@@ -232,16 +232,18 @@ def _is_closed(vertices: np.ndarray, faces: np.ndarray, weld: np.ndarray | None 
     a = f.T.reshape(-1)                               # directed edges a -> b
     b = f[:, [1, 2, 0]].T.reshape(-1)
     n = int(f.max()) + 1
-    # one int64 key per edge: sorting scalars is far faster than unique over (E,2) rows
-    und = np.minimum(a, b) * n + np.maximum(a, b)
-    und.sort()   # in place: these are fresh arrays
-    starts = np.flatnonzero(np.r_[True, und[1:] != und[:-1], True])
-    if not np.all(np.diff(starts) == 2):
+    # one int64 key per directed edge, its undirected edge times 2 plus its direction (n < 2^31:
+    # no overflow); sorting scalars is far faster than unique over (E,2) rows, and one sort answers
+    # both questions: closed (every undirected edge exactly twice) and consistently wound (once
+    # each way) <=> the sorted keys come in pairs 2u, 2u + 1 (then u strictly increases: no third)
+    key = np.minimum(a, b) * n + np.maximum(a, b)
+    key *= 2
+    key += a > b
+    key.sort()   # in place: a fresh array
+    if len(key) % 2:
         return False
-    # consistent winding: each directed edge appears exactly once
-    directed = a * n + b
-    directed.sort()
-    return bool(np.all(directed[1:] != directed[:-1]))
+    first, second = key[0::2], key[1::2]
+    return bool(np.all(first % 2 == 0) and np.all(second == first + 1))
 
 
 # ----------------------------------------------------------------------------- loading
