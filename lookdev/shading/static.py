@@ -160,8 +160,7 @@ def _camera_raster(scene: Scene, camera, H: int, W: int, ss: int) -> dict:
     clip = _camera.to_clip(V, view, proj)
     r = _raster.rasterize(clip, F, (Hs, Ws))   # host arrays: rasterize bins them in numpy
     tri = np.asarray(r.tri_id).reshape(-1)
-    iy, ix = np.divmod(np.nonzero(tri >= 0)[0], Ws)
-    cov = np.bincount((iy // ss) * W + (ix // ss), minlength=H * W).reshape(H, W) / float(ss * ss)
+    cov = (tri >= 0).reshape(H, ss, W, ss).sum(axis=(1, 3)) / float(ss * ss)   # covered supersamples per pixel
     return {"tri": tri, "bary": np.asarray(r.bary).reshape(-1, 2), "depth": np.asarray(r.depth).reshape(-1),
             "V": V, "F": F, "N": N, "face_obj": face_obj, "cam_p": cam_p, "proj": proj, "H": H, "W": W, "ss": ss,
             "coverage": cov.astype(np.float32), "clip": clip, "near": near, "far": far}
@@ -227,19 +226,24 @@ def _adaptive_split(rs: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """
     H, W, ss = rs["H"], rs["W"], rs["ss"]
     Ws = W * ss
-    blk = lambda a: a.reshape(H, ss, W, ss, *a.shape[1:]).swapaxes(1, 2).reshape(H * W, ss * ss, *a.shape[1:])  # noqa: E731
-    sub = blk(np.arange(H * ss * Ws, dtype=np.int64))             # (H*W, ss^2) supersample ids per pixel
-    tri = blk(rs["tri"])                                           # == rs["tri"][sub], without the gather
-    c = (ss * ss) // 2                                             # the centre supersample
-    full = np.all(tri >= 0, axis=1)
+    k = ss * ss
+    # the supersample ids of pixel p's block are base(p) + offs (row-major inside the block):
+    # computed for the pixels that need them, not stored for all H*W (nor tri / depth copied per block)
+    offs = (np.arange(ss)[:, None] * Ws + np.arange(ss)[None, :]).reshape(-1)
+    base = lambda p: (p // W) * (ss * Ws) + (p % W) * ss  # noqa: E731
+    tri_img = rs["tri"]
+    cov = (tri_img >= 0).reshape(H, ss, W, ss)
+    full = cov.all(axis=(1, 3)).reshape(-1)
     cand = np.nonzero(full)[0]
-    tc = tri[cand]
+    sc = base(cand)[:, None] + offs                                # (n, ss^2) supersample ids
+    tc = tri_img[sc]
+    c = k // 2                                                     # the centre supersample
     ok = np.all(rs["face_obj"][tc] == rs["face_obj"][tc[:, c:c + 1]], axis=1)
-    fn = _face_normals_at(rs, tc.reshape(-1)).reshape(len(cand), ss * ss, 3)
+    fn = _face_normals_at(rs, tc.reshape(-1)).reshape(len(cand), k, 3)
     ok &= np.all(np.abs(np.einsum("nkc,nc->nk", fn, fn[:, c])) >= ADAPTIVE_COS, axis=1)
     # linear view depth from NDC z: z_ndc = -P22 + P23 / d (camera.perspective)
     p22, p23 = float(rs["proj"][2, 2]), float(rs["proj"][2, 3])
-    d = (p23 / (blk(rs["depth"])[cand].astype(np.float64) + p22)).reshape(len(cand), ss, ss)
+    d = (p23 / (rs["depth"][sc].astype(np.float64) + p22)).reshape(len(cand), ss, ss)
     m = ss // 2
     gy = (d[:, -1, m] - d[:, 0, m]) / (ss - 1)
     gx = (d[:, m, -1] - d[:, m, 0]) / (ss - 1)
@@ -247,13 +251,14 @@ def _adaptive_split(rs: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     resid = np.abs(d - (d[:, m, m, None, None] + gy[:, None, None] * oy + gx[:, None, None] * ox)).max(axis=(1, 2))
     ok &= resid <= ADAPTIVE_DEPTH_REL * d[:, m, m] + ADAPTIVE_DEPTH_SLOPE * (np.abs(gx) + np.abs(gy))
     uni = cand[ok]
-    others = np.ones(len(sub), bool)
+    others = cov.any(axis=(1, 3)).reshape(-1)   # covered pixels only: an empty one adds no sample
     others[uni] = False
-    rest_all = sub[others].reshape(-1)
-    rest_all = rest_all[rs["tri"][rest_all] >= 0]
-    first = np.concatenate([sub[uni, c], rest_all]).astype(np.int32)
-    weight = np.concatenate([np.full(len(uni), ss * ss, np.float32), np.ones(len(rest_all), np.float32)])
-    rest = np.delete(sub[uni], c, axis=1).astype(np.int32)
+    rest_all = (base(np.nonzero(others)[0])[:, None] + offs).reshape(-1)
+    rest_all = rest_all[tri_img[rest_all] >= 0]
+    bu = base(uni)
+    first = np.concatenate([bu + offs[c], rest_all]).astype(np.int32)
+    weight = np.concatenate([np.full(len(uni), k, np.float32), np.ones(len(rest_all), np.float32)])
+    rest = (bu[:, None] + np.delete(offs, c)).astype(np.int32)
     return first, weight, rest
 
 
