@@ -14,8 +14,6 @@ except ImportError:   # numpy < 2
 
 from lookdev.cli import _numpy_small_pages
 from lookdev.cli import main as cli_main
-from lookdev.extras.synth import sphere_packet
-from lookdev.io.preset import preset_from_dict, save_preset
 
 
 @pytest.fixture()
@@ -26,17 +24,13 @@ def hugepages_on():
     _set_madvise_hugepage(before)
 
 
-def test_render_command_turns_numpy_huge_pages_off(tmp_path, hugepages_on, monkeypatch):
+def test_render_command_turns_numpy_huge_pages_off(tmp_path, hugepages_on, monkeypatch, capsys):
     monkeypatch.delenv("NUMPY_MADVISE_HUGEPAGE", raising=False)
-    pk = sphere_packet(tmp_path / "pk", size=(16, 16), subdivisions=2,
-                       lights=[{"kind": "distant", "direction": [-0.5, -0.5, -1.0], "color": [1.0, 1.0, 1.0],
-                                "intensity": 3.0}])
-    save_preset(preset_from_dict({"format": "lookdev-material/1", "name": "food",
-                                  "diffuse": {"color": [0.7, 0.5, 0.3]}}), tmp_path / "food.toml")
-    assert cli_main(["render", str(pk), "--photo", "photo-0", "--bind", f"food={tmp_path / 'food.toml'}",
-                     "-o", str(tmp_path / "out.exr"), "--quality", "draft"]) == 0
-    assert (tmp_path / "out.exr").is_file()
-    assert _set_madvise_hugepage(True) is False   # the render process ran with small pages
+    # the switch comes first in the command, so a packet that does not exist shows it without
+    # the cost of a render (it ends with the usual one-line error, status 2)
+    assert cli_main(["render", str(tmp_path / "no-packet"), "--photo", "p", "-o", str(tmp_path / "out.exr")]) == 2
+    assert "lookdev: error:" in capsys.readouterr().err
+    assert _set_madvise_hugepage(True) is False   # the render process runs with small pages
 
 
 def test_users_numpy_switch_wins(hugepages_on, monkeypatch):
