@@ -304,12 +304,17 @@ def _load_object(obj: Any, index: int, root: Path | None) -> SceneObject:
     A = T[:3, :3]
     if abs(np.linalg.det(A)) < 1e-12:
         raise LookdevError("transform is singular", file=path, key=f"{okey}.transform")
-    v_h = np.concatenate([v_obj, np.ones((len(v_obj), 1))], axis=1) @ T.T
-    w = v_h[:, 3:4]
-    if np.any(np.abs(w) < 1e-12):
-        raise LookdevError("transform maps vertices to infinity", file=path,
-                           key=f"{okey}.transform")
-    v_world = v_h[:, :3] / w
+    if np.array_equal(T, np.eye(4)):
+        # no transform (the usual case): [v, 1] @ I.T / 1 is v exactly, save that the 1 * 0 term
+        # turns a -0.0 coordinate into +0.0, as v + 0.0 does (the million-row product costs ~0.1-0.3 s)
+        v_world = v_obj + 0.0
+    else:
+        v_h = np.concatenate([v_obj, np.ones((len(v_obj), 1))], axis=1) @ T.T
+        w = v_h[:, 3:4]
+        if np.any(np.abs(w) < 1e-12):
+            raise LookdevError("transform maps vertices to infinity", file=path,
+                               key=f"{okey}.transform")
+        v_world = v_h[:, :3] / w
 
     cross = face_cross(v_obj, faces)   # one cross product for the area check and the normals
     if face_areas(v_obj, faces, cross).max(initial=0.0) <= 0.0:
