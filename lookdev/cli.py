@@ -58,7 +58,7 @@ def _numpy_small_pages() -> None:
 
     Why: a render allocates and frees hundreds of MB of million-row temporaries; on this
     project's VMs every fresh 2 MB huge page costs far more than the 4 kB pages it replaces
-    (a cold 1.3M-triangle render spent 6-7 s of 19 s CPU in the kernel, 1.1-1.7 s without;
+    (a cold 1.3M-triangle render spent 5.4-9 s of its CPU in the kernel, 1.6-2.0 s without;
     README Benchmarks, issue #14 third pass). Values are unchanged: only the page size differs."""
     if "NUMPY_MADVISE_HUGEPAGE" in os.environ:
         return
