@@ -12,6 +12,7 @@ directions the photos cannot see.
 """
 from __future__ import annotations
 
+from functools import partial
 from typing import Any
 
 import equinox as eqx
@@ -193,11 +194,29 @@ def _data_cj_impl(hold, z, dyn):
 _data_cj = jax.custom_jvp(_data_cj_impl, nondiff_argnums=(0,))
 
 
-@_data_cj.defjvp
-def _data_cj_jvp(hold, primals, tangents):
-    z, dyn = primals
-    t = tangents[0]
-    a = eqx.combine(dyn, hold.v)
+class _Same:
+    """The static half of _Args as a jit static argument that compares by content (structure
+    and leaves), so two traces of one fit's residual (the solver's ``init`` and its ``step``) see
+    equal keys and the second reuses the first's trace of :func:`_data_and_jacobian`."""
+
+    def __init__(self, v):
+        self.v = v
+        leaves, treedef = jax.tree_util.tree_flatten(v)
+        self._key = (treedef, tuple(leaves))
+        self._hash = hash(self._key)
+
+    def __hash__(self):
+        return self._hash
+
+    def __eq__(self, other):
+        return isinstance(other, _Same) and self._hash == other._hash and self._key == other._key
+
+
+@partial(jax.jit, static_argnums=0)
+def _data_and_jacobian(same, z, dyn):
+    """(r (m,), J (m, N)): the data residual and its Jacobian, built by groups (a jit of its own:
+    its trace is cached, see _Same)."""
+    a = eqx.combine(dyn, same.v)
     zs = _split(z, a)
     r = _data(zs, a)
     cols = jnp.zeros((r.shape[0], z.shape[0]), r.dtype)
@@ -205,7 +224,14 @@ def _data_cj_jvp(hold, primals, tangents):
         if idx:
             with_g = lambda q, g=g: _data(zs[:g] + (q,) + zs[g + 1:], a)  # noqa: E731
             cols = cols.at[:, np.array(idx, np.int32)].set(jax.jacfwd(with_g)(zs[g]))
-    return r, cols @ t
+    return r, cols
+
+
+@_data_cj.defjvp
+def _data_cj_jvp(hold, primals, tangents):
+    z, dyn = primals
+    r, cols = _data_and_jacobian(_Same(hold.v), z, dyn)
+    return r, cols @ tangents[0]
 
 
 def _residual(z, a: _Args):

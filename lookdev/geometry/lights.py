@@ -490,16 +490,10 @@ def visibility(light, points: np.ndarray, normals: np.ndarray, scene: Scene, qua
     ls = light_shadows(light, scene, q)
     pcf = q.pcf
     if ls.kind in ("point", "distant", "projector"):
-        return ls.maps[0].visibility(p, g, pcf)
+        return _sh.visibility_one(ls.maps[0], p, g, pcf)
     if ls.kind == "dome":
         c = np.maximum(n @ ls.samples.T, 0.0)                  # (N,K) cosine weights
-        acc = np.zeros(len(p))
-        for k, m in enumerate(ls.maps):
-            sel = c[:, k] > 0
-            if np.any(sel):
-                acc[sel] += c[sel, k] * m.visibility(p[sel], g[sel], max(pcf - 1, 1))
-        tot = c.sum(1)
-        return np.where(tot > 0, acc / np.maximum(tot, 1e-300), 1.0).astype(np.float32)
+        return _weighted(ls.maps, c, p, g, max(pcf - 1, 1), mean_fallback=False)
     # rect / sphere: weight per light sample = cos at receiver * cos at light / d^2
     S = ls.samples
     W = np.zeros((len(p), len(S)))
@@ -512,15 +506,27 @@ def visibility(light, points: np.ndarray, normals: np.ndarray, scene: Scene, qua
         if ls.kind == "rect":
             w = w * np.maximum(-(v @ ln), 0.0) / d2
         W[:, s_i] = w
-    acc = np.zeros(len(p))
-    for s_i, m in enumerate(ls.maps):
-        sel = W[:, s_i] > 0
-        if np.any(sel):
-            acc[sel] += W[sel, s_i] * m.visibility(p[sel], g[sel], pcf)
+    return _weighted(ls.maps, W, p, g, pcf, mean_fallback=True)
+
+
+def _weighted(maps, W: np.ndarray, p: np.ndarray, g: np.ndarray, pcf: int, mean_fallback: bool) -> np.ndarray:
+    """(N,) f32 sum_k W[:, k] vis_k / sum_k W[:, k] over the sample maps (W (N,K) >= 0), all
+    maps in one batched lookup (shadows.visibility_batch). Where every weight is 0: the mean
+    over the maps with ``mean_fallback`` (an area light only a sliver of which is above the
+    horizon), else 1."""
     tot = W.sum(1)
-    # where no sample is above the horizon (only a sliver of the light is), use the mean
-    fallback = np.mean([m.visibility(p, g, pcf) for m in ls.maps], axis=0) if np.any(tot <= 0) else 1.0
-    return np.where(tot > 0, acc / np.maximum(tot, 1e-300), fallback).astype(np.float32)
+    tests = [(m, np.nonzero(W[:, k] > 0)[0]) for k, m in enumerate(maps)]
+    everywhere = np.arange(len(p))
+    fallback = mean_fallback and bool(np.any(tot <= 0))
+    if fallback:
+        tests += [(m, everywhere) for m in maps]
+    vis = _sh.visibility_batch(tests, p, g, pcf)
+    acc = np.zeros(len(p))
+    for k in range(len(maps)):
+        sel = tests[k][1]
+        acc[sel] += W[sel, k] * vis[k]
+    fb = np.mean(vis[len(maps):], axis=0) if fallback else 1.0
+    return np.where(tot > 0, acc / np.maximum(tot, 1e-300), fb).astype(np.float32)
 
 
 def irradiance(light, points: np.ndarray, normals: np.ndarray, scene: Scene, quality=None,

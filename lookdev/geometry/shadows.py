@@ -233,38 +233,100 @@ class ShadowMap:
         """Fraction (N,) f32 of PCF taps that see the light. Points outside the frustum are lit
         (maps cover the whole scene, so nothing can occlude them). normals (N,3): the receiver
         plane's normals (geometric normals of the triangles under the points)."""
-        p = np.asarray(points, np.float32).reshape(-1, 3)
-        n = np.asarray(normals, np.float32).reshape(-1, 3)
-        out = np.ones(len(p), np.float32)
-        args = (to_device(self.depth, np.float32), to_device(self.view, np.float32),
-                to_device([self.l, self.r, self.b, self.t, self.far], np.float32))
-        for a in range(0, len(p), _VIS_CHUNK):   # power-of-two buckets: a few compiles per map size
-            k = min(_VIS_CHUNK, len(p) - a)
-            size = max(_VIS_MIN, 1 << (k - 1).bit_length())
-            pc, nc = (np.pad(x[a:a + k], ((0, size - k), (0, 0))) for x in (p, n))
-            out[a:a + k] = np.asarray(_pcf_visibility(*args, pc, nc, persp=self.kind == "persp",
-                                                      pcf=max(int(pcf), 1)))[:k]
+        out = visibility_one(self, points, normals, pcf)
         if valid is not None:
             out = np.where(valid, out, 1.0).astype(np.float32)
         return out
 
 
-_VIS_CHUNK = 32768
+_VIS_CHUNK = 65536   # (map, point) pairs per kernel call
 _VIS_MIN = 1024
 
 
-@functools.partial(jax.jit, static_argnames=("persp", "pcf"))
-def _pcf_visibility(depth, view, lrbtf, p, n, persp: bool, pcf: int):
-    """PCF shadow test of points p (N,3) with receiver normals n (N,3) against one map.
+def _leaves(m, p: np.ndarray, idx: np.ndarray) -> list:
+    """[(ShadowMap, positions into idx), ...]: which single frustum of ``m`` (a ShadowMap,
+    PointShadow or Focused) serves each point p[idx] (p (N,3) f64)."""
+    if isinstance(m, ShadowMap):
+        return [(m, np.arange(len(idx)))]
+    if isinstance(m, PointShadow):
+        if not m.cube:
+            return _leaves(m.maps[0], p, idx)
+        face = np.argmax((p[idx] - m.eye) @ np.stack([f for f, _ in _CUBE]).T, axis=1)
+        return [(leaf, sel[pos]) for k, fm in enumerate(m.maps)
+                for sel in [np.nonzero(face == k)[0]] if len(sel)
+                for leaf, pos in _leaves(fm, p, idx[sel])]
+    if isinstance(m, Focused):
+        q = p[idx]
+        inside = np.all((q >= m.box[0]) & (q <= m.box[1]), axis=1)
+        return [(leaf, sel[pos]) for part, sel in ((m.near, np.nonzero(inside)[0]), (m.wide, np.nonzero(~inside)[0]))
+                if len(sel) for leaf, pos in _leaves(part, p, idx[sel])]
+    raise TypeError(f"not a shadow map: {type(m).__name__}")
 
-    depth (R,R) f32 linear view depth; view (4,4) world->view; lrbtf (5,): frustum l, r, b, t
-    (tangents for a perspective map, world units for an orthographic one) and far. Returns
+
+def visibility_batch(tests, points: np.ndarray, normals: np.ndarray, pcf: int = 3) -> list:
+    """PCF visibility of many (map, point set) tests in a few kernel calls.
+
+    tests: [(m, idx), ...], m a ShadowMap / PointShadow / Focused, idx (k,) int indices into
+    points (N,3) with receiver normals (N,3). Returns [(k,) f32, ...], one per test: the share
+    of pcf x pcf taps of points[idx] that see the light through m. Every (frustum, point) pair of
+    one map shape (kind, resolution) goes through one jitted kernel over stacked maps, so an
+    area light or a dome costs a few calls instead of one per sample map (why: 518 small calls
+    were half of a fit's static data)."""
+    p64 = np.asarray(points, np.float64).reshape(-1, 3)
+    p32 = p64.astype(np.float32)
+    n32 = np.asarray(normals, np.float32).reshape(-1, 3)
+    outs = [np.ones(len(idx), np.float32) for _, idx in tests]
+    groups: dict = {}
+    for t, (m, idx) in enumerate(tests):
+        idx = np.asarray(idx, np.int64).reshape(-1)
+        if len(idx):
+            for leaf, pos in _leaves(m, p64, idx):
+                groups.setdefault((leaf.kind, leaf.res), []).append((leaf, t, pos, idx[pos]))
+    pcf = max(int(pcf), 1)
+    for (kind, res), items in groups.items():
+        n_maps = 1 << (len(items) - 1).bit_length()   # power-of-two map counts: few compiles
+        pad = n_maps - len(items)
+        depths = np.stack([it[0].depth for it in items] + [np.zeros((res, res), np.float32)] * pad)
+        views = np.stack([it[0].view for it in items] + [np.eye(4)] * pad)
+        frusta = np.array([[it[0].l, it[0].r, it[0].b, it[0].t, it[0].far] for it in items] + [[-1, 1, -1, 1, 1]] * pad)
+        args = (to_device(depths, np.float32), to_device(views, np.float32), to_device(frusta, np.float32))
+        li = np.concatenate([np.full(len(it[3]), j, np.int32) for j, it in enumerate(items)])
+        pi = np.concatenate([it[3] for it in items])
+        vals = np.empty(len(pi), np.float32)
+        for a in range(0, len(pi), _VIS_CHUNK):   # power-of-two buckets: a few compiles per map shape
+            k = min(_VIS_CHUNK, len(pi) - a)
+            size = max(_VIS_MIN, 1 << (k - 1).bit_length())
+            sl = np.pad(li[a:a + k], (0, size - k))
+            sp = np.pad(pi[a:a + k], (0, size - k))
+            vals[a:a + k] = np.asarray(_pcf_visibility(*args, sl, p32[sp], n32[sp], persp=kind == "persp", pcf=pcf))[:k]
+        off = 0
+        for leaf, t, pos, _ in items:
+            outs[t][pos] = vals[off:off + len(pos)]
+            off += len(pos)
+    return outs
+
+
+def visibility_one(m, points: np.ndarray, normals: np.ndarray, pcf: int = 3) -> np.ndarray:
+    """(N,) f32 PCF visibility of every point through the map ``m`` (see visibility_batch)."""
+    n = len(np.asarray(points).reshape(-1, 3))
+    return visibility_batch([(m, np.arange(n))], points, normals, pcf)[0]
+
+
+@functools.partial(jax.jit, static_argnames=("persp", "pcf"))
+def _pcf_visibility(depths, views, lrbtf, li, p, n, persp: bool, pcf: int):
+    """PCF shadow test of points p (N,3) with receiver normals n (N,3), each against the map li (N,).
+
+    depths (L,R,R) f32 linear view depth; views (L,4,4) world->view; lrbtf (L,5): frustum l, r,
+    b, t (tangents for perspective maps, world units for orthographic ones) and far. Returns
     (N,) f32: the share of pcf x pcf bilinear taps, one texel apart, that see the light.
     """
-    R = depth.shape[0]
-    l, r, b, t, far = (lrbtf[i] for i in range(5))
-    q = p @ view[:3, :3].T + view[:3, 3]
-    nv = n @ view[:3, :3].T
+    R = depths.shape[1]
+    V = views[li]
+    fr = lrbtf[li]
+    l, r, b, t, far = (fr[:, i] for i in range(5))
+    # p @ V[:3, :3].T + V[:3, 3], the sum written out (one order for every map)
+    q = p[:, 0:1] * V[:, :3, 0] + p[:, 1:2] * V[:, :3, 1] + p[:, 2:3] * V[:, :3, 2] + V[:, :3, 3]
+    nv = n[:, 0:1] * V[:, :3, 0] + n[:, 1:2] * V[:, :3, 1] + n[:, 2:3] * V[:, :3, 2]
     d = -q[:, 2]
     if persp:
         front = d > 1e-12 * jnp.maximum(far, 1.0)
@@ -278,23 +340,24 @@ def _pcf_visibility(depth, view, lrbtf, p, n, persp: bool, pcf: int):
     cy = (t - sy) / (t - b) * R - 0.5
     # world size of one texel at the point (for biases)
     tx = (r - l) / R
-    texel = jnp.abs(tx * d) if persp else jnp.full(d.shape, jnp.abs(tx))
+    texel = jnp.abs(tx * d) if persp else jnp.abs(tx)
     bias = _CONST_BIAS_TEXELS * texel + 1e-6 * jnp.maximum(jnp.abs(far), 1.0)
     offs = np.arange(pcf) - (pcf - 1) / 2.0
     ox, oy = (jnp.asarray(o.reshape(-1), jnp.float32) for o in np.meshgrid(offs, offs))   # (T,)
     ux, uy = cx[:, None] + ox[None], cy[:, None] + oy[None]                               # (N,T)
     x0, y0 = jnp.floor(ux), jnp.floor(uy)
     fx, fy = ux - x0, uy - y0
+    lc, rc, bc, tc = l[:, None], r[:, None], b[:, None], t[:, None]
     lit = jnp.zeros(ux.shape)
     tot = jnp.zeros(ux.shape)   # bilinear weights sum to 1 only up to float32 rounding
     for dx, dy in ((0, 0), (1, 0), (0, 1), (1, 1)):
         xi, yi = x0 + dx, y0 + dy
         w = (fx if dx else 1 - fx) * (fy if dy else 1 - fy)
         inside = (xi >= 0) & (xi < R) & (yi >= 0) & (yi < R)
-        stored = depth[jnp.clip(yi, 0, R - 1).astype(jnp.int32), jnp.clip(xi, 0, R - 1).astype(jnp.int32)]
+        stored = depths[li[:, None], jnp.clip(yi, 0, R - 1).astype(jnp.int32), jnp.clip(xi, 0, R - 1).astype(jnp.int32)]
         # receiver depth where this texel's ray meets the tangent plane
-        sx_t = l + (xi + 0.5) / R * (r - l)
-        sy_t = t - (yi + 0.5) / R * (t - b)
+        sx_t = lc + (xi + 0.5) / R * (rc - lc)
+        sy_t = tc - (yi + 0.5) / R * (tc - bc)
         if persp:
             # ray X = s * (sx_t, sy_t, -1); plane nv.(X - q) = 0
             num = jnp.sum(nv * q, axis=1)[:, None]
@@ -369,17 +432,8 @@ class PointShadow:
     cube: bool
 
     def visibility(self, points: np.ndarray, normals: np.ndarray, pcf: int = 3) -> np.ndarray:
-        if not self.cube:
-            return self.maps[0].visibility(points, normals, pcf)
-        rel = np.asarray(points, np.float64) - self.eye
-        dirs = np.stack([f for f, _ in _CUBE])
-        face = np.argmax(rel @ dirs.T, axis=1)
-        out = np.ones(len(rel), np.float32)
-        for k, m in enumerate(self.maps):
-            sel = face == k
-            if np.any(sel):
-                out[sel] = m.visibility(np.asarray(points)[sel], np.asarray(normals)[sel], pcf)
-        return out
+        """(N,) f32 visibility; each point through the cube face it lies in (argmax of its direction)."""
+        return visibility_one(self, points, normals, pcf)
 
 
 def point_shadow(eye, vertices, faces, bounds, res: int, pcf: int = 3, focus=None) -> PointShadow | None:
@@ -437,11 +491,5 @@ class Focused:
         return getattr(self.wide, name)
 
     def visibility(self, points: np.ndarray, normals: np.ndarray, pcf: int = 3, valid=None) -> np.ndarray:
-        p = np.asarray(points, np.float64)
-        inside = np.all((p >= self.box[0]) & (p <= self.box[1]), axis=1)
-        out = np.empty(len(p), np.float32)
-        if np.any(inside):
-            out[inside] = self.near.visibility(p[inside], np.asarray(normals)[inside], pcf)
-        if not np.all(inside):
-            out[~inside] = self.wide.visibility(p[~inside], np.asarray(normals)[~inside], pcf)
-        return out
+        """(N,) f32 visibility: points inside ``box`` through ``near``, the rest through ``wide``."""
+        return visibility_one(self, points, normals, pcf)

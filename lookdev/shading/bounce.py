@@ -166,7 +166,8 @@ class Bounce:
         e_neg = (em["e_neg"][:, None, :] * self.onehot[:, :, None]).reshape(len(ys), -1)
         px = np.asarray(points, np.float64)
         nx = np.asarray(normals, np.float64)
-        vis = np.stack([m.visibility(px, geo_normals) for m in self.maps], 1).astype(np.float64)   # (R,K)
+        every = np.arange(len(px))   # all patch maps in one batched lookup
+        vis = np.stack(_sh.visibility_batch([(m, every) for m in self.maps], px, geo_normals), 1).astype(np.float64)   # (R,K)
         # A patch centre below (or grazing) the receiver's horizon shadows it by the receiver's
         # own surface, but some of the patch's emitters may be above that horizon, and for those
         # the cosine already says what the own surface hides: trust the test only where the

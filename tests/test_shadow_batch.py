@@ -1,0 +1,60 @@
+"""shadows.visibility_batch: many (map, point set) tests in one kernel call per map shape.
+
+The batched lookup must give every test what that map alone gives (one map per call, as the
+lookup ran before the batch), whatever the mix of map types, index sets and chunking, and
+the physics must hold through it: a point in a ball's umbra reads 0, a point far outside 1."""
+from __future__ import annotations
+
+from types import SimpleNamespace as NS
+
+import numpy as np
+import trimesh
+
+from lookdev.geometry import lights, scene as sc, shadows
+
+
+def _scene():
+    m = trimesh.creation.icosphere(subdivisions=3, radius=3.0)
+    vb, fb = np.asarray(m.vertices) + [0.0, 8.0, 0.0], np.asarray(m.faces)
+    vp = np.array([[-200, 0, -200], [200, 0, -200], [200, 0, 200], [-200, 0, 200]], np.float32)
+    fp = np.array([[0, 2, 1], [0, 3, 2]], np.int32)
+    # a small closed ball over a big open board: focus maps (shadows.Focused) are made
+    return sc.scene_from_arrays([("board", vp, fp), ("ball", vb, fb)], closed=[False, True])
+
+
+def test_batch_equals_one_map_at_a_time_and_keeps_the_umbra(monkeypatch):
+    S = _scene()
+    q = lights.Quality(shadow_res=512, area_samples=2, dome_dirs=8, dome_res=48, pcf=3)
+    point = lights.light_shadows(NS(kind="point", position=(0, 15, 0), color=(1, 1, 1), intensity=1.0), S, q).maps[0]
+    sun = lights.light_shadows(NS(kind="distant", direction=(0.0, -1.0, 0.0), color=(1, 1, 1), intensity=1.0), S, q).maps[0]
+    dome = lights.light_shadows(NS(kind="dome", color=(1, 1, 1), intensity=1.0), S, q).maps
+    assert isinstance(point, shadows.Focused) and point.wide.cube        # cube map behind a focus map
+    assert isinstance(sun, shadows.Focused) and isinstance(sun.wide, shadows.ShadowMap)
+    rng = np.random.default_rng(0)
+    xz = rng.uniform(-60, 60, (3000, 2))
+    p = np.stack([xz[:, 0], np.zeros(len(xz)), xz[:, 1]], 1)
+    n = np.tile([0.0, 1.0, 0.0], (len(p), 1))
+    maps = [point, sun, sun.near, point.wide, *dome]
+    tests = [(m, np.sort(rng.choice(len(p), size=int(rng.integers(0, len(p))), replace=False))) for m in maps]
+    tests.append((sun, np.array([], np.int64)))                             # an empty test
+    tests.append((point, np.array([5, 5, 7])))                             # a repeated point
+    monkeypatch.setattr(shadows, "_VIS_CHUNK", 1500)                       # several chunks per shape
+    batched = shadows.visibility_batch(tests, p, n)
+    monkeypatch.undo()
+    for (m, idx), got in zip(tests, batched):
+        alone = shadows.visibility_batch([(m, idx)], p, n)[0]
+        assert got.shape == (len(idx),) and got.dtype == np.float32
+        np.testing.assert_allclose(got, alone, rtol=0, atol=1e-5)   # float32 rounding of another shape
+    # physics through the batch: under the ball (r 3 at height 8) the point light at height 15
+    # and the sun cast an umbra around the origin; far away both see the light
+    r = np.hypot(p[:, 0], p[:, 2])
+    for k in (0, 1):
+        idx = tests[k][1]
+        v = batched[k]
+        assert np.all(v[r[idx] < 1.0] == 0.0) and np.all(v[r[idx] > 20.0] == 1.0)
+    # the sample maps of one light are one kernel shape: one group, one call for 3000 points
+    calls = []
+    real = shadows._pcf_visibility
+    monkeypatch.setattr(shadows, "_pcf_visibility", lambda *a, **k: calls.append(a[3].shape) or real(*a, **k))
+    shadows.visibility_batch([(m, np.arange(len(p))) for m in dome], p, n, pcf=2)
+    assert len(calls) == 1 and calls[0] == (32768,), calls
