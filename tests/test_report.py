@@ -361,3 +361,19 @@ def test_resolution_scale_resamples_photo_and_mask():
     assert ph.shape == (4, 4, 3) and mk.shape == (4, 4)
     assert np.allclose(ph[:, :2], 0.0, atol=1e-6) and np.allclose(ph[:, 2:], 1.0, atol=1e-6)
     assert mk[:2].all() and not mk[2:].any()
+
+
+def test_photos_side_by_side_match_one_at_a_time(batch):
+    """evaluate_packet's threads render two photos at once: same rows, same order, same numbers
+    (the 'back' photo sees the ball from behind, so the two rows differ from each other)."""
+    from lookdev.tools.report import Job, evaluate_packet
+
+    job = Job(str(batch["packets"] / "good"), str(batch["presets"]), {}, Q, 1.0)
+    one = evaluate_packet(job, threads=1)
+    two = evaluate_packet(job, threads=2)
+    assert [p["name"] for p in two["photos"]] == [p["name"] for p in one["photos"]] == ["front", "back"]
+    for a, b in zip(one["photos"], two["photos"]):
+        assert b["status"] == a["status"] == "ok"
+        assert b["png"] == a["png"]
+        assert {k: v for k, v in b.items() if k not in ("seconds", "png")} == \
+            {k: v for k, v in a.items() if k not in ("seconds", "png")}

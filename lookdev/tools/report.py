@@ -9,7 +9,8 @@ Flow (see docs/report.md for the report.json schema):
 3. Packets whose key has a complete entry in ``REPORTDIR/.cache/KEY.json`` are not rendered.
    The others run :func:`evaluate_packet` — in this process, in a spawn process pool
    (``--workers N``; JAX is not fork-safe) or as Dask tasks (``--scheduler``). It renders
-   and compares one photo at a time and returns metrics plus PNG *bytes*, so workers never
+   and compares one photo at a time (two side by side, in threads, when packets run in this
+   process) and returns metrics plus PNG *bytes*, so workers never
    write into REPORTDIR: the client writes every file (atomically), then frees the bytes.
 4. Pass/fail is applied on the client (thresholds are not part of the cache key), then
    report.json and index.html are written.
@@ -214,13 +215,18 @@ def _preset_info(presets: dict) -> dict:
             for s, p in sorted(presets.items())}
 
 
+PHOTO_THREADS = 2   # photos rendered side by side when packets run in this process (numpy and XLA release the GIL)
+
+
 def evaluate_packet(job: Job, render_fn: Callable | None = None,
-                    on_photo: Callable[[str], None] | None = None) -> dict:
+                    on_photo: Callable[[str], None] | None = None, threads: int = 1) -> dict:
     """Render and compare every photo of one packet. Never raises: failures become ``status: error``.
 
     Returns a plain dict (picklable, for process pools and Dask): packet fields, per-photo
-    metrics, and per photo ``png`` = {kind: PNG bytes} for kinds in :data:`IMAGE_KINDS`.
-    Images are released photo by photo, so memory is bounded by one photo.
+    metrics, and per photo ``png`` = {kind: PNG bytes} for kinds in :data:`IMAGE_KINDS`, in the
+    packet's photo order. ``threads`` photos are rendered at a time (the packet's scene is built
+    once, before), and their images released photo by photo, so memory is bounded by
+    ``threads`` photos.
     """
     t0 = time.perf_counter()
     out: dict[str, Any] = {"name": Path(job.packet_dir).name, "path": job.packet_dir, "status": "ok", "error": None,
@@ -229,13 +235,13 @@ def evaluate_packet(job: Job, render_fn: Callable | None = None,
     log = caught.__enter__()
     warnings.simplefilter("always", LookdevWarning)
     try:
-        return _evaluate(job, render_fn, on_photo, out, t0)
+        return _evaluate(job, render_fn, on_photo, out, t0, threads)
     finally:
         caught.__exit__(None, None, None)
         out["warnings"] = list(dict.fromkeys(str(w.message) for w in log if issubclass(w.category, LookdevWarning)))
 
 
-def _evaluate(job: Job, render_fn, on_photo, out: dict, t0: float) -> dict:
+def _evaluate(job: Job, render_fn, on_photo, out: dict, t0: float, threads: int = 1) -> dict:
     try:
         from ..io.packet import load_packet, load_photo_and_mask
         from .rendering import RenderCache, load_presets_for
@@ -250,10 +256,13 @@ def _evaluate(job: Job, render_fn, on_photo, out: dict, t0: float) -> dict:
         presets = load_presets_for(pk, Path(job.presets_dir) if job.presets_dir else None,
                                    {k: Path(v) for k, v in job.bind.items()})
         out["presets"] = _preset_info(presets)
+        if extra and threads > 1 and len(pk.photos) > 1:
+            extra["cache"].scene(pk)   # built once, before the threads share it
     except Exception as e:
         out.update(status="error", error=_err_text(e), seconds=time.perf_counter() - t0)
         return out
-    for ph in pk.photos:
+
+    def one(ph) -> dict:
         row: dict[str, Any] = {"name": ph.name, "role": ph.role, "file": _rel(ph.file, pk.root), "status": "ok",
                                "error": None}
         t1 = time.perf_counter()
@@ -271,10 +280,23 @@ def _evaluate(job: Job, render_fn, on_photo, out: dict, t0: float) -> dict:
             del res, img, photo, mask, cmp
         except Exception as e:
             row.update(status="error", error=_err_text(e))
-            out["status"], out["error"] = "error", out["error"] or f"photo {ph.name}: {_err_text(e)}"
         row["seconds"] = time.perf_counter() - t1
-        if extra:  # keep the scene, drop this photo's static buffers: memory stays at one photo
+        if extra:  # keep the scene, drop the static buffers: memory stays at ``threads`` photos
             extra["cache"].statics.clear()
+        return row
+
+    def rows():
+        if threads < 2 or len(pk.photos) < 2 or not extra:   # an injected render_fn runs one photo at a time
+            yield from map(one, pk.photos)
+            return
+        from concurrent.futures import ThreadPoolExecutor
+
+        with ThreadPoolExecutor(min(threads, len(pk.photos))) as ex:
+            yield from ex.map(one, pk.photos)   # in photo order
+
+    for ph, row in zip(pk.photos, rows()):
+        if row["status"] == "error":
+            out["status"], out["error"] = "error", out["error"] or f"photo {ph.name}: {row['error']}"
         out["photos"].append(row)
         if on_photo is not None:
             on_photo(ph.name)
@@ -528,7 +550,8 @@ def run_report(packets: list[Path], presets_dir: Path | None, output: Path, *, b
             for i in todo:
                 n = len(_photo_names(plans[i]))
                 ftask = prog.add_task(f"  {plans[i].name}", total=n or None)
-                res = evaluate_packet(plans[i].job, render_fn, on_photo=lambda _n, t=ftask: prog.advance(t))
+                res = evaluate_packet(plans[i].job, render_fn, on_photo=lambda _n, t=ftask: prog.advance(t),
+                                      threads=PHOTO_THREADS)
                 finish(i, res)
                 prog.remove_task(ftask)
                 prog.advance(ptask)
