@@ -21,12 +21,13 @@ O(F*H*W), hopeless at 1M triangles, so every triangle only tests the pixels of i
    on XLA:CPU; item lists are padded to buckets so similar meshes reuse compiled kernels.
 3. Raster kernel (one jit, or windowed passes for huge inputs): per tile, edge tests at the
    k*k pixel centres, depth as the barycentric (convex) combination of vertex NDC depths,
-   near/far and depth_floor tests; z-buffer by scatter-min into a flat (H*W + 1) buffer
-   (slot H*W is a trash slot), then among candidates whose depth equals the z-buffer a
-   scatter-max of the face id: deterministic ties (largest id wins).
-4. Finish: perspective-correct barycentrics of the winning face at each pixel centre with
-   the 2D-homogeneous formula (valid for vertices behind the eye, differentiable in clip;
-   public as `barycentrics`), depth = the z-buffer value (so depth peeling compares exactly).
+   near/far and depth_floor tests; depth test and tie-break in one int64 scatter-min into a
+   flat (H*W + 1) buffer (slot H*W is a trash slot) of keys (order-preserving bits of z) << 32
+   | (2^32 - 1 - face id): nearest wins, deterministic ties (largest id wins); see _depth_key.
+4. Finish: z and id decoded from the keys; perspective-correct barycentrics of the winning
+   face at each pixel centre with the 2D-homogeneous formula (valid for vertices behind the
+   eye, differentiable in clip; public as `barycentrics`), depth = the z bits of the key (so
+   depth peeling compares exactly).
 
 antialias walks silhouette edges in screen space (see its docstring).
 
@@ -238,13 +239,14 @@ def _tri_setup(clip, faces, ex, ex_ok, *, H, W, cull):
 # ----------------------------------------------------------------------------- kernels (jit)
 
 
-def _cover(table, meta, items, floor, depth_eps, k, H, W):
-    """Coverage and depth of k x k pixel tiles.
+def _cover(table, meta, items, orig, floor, depth_eps, k, H, W):
+    """Coverage and depth-id keys of k x k pixel tiles (call under jax.enable_x64: int64 keys).
 
     items (2, N) i32 [tri, local tile number within the triangle's box]; the tile origin is
     (j0 + k * (local % tx), i0 + k * (local // tx)), tx = ceil(nx / k), shifted back on screen.
     Per-tile gathers (column gathers: fast on CPU) are amortised over the tile's k*k pixels.
-    Returns idx (N*k*k,) flat pixel index or H*W (the trash slot) and z (N*k*k,) NDC depth.
+    orig (T,) i32 original face id per table row. Returns idx (N*k*k,) i32 flat pixel index or
+    H*W (the trash slot) and key (N*k*k,) i64 = _depth_key(z, orig[tri]).
     """
     tri, local = items[0], items[1]
     if k == 1:
@@ -277,22 +279,35 @@ def _cover(table, meta, items, floor, depth_eps, k, H, W):
     z = (E[0] * d[12] + E[1] * d[13] + E[2] * d[14]) / den  # convex combination: robust for slivers
     pix = jnp.where(inside, py * W + px, H * W)
     valid = inside & (z >= -1.0) & (z <= 1.0) & (z > floor[pix] + depth_eps)
-    return jnp.where(valid, pix, H * W).reshape(-1), z.reshape(-1)
+    key = _depth_key(z, orig[tri][:, None])  # the id per tile, not per pixel
+    return jnp.where(valid, pix, H * W).reshape(-1), key.reshape(-1)
 
 
-def _tile_tri(items, k):
-    return jnp.broadcast_to(items[0][:, None], (items.shape[1], k * k)).reshape(-1)
+# Depth test and tie-break in ONE int64 scatter-min (instead of a float scatter-min, a gather
+# and an id scatter-max): key = (order-preserving int32 of z) << 32 | (2^32 - 1 - id), so the
+# smallest key is the nearest fragment and, among equal depths, the largest id. The z bits come
+# back exactly (depth peeling compares them). Needs jax.enable_x64 around tracing and calls.
+_EMPTY_KEY = np.iinfo(np.int64).max
 
 
-def _zmin(zbuf, idx, z):
-    return zbuf.at[idx].min(z, mode="promise_in_bounds")
+def _depth_key(z, ids):
+    """(...) f32 NDC depth (finite) and (...) i32 id >= 0 -> (...) i64 key (see above)."""
+    b = jax.lax.bitcast_convert_type(z + 0.0, jnp.int32)  # + 0.0: -0.0 -> +0.0, so they tie
+    s = b ^ ((b >> 31) & 0x7FFFFFFF)  # float order == signed int order (an involution)
+    return (s.astype(jnp.int64) << 32) | (0xFFFFFFFF - ids.astype(jnp.int64))
 
 
-def _idmax(tbuf, orig, tri, idx, z, zbuf):
-    """Among candidates at the z-buffer depth, the largest original triangle id wins."""
-    hw = zbuf.shape[0] - 1
-    win = (zbuf[idx] == z) & (idx < hw)
-    return tbuf.at[jnp.where(win, idx, hw)].max(orig[tri], mode="promise_in_bounds")
+def _key_min(kbuf, idx, key):
+    return kbuf.at[idx].min(key, mode="promise_in_bounds")
+
+
+def _key_decode(kbuf):
+    """(n,) i64 keys -> tri (n,) i32 (-1 empty), depth (n,) f32 (+inf empty)."""
+    empty = kbuf == _EMPTY_KEY
+    s = (kbuf >> 32).astype(jnp.int32)
+    z = jax.lax.bitcast_convert_type(s ^ ((s >> 31) & 0x7FFFFFFF), jnp.float32)
+    tri = (0xFFFFFFFF - (kbuf & 0xFFFFFFFF)).astype(jnp.int32)
+    return jnp.where(empty, -1, tri), jnp.where(empty, jnp.inf, z)
 
 
 def barycentrics(clip, faces, tri_id):
@@ -331,9 +346,9 @@ def barycentrics(clip, faces, tri_id):
     return jnp.where(ok[..., None], b, 0.0)
 
 
-def _finish(clip, faces, tbuf, zbuf, H, W, with_bary):
-    tri = tbuf[: H * W].reshape(H, W)
-    depth = jnp.where(tri >= 0, zbuf[: H * W].reshape(H, W), jnp.inf)
+def _finish(clip, faces, kbuf, H, W, with_bary):
+    tri, depth = _key_decode(kbuf[: H * W])
+    tri, depth = tri.reshape(H, W), depth.reshape(H, W)
     if with_bary:
         bary = barycentrics(clip, faces, tri)
     else:
@@ -344,26 +359,19 @@ def _finish(clip, faces, tbuf, zbuf, H, W, with_bary):
 @partial(jax.jit, static_argnames=("H", "W", "with_bary"))
 def _raster_one(table, meta, items, orig, floor, depth_eps, clip, faces, *, H, W, with_bary):
     """Everything in one kernel: items is a tuple with one (2, N_c) array per tile class."""
-    cover = [_cover(table, meta, it, floor, depth_eps, k, H, W) for it, k in zip(items, _TILES)]
-    # one scatter per buffer (fewer fusions: compile time matters as much as run time here)
+    cover = [_cover(table, meta, it, orig, floor, depth_eps, k, H, W) for it, k in zip(items, _TILES)]
+    # one scatter (fewer fusions: compile time matters as much as run time here)
     idx = jnp.concatenate([c[0] for c in cover])
-    z = jnp.concatenate([c[1] for c in cover])
-    tri = jnp.concatenate([_tile_tri(it, k) for it, k in zip(items, _TILES)])
-    zbuf = _zmin(jnp.full((H * W + 1,), jnp.inf, jnp.float32), idx, z)
-    tbuf = _idmax(jnp.full((H * W + 1,), -1, jnp.int32), orig, tri, idx, z, zbuf)
-    return _finish(clip, faces, tbuf, zbuf, H, W, with_bary)
+    key = jnp.concatenate([c[1] for c in cover])
+    kbuf = _key_min(jnp.full((H * W + 1,), _EMPTY_KEY, jnp.int64), idx, key)
+    return _finish(clip, faces, kbuf, H, W, with_bary)
 
 
-@partial(jax.jit, static_argnames=("k", "H", "W"), donate_argnames=("zbuf",))
-def _pass1(table, meta, items, floor, depth_eps, zbuf, *, k, H, W):
-    idx, z = _cover(table, meta, items, floor, depth_eps, k, H, W)
-    return _zmin(zbuf, idx, z)
-
-
-@partial(jax.jit, static_argnames=("k", "H", "W"), donate_argnames=("tbuf",))
-def _pass2(table, meta, items, floor, depth_eps, orig, zbuf, tbuf, *, k, H, W):
-    idx, z = _cover(table, meta, items, floor, depth_eps, k, H, W)
-    return _idmax(tbuf, orig, _tile_tri(items, k), idx, z, zbuf)
+@partial(jax.jit, static_argnames=("k", "H", "W"), donate_argnames=("kbuf",))
+def _pass1(table, meta, items, orig, floor, depth_eps, kbuf, *, k, H, W):
+    """One window of work items of tile class k into the key buffer (the windowed path)."""
+    idx, key = _cover(table, meta, items, orig, floor, depth_eps, k, H, W)
+    return _key_min(kbuf, idx, key)
 
 
 _finish_jit = jax.jit(_finish, static_argnames=("H", "W", "with_bary"))
@@ -465,18 +473,16 @@ def _raster(clip, faces, resolution, depth_floor, cull, depth_eps, with_bary):
         return to_device(out)
 
     per_class = [[w for c, w, _ in work if c == cc] for cc in range(len(_TILES))]
-    if all(len(p) <= 1 for p in per_class):
-        items = tuple(padded(p[0] if p else np.zeros((2, 0), np.int32)) for p in per_class)
-        return _raster_one(table, meta, items, orig_j, floor, eps, clip_j, faces_j,
-                           H=H, W=W, with_bary=with_bary)
-    work_j = [(c, padded(it, n)) for c, it, n in work]
-    zbuf = to_device(np.full((H * W + 1,), np.inf, np.float32))
-    for c, it in work_j:
-        zbuf = _pass1(table, meta, it, floor, eps, zbuf, k=_TILES[c], H=H, W=W)
-    tbuf = to_device(np.full((H * W + 1,), -1, np.int32))
-    for c, it in work_j:
-        tbuf = _pass2(table, meta, it, floor, eps, orig_j, zbuf, tbuf, k=_TILES[c], H=H, W=W)
-    return _finish_jit(clip_j, faces_j, tbuf, zbuf, H=H, W=W, with_bary=with_bary)
+    with jax.enable_x64(True):  # the int64 depth-id keys (see _depth_key)
+        if all(len(p) <= 1 for p in per_class):
+            items = tuple(padded(p[0] if p else np.zeros((2, 0), np.int32)) for p in per_class)
+            return _raster_one(table, meta, items, orig_j, floor, eps, clip_j, faces_j,
+                               H=H, W=W, with_bary=with_bary)
+        work_j = [(c, padded(it, n)) for c, it, n in work]
+        kbuf = to_device(np.full((H * W + 1,), _EMPTY_KEY, np.int64))
+        for c, it in work_j:
+            kbuf = _pass1(table, meta, it, orig_j, floor, eps, kbuf, k=_TILES[c], H=H, W=W)
+        return _finish_jit(clip_j, faces_j, kbuf, H=H, W=W, with_bary=with_bary)
 
 
 def rasterize(clip, faces, resolution, depth_floor=None, cull=None, depth_eps=1e-6) -> Raster:
