@@ -562,12 +562,22 @@ def interpolate(attr, rast: Raster, faces):
     Returns:
       (H, W, C) float32; 0 where rast.tri_id == -1. Differentiable in attr and rast.bary.
     """
-    attr = jnp.asarray(attr, jnp.float32)
-    faces = jnp.asarray(faces, jnp.int32)
-    valid = rast.tri_id >= 0
-    f = faces[jnp.maximum(rast.tri_id, 0)]  # (H, W, 3)
+    def arr(a):  # jit takes arrays (and tracers) as they are; lists become one array
+        return a if isinstance(a, (jax.Array, np.ndarray)) else np.asarray(a)
+
+    return _interpolate(arr(attr), arr(rast.tri_id), arr(rast.bary), arr(faces))
+
+
+@jax.jit
+def _interpolate(attr, tri_id, bary, faces):
+    # one program: called eagerly (rasterize + interpolate outside jit), its ~10 ops were
+    # dispatched one by one, 7 ms at 256² against 0.25 ms jitted
+    attr = attr.astype(jnp.float32)
+    faces = faces.astype(jnp.int32)
+    valid = tri_id >= 0
+    f = faces[jnp.maximum(tri_id, 0)]  # (H, W, 3)
     a = attr[f]  # (H, W, 3, C)
-    b1, b2 = rast.bary[..., 0:1], rast.bary[..., 1:2]
+    b1, b2 = bary[..., 0:1], bary[..., 1:2]
     out = a[..., 0, :] * (1.0 - b1 - b2) + a[..., 1, :] * b1 + a[..., 2, :] * b2
     return jnp.where(valid[..., None], out, 0.0)
 
