@@ -4,7 +4,9 @@ Usage: .venv/bin/python benchmarks/raster.py [--quick] [--repeats N]
 Each row runs in its own subprocess so its peak RSS (resource.getrusage ru_maxrss) is its own;
 "base RSS" is the process after imports and mesh creation, before any rasterization.
 Wall and CPU times are medians of N warm runs (after the first, compiling, call); "compile" is
-the first call's wall time minus the warm median.
+the first call's wall time minus the warm median. The icosphere rows time `rasterize` plus
+`interpolate` of the vertex normals (a G-buffer, as the user calls them); before the issue #14
+raster pass (branch `raster`) they timed `rasterize` alone.
 """
 from __future__ import annotations
 
@@ -40,22 +42,30 @@ def _scene(sub: int):
 
 
 def run_raster(sub: int, res: int, repeats: int) -> dict:
+    """What a user calls for a G-buffer: rasterize, then interpolate the vertex normals."""
     import jax
+    import jax.numpy as jnp
     import numpy as np
 
     from lookdev.geometry import camera, raster
 
     V, F, view, proj = _scene(sub)
     clip = camera.to_clip(V, view, proj)
+    normals = jnp.asarray(V / np.linalg.norm(V, axis=1, keepdims=True))
+
+    def frame():
+        r = raster.rasterize(clip, F, (res, res))
+        return r, raster.interpolate(normals, r, F)
+
     base = _rss_mb()
     t = time.perf_counter()
-    jax.block_until_ready(raster.rasterize(clip, F, (res, res)))
+    jax.block_until_ready(frame())
     first = time.perf_counter() - t
     ts, cs = [], []
     for _ in range(repeats):
         t, c = time.perf_counter(), time.process_time()
-        r = raster.rasterize(clip, F, (res, res))
-        jax.block_until_ready(r)
+        r, n = frame()
+        jax.block_until_ready((r, n))
         ts.append(time.perf_counter() - t)
         cs.append(time.process_time() - c)
     wall = float(np.median(ts))
