@@ -159,15 +159,17 @@ def _near_triangles(clip: np.ndarray, faces: np.ndarray, nearbad: np.ndarray, H:
 
 
 @partial(jax.jit, static_argnames=("H", "W", "cull"))
-def _tri_setup(clip, faces, ex, ex_ok, *, H, W, cull):
+def _tri_setup(clip, faces, ex, ex_id, *, H, W, cull):
     """Per-triangle coverage data, structure-of-arrays (column gathers are ~7x faster on CPU).
 
     clip (Vp,4) f32; faces (Fp,3) i32 (padding faces are degenerate); ex (3, 3, Ep) f32 extra
-    screen-space triangles [X; Y; Z] from host near-plane clipping, ex_ok (Ep,) bool.
+    screen-space triangles [X; Y; Z] from host near-plane clipping, ex_id (Ep,) i32 their
+    original face ids (-1: unused slot).
     Returns table: tuple of 15 (T,) f32 = edge e (opposite vertex e) at 4e..4e+3
     [ax, ay, s*dx, s*dy], then the three vertex NDC depths; meta: tuple (j0, i0, nx) (T,) i32
-    (bounding box of pixel centres); cls (T,) i32 tile class (index into _TILES, -1 = no
-    pixels); ntiles (T,) i32 tiles of that class covering the box. T = Fp + Ep.
+    (bounding box of pixel centres); orig (T,) i32 the face id of each row; tiles (2, T) i32
+    [tile class (index into _TILES, -1 = no pixels); tiles of that class covering the box]
+    (one array: one device-to-host copy). T = Fp + Ep.
     """
     x, y, z, w = clip[:, 0], clip[:, 1], clip[:, 2], clip[:, 3]
     code = (
@@ -192,7 +194,9 @@ def _tri_setup(clip, faces, ex, ex_ok, *, H, W, cull):
     X = [cat(sx[f[i]], ex[0, i]) for i in range(3)]
     Y = [cat(sy[f[i]], ex[1, i]) for i in range(3)]
     Z = [cat(zn[f[i]], ex[2, i]) for i in range(3)]
-    keep = cat(ok, ex_ok)
+    keep = cat(ok, ex_id >= 0)
+    # padding faces keep their own index: they are degenerate and never cover
+    orig = cat(jnp.arange(faces.shape[0], dtype=jnp.int32), ex_id)
 
     area2 = (X[1] - X[0]) * (Y[2] - Y[0]) - (Y[1] - Y[0]) * (X[2] - X[0])  # > 0: clockwise in NDC
     keep &= (area2 != 0) & jnp.isfinite(area2) & jnp.isfinite(Z[0] + Z[1] + Z[2])
@@ -232,8 +236,8 @@ def _tri_setup(clip, faces, ex, ex_ok, *, H, W, cull):
         best_cost = jnp.where(better, cost, best_cost)
         cls = jnp.where(better, c, cls)
         ntiles = jnp.where(better, n_k, ntiles)
-    cls = jnp.where(keep, cls, -1)
-    return tuple(table), (j0, i0, jnp.maximum(nx, 1)), cls, jnp.where(keep, ntiles, 0)
+    tiles = jnp.stack([jnp.where(keep, cls, -1), jnp.where(keep, ntiles, 0)])
+    return tuple(table), (j0, i0, jnp.maximum(nx, 1)), orig, tiles
 
 
 # ----------------------------------------------------------------------------- kernels (jit)
@@ -356,10 +360,13 @@ def _finish(clip, faces, kbuf, H, W, with_bary):
     return Raster(tri, bary, depth)
 
 
-@partial(jax.jit, static_argnames=("H", "W", "with_bary"))
-def _raster_one(table, meta, items, orig, floor, depth_eps, clip, faces, *, H, W, with_bary):
-    """Everything in one kernel: items is a tuple with one (2, N_c) array per tile class."""
-    cover = [_cover(table, meta, it, orig, floor, depth_eps, k, H, W) for it, k in zip(items, _TILES)]
+@partial(jax.jit, static_argnames=("sizes", "H", "W", "with_bary"))
+def _raster_one(table, meta, items, orig, floor, depth_eps, clip, faces, *, sizes, H, W, with_bary):
+    """Everything in one kernel: items (2, sum(sizes)) holds the work items of each tile class
+    in turn, sizes[c] of class c (one array: one host-to-device copy)."""
+    offs = np.cumsum((0,) + sizes)
+    cover = [_cover(table, meta, items[:, offs[c]: offs[c + 1]], orig, floor, depth_eps, k, H, W)
+             for c, k in enumerate(_TILES)]
     # one scatter (fewer fusions: compile time matters as much as run time here)
     idx = jnp.concatenate([c[0] for c in cover])
     key = jnp.concatenate([c[1] for c in cover])
@@ -424,65 +431,86 @@ def _raster(clip, faces, resolution, depth_floor, cull, depth_eps, with_bary):
         ex_x = ex_y = ex_z = np.zeros((3, 0), np.float32)
         ex_id = np.zeros((0,), np.int32)
     Ep = _bucket(len(ex_id), 16)  # always >= 16 slots: no recompile when a mesh starts to need clipping
-    ex = np.zeros((3, 3, Ep), np.float32)
     n_ex = len(ex_id)
-    ex[0, :, :n_ex], ex[1, :, :n_ex], ex[2, :, :n_ex] = ex_x, ex_y, ex_z
-    ex_ok = np.arange(Ep) < n_ex
-    orig = np.concatenate([np.arange(Fp, dtype=np.int32), _pad_bucket(ex_id, Ep, -1)])
-    orig[F:Fp] = -1
+    if n_ex:
+        ex = np.zeros((3, 3, Ep), np.float32)
+        ex[0, :, :n_ex], ex[1, :, :n_ex], ex[2, :, :n_ex] = ex_x, ex_y, ex_z
+        ex, ex_id = to_device(ex), to_device(_pad_bucket(ex_id, Ep, -1))
+    else:  # the usual case: nothing to clip
+        ex = _constant(np.zeros, (3, 3, Ep), np.float32)
+        ex_id = _constant(np.full, (Ep,), np.int32, -1)
     clip_j, faces_j = to_device(cp), to_device(fp)
 
-    table, meta, cls, ntiles = _tri_setup(clip_j, faces_j, to_device(ex), to_device(ex_ok),
-                                          H=H, W=W, cull=cull)
+    table, meta, orig_j, tiles = _tri_setup(clip_j, faces_j, ex, ex_id, H=H, W=W, cull=cull)
     if depth_floor is None:
-        floor = to_device(np.full((H * W + 1,), -np.inf, np.float32))
+        floor = _constant(np.full, (H * W + 1,), np.float32, -np.inf)
     else:
         df = jnp.asarray(depth_floor, jnp.float32)
         if df.shape != (H, W):
             raise LookdevError(f"depth_floor must be (H, W) = {(H, W)}, got {df.shape}")
         floor = jnp.concatenate([df.reshape(-1), jnp.full((1,), -jnp.inf, jnp.float32)])
-    eps = to_device(np.float32(depth_eps))
-    orig_j = to_device(orig)
+    eps = _constant(np.full, (), np.float32, depth_eps)
     dummy = F  # a padding face: degenerate, never covers
 
-    # work items per tile class: (tri, local tile number); windows bound the memory per launch
-    cls_np, nt_np = np.asarray(cls), np.asarray(ntiles)
-    work = []  # (class index, (2, n) int32 items)
+    # work items (tri, local tile number), grouped by tile class, triangles in increasing order
+    cls_np, nt_np = np.asarray(tiles)
+    sel = np.nonzero(cls_np >= 0)[0]
+    c_sel = cls_np[sel]
+    sel = sel[np.argsort(c_sel, kind="stable")].astype(np.int32)
+    n_t = nt_np[sel].astype(np.int64)
+    tri_all = np.repeat(sel, n_t)
+    cum = np.concatenate([[0], np.cumsum(n_t)])
+    local_all = (np.arange(len(tri_all), dtype=np.int64) - np.repeat(cum[:-1], n_t)).astype(np.int32)
+    # class c's items are tri_all[tile_end[c]: tile_end[c + 1]]
+    tile_end = cum[np.concatenate([[0], np.cumsum(np.bincount(c_sel, minlength=len(_TILES)))])]
+    work = []  # (class index, start, stop, padded size) into tri_all / local_all
     for c, k in enumerate(_TILES):
-        sel = np.nonzero(cls_np == c)[0].astype(np.int32)
-        if len(sel) == 0:
+        a, b = int(tile_end[c]), int(tile_end[c + 1])
+        if b == a:
             continue
-        n_t = nt_np[sel].astype(np.int64)
-        if np.all(n_t == 1):
-            items = np.stack([sel, np.zeros_like(sel)])
-        else:
-            tri = np.repeat(sel, n_t)
-            local = np.arange(len(tri), dtype=np.int64) - np.repeat(np.cumsum(n_t) - n_t, n_t)
-            items = np.stack([tri, local.astype(np.int32)])
+        # windows bound the memory per launch; equal windows, so every window of a class pads
+        # to one bucket: one compile per class
         per = max(1, _WINDOW // (k * k))
-        # equal windows, so every window of a class pads to one bucket: one compile per class
-        n_win = -(-items.shape[1] // per)
-        per = -(-items.shape[1] // n_win)
-        for i in range(0, items.shape[1], per):
-            work.append((c, items[:, i: i + per], _bucket(per, 512)))
+        n_win = -(-(b - a) // per)
+        per = -(-(b - a) // n_win)
+        for i in range(a, b, per):
+            work.append((c, i, min(i + per, b), _bucket(per, 512)))
 
-    def padded(it, n=None):
-        out = np.zeros((2, n or _bucket(it.shape[1], 512)), np.int32)
+    def padded(pieces):  # [(start, stop, size)] -> (2, sum(size)) items on the device, dummy-padded
+        out = np.zeros((2, sum(n for _, _, n in pieces)), np.int32)
         out[0] = dummy
-        out[:, : it.shape[1]] = it
+        o = 0
+        for i, j, n in pieces:
+            out[0, o: o + j - i], out[1, o: o + j - i] = tri_all[i:j], local_all[i:j]
+            o += n
         return to_device(out)
 
-    per_class = [[w for c, w, _ in work if c == cc] for cc in range(len(_TILES))]
     with jax.enable_x64(True):  # the int64 depth-id keys (see _depth_key)
-        if all(len(p) <= 1 for p in per_class):
-            items = tuple(padded(p[0] if p else np.zeros((2, 0), np.int32)) for p in per_class)
-            return _raster_one(table, meta, items, orig_j, floor, eps, clip_j, faces_j,
-                               H=H, W=W, with_bary=with_bary)
-        work_j = [(c, padded(it, n)) for c, it, n in work]
+        classes = [c for c, *_ in work]
+        if len(set(classes)) == len(classes):  # at most one window per class: one kernel
+            pieces = {c: (i, j, n) for c, i, j, n in work}
+            pieces = [pieces.get(c, (0, 0, 512)) for c in range(len(_TILES))]
+            return _raster_one(table, meta, padded(pieces), orig_j, floor, eps, clip_j, faces_j,
+                               sizes=tuple(n for *_, n in pieces), H=H, W=W, with_bary=with_bary)
         kbuf = to_device(np.full((H * W + 1,), _EMPTY_KEY, np.int64))
-        for c, it in work_j:
-            kbuf = _pass1(table, meta, it, orig_j, floor, eps, kbuf, k=_TILES[c], H=H, W=W)
+        for c, i, j, n in work:
+            kbuf = _pass1(table, meta, padded([(i, j, n)]), orig_j, floor, eps, kbuf, k=_TILES[c], H=H, W=W)
         return _finish_jit(clip_j, faces_j, kbuf, H=H, W=W, with_bary=with_bary)
+
+
+_CONSTANTS: dict = {}
+
+
+def _constant(make, shape, dtype, *fill):
+    """A cached device array ``make(shape, *fill, dtype)`` (inputs that are the same every call:
+    no host copy and transfer per call; a few entries, the latest shapes)."""
+    key = (make.__name__, shape, np.dtype(dtype).str, *(float(v) for v in fill))
+    a = _CONSTANTS.get(key)
+    if a is None:
+        if len(_CONSTANTS) >= 16:
+            _CONSTANTS.clear()
+        a = _CONSTANTS[key] = to_device(make(shape, *fill, dtype=dtype))
+    return a
 
 
 def rasterize(clip, faces, resolution, depth_floor=None, cull=None, depth_eps=1e-6) -> Raster:
