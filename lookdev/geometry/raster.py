@@ -21,9 +21,10 @@ O(F*H*W), hopeless at 1M triangles, so every triangle only tests the pixels of i
    on XLA:CPU; item lists are padded to buckets so similar meshes reuse compiled kernels.
 3. Raster kernel (one jit, or windowed passes for huge inputs): per tile, edge tests at the
    k*k pixel centres, depth as the barycentric (convex) combination of vertex NDC depths,
-   near/far and depth_floor tests; depth test and tie-break in one int64 scatter-min into a
-   flat (H*W + 1) buffer (slot H*W is a trash slot) of keys (order-preserving bits of z) << 32
-   | (2^32 - 1 - face id): nearest wins, deterministic ties (largest id wins); see _depth_key.
+   near/far and depth_floor tests; depth test and tie-break in one int64 scatter-min of one
+   k x k window per tile into an (H + 8, W + 8) buffer of keys (order-preserving bits of z)
+   << 32 | (2^32 - 1 - face id), the maximum where a pixel is not covered: nearest wins,
+   deterministic ties (largest id wins); see _depth_key.
 4. Finish: z and id decoded from the keys; perspective-correct barycentrics of the winning
    face at each pixel centre with the 2D-homogeneous formula (valid for vertices behind the
    eye, differentiable in clip; public as `barycentrics`), depth = the z bits of the key (so
@@ -283,8 +284,8 @@ def _cover(table, meta, items, orig, floor, depth_eps, k, H, W):
     z = (E[0] * d[12] + E[1] * d[13] + E[2] * d[14]) / den  # convex combination: robust for slivers
     pix = jnp.where(inside, py * W + px, H * W)
     valid = inside & (z >= -1.0) & (z <= 1.0) & (z > floor[pix] + depth_eps)
-    key = _depth_key(z, orig[tri][:, None])  # the id per tile, not per pixel
-    return jnp.where(valid, pix, H * W).reshape(-1), key.reshape(-1)
+    key = jnp.where(valid, _depth_key(z, orig[tri][:, None]), _EMPTY_KEY)  # the id per tile, not per pixel
+    return jnp.stack([y0, x0], 1), key.reshape(-1, k, k)
 
 
 # Depth test and tie-break in ONE int64 scatter-min (instead of a float scatter-min, a gather
@@ -301,8 +302,16 @@ def _depth_key(z, ids):
     return (s.astype(jnp.int64) << 32) | (0xFFFFFFFF - ids.astype(jnp.int64))
 
 
-def _key_min(kbuf, idx, key):
-    return kbuf.at[idx].min(key, mode="promise_in_bounds")
+_PAD = max(_TILES)  # the key buffer is (H + _PAD, W + _PAD): every tile's window fits in it
+
+
+def _key_min(kbuf, origin, key):
+    """kbuf (H + _PAD, W + _PAD) i64; origin (N, 2) i32 [row, col] of each tile; key (N, k, k)
+    i64 (_EMPTY_KEY where a pixel is not covered). One k x k window per tile: the loop runs per
+    tile, not per pixel (2-3x faster than a scatter of single pixels on XLA:CPU)."""
+    dn = jax.lax.ScatterDimensionNumbers(update_window_dims=(1, 2), inserted_window_dims=(),
+                                         scatter_dims_to_operand_dims=(0, 1))
+    return jax.lax.scatter_min(kbuf, origin, key, dn, mode=jax.lax.GatherScatterMode.PROMISE_IN_BOUNDS)
 
 
 def _key_decode(kbuf):
@@ -351,7 +360,7 @@ def barycentrics(clip, faces, tri_id):
 
 
 def _finish(clip, faces, kbuf, H, W, with_bary):
-    tri, depth = _key_decode(kbuf[: H * W])
+    tri, depth = _key_decode(kbuf[:H, :W].reshape(-1))
     tri, depth = tri.reshape(H, W), depth.reshape(H, W)
     if with_bary:
         bary = barycentrics(clip, faces, tri)
@@ -368,17 +377,16 @@ def _raster_one(table, meta, items, orig, floor, depth_eps, clip, faces, *, size
     cover = [_cover(table, meta, items[:, offs[c]: offs[c + 1]], orig, floor, depth_eps, k, H, W)
              for c, k in enumerate(_TILES)]
     # one scatter (fewer fusions: compile time matters as much as run time here)
-    idx = jnp.concatenate([c[0] for c in cover])
-    key = jnp.concatenate([c[1] for c in cover])
-    kbuf = _key_min(jnp.full((H * W + 1,), _EMPTY_KEY, jnp.int64), idx, key)
+    kbuf = jnp.full((H + _PAD, W + _PAD), _EMPTY_KEY, jnp.int64)
+    for origin, key in cover:
+        kbuf = _key_min(kbuf, origin, key)
     return _finish(clip, faces, kbuf, H, W, with_bary)
 
 
 @partial(jax.jit, static_argnames=("k", "H", "W"), donate_argnames=("kbuf",))
 def _pass1(table, meta, items, orig, floor, depth_eps, kbuf, *, k, H, W):
     """One window of work items of tile class k into the key buffer (the windowed path)."""
-    idx, key = _cover(table, meta, items, orig, floor, depth_eps, k, H, W)
-    return _key_min(kbuf, idx, key)
+    return _key_min(kbuf, *_cover(table, meta, items, orig, floor, depth_eps, k, H, W))
 
 
 _finish_jit = jax.jit(_finish, static_argnames=("H", "W", "with_bary"))
@@ -492,7 +500,7 @@ def _raster(clip, faces, resolution, depth_floor, cull, depth_eps, with_bary):
             pieces = [pieces.get(c, (0, 0, 512)) for c in range(len(_TILES))]
             return _raster_one(table, meta, padded(pieces), orig_j, floor, eps, clip_j, faces_j,
                                sizes=tuple(n for *_, n in pieces), H=H, W=W, with_bary=with_bary)
-        kbuf = to_device(np.full((H * W + 1,), _EMPTY_KEY, np.int64))
+        kbuf = to_device(np.full((H + _PAD, W + _PAD), _EMPTY_KEY, np.int64))
         for c, i, j, n in work:
             kbuf = _pass1(table, meta, padded([(i, j, n)]), orig_j, floor, eps, kbuf, k=_TILES[c], H=H, W=W)
         return _finish_jit(clip_j, faces_j, kbuf, H=H, W=W, with_bary=with_bary)
