@@ -250,8 +250,9 @@ def _cover(table, meta, items, orig, floor, depth_eps, k, H, W):
     items (2, N) i32 [tri, local tile number within the triangle's box]; the tile origin is
     (j0 + k * (local % tx), i0 + k * (local // tx)), tx = ceil(nx / k), shifted back on screen.
     Per-tile gathers (column gathers: fast on CPU) are amortised over the tile's k*k pixels.
-    orig (T,) i32 original face id per table row. Returns idx (N*k*k,) i32 flat pixel index or
-    H*W (the trash slot) and key (N*k*k,) i64 = _depth_key(z, orig[tri]).
+    orig (T,) i32 original face id per table row; floor (H + _PAD, W + _PAD) f32 depth floor.
+    Returns origin (N, 2) i32 [row, col] of each tile and key (N, k, k) i64 =
+    _depth_key(z, orig[tri]) where the pixel is covered, _EMPTY_KEY elsewhere.
     """
     tri, local = items[0], items[1]
     if k == 1:
@@ -282,10 +283,13 @@ def _cover(table, meta, items, orig, floor, depth_eps, k, H, W):
         E.append(Ee)
     den = jnp.where(inside, E[0] + E[1] + E[2], 1.0)
     z = (E[0] * d[12] + E[1] * d[13] + E[2] * d[14]) / den  # convex combination: robust for slivers
-    pix = jnp.where(inside, py * W + px, H * W)
-    valid = inside & (z >= -1.0) & (z <= 1.0) & (z > floor[pix] + depth_eps)
+    origin = jnp.stack([y0, x0], 1)
+    # the floor under each tile: one k x k window per tile, like the key scatter
+    dn = jax.lax.GatherDimensionNumbers(offset_dims=(1, 2), collapsed_slice_dims=(), start_index_map=(0, 1))
+    fl = jax.lax.gather(floor, origin, dn, (k, k), mode=jax.lax.GatherScatterMode.PROMISE_IN_BOUNDS)
+    valid = inside & (z >= -1.0) & (z <= 1.0) & (z > fl.reshape(-1, k * k) + depth_eps)
     key = jnp.where(valid, _depth_key(z, orig[tri][:, None]), _EMPTY_KEY)  # the id per tile, not per pixel
-    return jnp.stack([y0, x0], 1), key.reshape(-1, k, k)
+    return origin, key.reshape(-1, k, k)
 
 
 # Depth test and tie-break in ONE int64 scatter-min (instead of a float scatter-min, a gather
@@ -451,12 +455,12 @@ def _raster(clip, faces, resolution, depth_floor, cull, depth_eps, with_bary):
 
     table, meta, orig_j, tiles = _tri_setup(clip_j, faces_j, ex, ex_id, H=H, W=W, cull=cull)
     if depth_floor is None:
-        floor = _constant(np.full, (H * W + 1,), np.float32, -np.inf)
+        floor = _constant(np.full, (H + _PAD, W + _PAD), np.float32, -np.inf)
     else:
         df = jnp.asarray(depth_floor, jnp.float32)
         if df.shape != (H, W):
             raise LookdevError(f"depth_floor must be (H, W) = {(H, W)}, got {df.shape}")
-        floor = jnp.concatenate([df.reshape(-1), jnp.full((1,), -jnp.inf, jnp.float32)])
+        floor = _pad_floor(df)
     eps = _constant(np.full, (), np.float32, depth_eps)
     dummy = F  # a padding face: degenerate, never covers
 
@@ -504,6 +508,12 @@ def _raster(clip, faces, resolution, depth_floor, cull, depth_eps, with_bary):
         for c, i, j, n in work:
             kbuf = _pass1(table, meta, padded([(i, j, n)]), orig_j, floor, eps, kbuf, k=_TILES[c], H=H, W=W)
         return _finish_jit(clip_j, faces_j, kbuf, H=H, W=W, with_bary=with_bary)
+
+
+@jax.jit
+def _pad_floor(df):
+    """(H, W) f32 depth floor -> (H + _PAD, W + _PAD), -inf (no floor) in the margin."""
+    return jnp.pad(df, ((0, _PAD), (0, _PAD)), constant_values=-jnp.inf)
 
 
 _CONSTANTS: dict = {}
