@@ -168,9 +168,9 @@ def _tri_setup(clip, faces, ex, ex_id, *, H, W, cull):
     original face ids (-1: unused slot).
     Returns table: tuple of 15 (T,) f32 = edge e (opposite vertex e) at 4e..4e+3
     [ax, ay, s*dx, s*dy], then the three vertex NDC depths; meta: tuple (j0, i0, nx) (T,) i32
-    (bounding box of pixel centres); orig (T,) i32 the face id of each row; tiles (2, T) i32
-    [tile class (index into _TILES, -1 = no pixels); tiles of that class covering the box]
-    (one array: one device-to-host copy). T = Fp + Ep.
+    (bounding box of pixel centres); orig (T,) i32 the face id of each row; tiles: tuple of
+    (T,) i32 [tile class (index into _TILES, -1 = no pixels), tiles of that class covering the
+    box]. T = Fp + Ep.
     """
     x, y, z, w = clip[:, 0], clip[:, 1], clip[:, 2], clip[:, 3]
     code = (
@@ -237,7 +237,8 @@ def _tri_setup(clip, faces, ex, ex_id, *, H, W, cull):
         best_cost = jnp.where(better, cost, best_cost)
         cls = jnp.where(better, c, cls)
         ntiles = jnp.where(better, n_k, ntiles)
-    tiles = jnp.stack([jnp.where(keep, cls, -1), jnp.where(keep, ntiles, 0)])
+    # (two outputs: stacked into one array, XLA:CPU computed them 7x slower at 82k triangles)
+    tiles = (jnp.where(keep, cls, -1), jnp.where(keep, ntiles, 0))
     return tuple(table), (j0, i0, jnp.maximum(nx, 1)), orig, tiles
 
 
@@ -465,7 +466,7 @@ def _raster(clip, faces, resolution, depth_floor, cull, depth_eps, with_bary):
     dummy = F  # a padding face: degenerate, never covers
 
     # work items (tri, local tile number), grouped by tile class, triangles in increasing order
-    cls_np, nt_np = np.asarray(tiles)
+    cls_np, nt_np = jax.device_get(tiles)
     sel = np.nonzero(cls_np >= 0)[0]
     c_sel = cls_np[sel]
     sel = sel[np.argsort(c_sel, kind="stable")].astype(np.int32)
