@@ -39,6 +39,7 @@ in NDC (OpenGL convention).
 """
 from __future__ import annotations
 
+import sys
 from functools import partial
 from typing import NamedTuple
 
@@ -297,12 +298,14 @@ def _cover(table, meta, items, orig, floor, depth_eps, k, H, W):
 # and an id scatter-max): key = (order-preserving int32 of z) << 32 | (2^32 - 1 - id), so the
 # smallest key is the nearest fragment and, among equal depths, the largest id. The z bits come
 # back exactly (depth peeling compares them). Needs jax.enable_x64 around tracing and calls.
-_EMPTY_KEY = np.iinfo(np.int64).max
+_EMPTY_KEY = 0x7FFFFFFF << 32  # above every key of a depth in [-1, 1]; its low word decodes to id -1
+_LO = 0 if sys.byteorder == "little" else 1  # the low 32-bit word of an int64 bitcast to 2 x int32
 
 
 def _depth_key(z, ids):
     """(...) f32 NDC depth (finite) and (...) i32 id >= 0 -> (...) i64 key (see above)."""
-    b = jax.lax.bitcast_convert_type(z + 0.0, jnp.int32)  # + 0.0: -0.0 -> +0.0, so they tie
+    b = jax.lax.bitcast_convert_type(z, jnp.int32)
+    b = jnp.where(b == np.int32(-2 ** 31), 0, b)  # -0.0 -> +0.0 (they tie); in bits: XLA folds z + 0.0
     s = b ^ ((b >> 31) & 0x7FFFFFFF)  # float order == signed int order (an involution)
     return (s.astype(jnp.int64) << 32) | (0xFFFFFFFF - ids.astype(jnp.int64))
 
@@ -320,12 +323,16 @@ def _key_min(kbuf, origin, key):
 
 
 def _key_decode(kbuf):
-    """(n,) i64 keys -> tri (n,) i32 (-1 empty), depth (n,) f32 (+inf empty)."""
-    empty = kbuf == _EMPTY_KEY
-    s = (kbuf >> 32).astype(jnp.int32)
+    """(...) i64 keys -> tri (...) i32 (-1 empty), depth (...) f32 (+inf empty).
+
+    In 32-bit words (a bitcast, no 64-bit arithmetic): fused into the barycentrics' loop,
+    64-bit ops there made LLVM round that loop's float maths differently (1 ulp) from
+    barycentrics() under jit."""
+    words = jax.lax.bitcast_convert_type(kbuf, jnp.int32)
+    tri = ~words[..., _LO]  # = id; -1 for the empty key
+    s = words[..., 1 - _LO]
     z = jax.lax.bitcast_convert_type(s ^ ((s >> 31) & 0x7FFFFFFF), jnp.float32)
-    tri = (0xFFFFFFFF - (kbuf & 0xFFFFFFFF)).astype(jnp.int32)
-    return jnp.where(empty, -1, tri), jnp.where(empty, jnp.inf, z)
+    return tri, jnp.where(tri >= 0, z, jnp.inf)
 
 
 def barycentrics(clip, faces, tri_id):
@@ -365,8 +372,7 @@ def barycentrics(clip, faces, tri_id):
 
 
 def _finish(clip, faces, kbuf, H, W, with_bary):
-    tri, depth = _key_decode(kbuf[:H, :W].reshape(-1))
-    tri, depth = tri.reshape(H, W), depth.reshape(H, W)
+    tri, depth = _key_decode(kbuf[:H, :W])
     if with_bary:
         bary = barycentrics(clip, faces, tri)
     else:
