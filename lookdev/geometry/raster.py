@@ -504,7 +504,9 @@ def _raster(clip, faces, resolution, depth_floor, cull, depth_eps, with_bary):
             o += n
         return to_device(out)
 
-    with jax.enable_x64(True):  # the int64 depth-id keys (see _depth_key)
+    # the int64 depth-id keys (see _depth_key); the switch is thread-local (the fit builds its
+    # photos' static data in threads: they keep tracing in 32 bits)
+    with jax.enable_x64(True):
         classes = [c for c, *_ in work]
         if len(set(classes)) == len(classes):  # at most one window per class: one kernel
             pieces = {c: (i, j, n) for c, i, j, n in work}
