@@ -21,12 +21,14 @@ O(F*H*W), hopeless at 1M triangles, so every triangle only tests the pixels of i
    on XLA:CPU; item lists are padded to buckets so similar meshes reuse compiled kernels.
 3. Raster kernel (one jit, or windowed passes for huge inputs): per tile, edge tests at the
    k*k pixel centres, depth as the barycentric (convex) combination of vertex NDC depths,
-   near/far and depth_floor tests; z-buffer by scatter-min into a flat (H*W + 1) buffer
-   (slot H*W is a trash slot), then among candidates whose depth equals the z-buffer a
-   scatter-max of the face id: deterministic ties (largest id wins).
-4. Finish: perspective-correct barycentrics of the winning face at each pixel centre with
-   the 2D-homogeneous formula (valid for vertices behind the eye, differentiable in clip;
-   public as `barycentrics`), depth = the z-buffer value (so depth peeling compares exactly).
+   near/far and depth_floor tests; depth test and tie-break in one int64 scatter-min of one
+   k x k window per tile into an (H + 8, W + 8) buffer of keys (order-preserving bits of z)
+   << 32 | (2^32 - 1 - face id), the maximum where a pixel is not covered: nearest wins,
+   deterministic ties (largest id wins); see _depth_key.
+4. Finish: z and id decoded from the keys; perspective-correct barycentrics of the winning
+   face at each pixel centre with the 2D-homogeneous formula (valid for vertices behind the
+   eye, differentiable in clip; public as `barycentrics`), depth = the z bits of the key (so
+   depth peeling compares exactly).
 
 antialias walks silhouette edges in screen space (see its docstring).
 
@@ -37,6 +39,7 @@ in NDC (OpenGL convention).
 """
 from __future__ import annotations
 
+import sys
 from functools import partial
 from typing import NamedTuple
 
@@ -158,15 +161,17 @@ def _near_triangles(clip: np.ndarray, faces: np.ndarray, nearbad: np.ndarray, H:
 
 
 @partial(jax.jit, static_argnames=("H", "W", "cull"))
-def _tri_setup(clip, faces, ex, ex_ok, *, H, W, cull):
+def _tri_setup(clip, faces, ex, ex_id, *, H, W, cull):
     """Per-triangle coverage data, structure-of-arrays (column gathers are ~7x faster on CPU).
 
     clip (Vp,4) f32; faces (Fp,3) i32 (padding faces are degenerate); ex (3, 3, Ep) f32 extra
-    screen-space triangles [X; Y; Z] from host near-plane clipping, ex_ok (Ep,) bool.
+    screen-space triangles [X; Y; Z] from host near-plane clipping, ex_id (Ep,) i32 their
+    original face ids (-1: unused slot).
     Returns table: tuple of 15 (T,) f32 = edge e (opposite vertex e) at 4e..4e+3
     [ax, ay, s*dx, s*dy], then the three vertex NDC depths; meta: tuple (j0, i0, nx) (T,) i32
-    (bounding box of pixel centres); cls (T,) i32 tile class (index into _TILES, -1 = no
-    pixels); ntiles (T,) i32 tiles of that class covering the box. T = Fp + Ep.
+    (bounding box of pixel centres); orig (T,) i32 the face id of each row; tiles: tuple of
+    (T,) i32 [tile class (index into _TILES, -1 = no pixels), tiles of that class covering the
+    box]. T = Fp + Ep.
     """
     x, y, z, w = clip[:, 0], clip[:, 1], clip[:, 2], clip[:, 3]
     code = (
@@ -191,7 +196,9 @@ def _tri_setup(clip, faces, ex, ex_ok, *, H, W, cull):
     X = [cat(sx[f[i]], ex[0, i]) for i in range(3)]
     Y = [cat(sy[f[i]], ex[1, i]) for i in range(3)]
     Z = [cat(zn[f[i]], ex[2, i]) for i in range(3)]
-    keep = cat(ok, ex_ok)
+    keep = cat(ok, ex_id >= 0)
+    # padding faces keep their own index: they are degenerate and never cover
+    orig = cat(jnp.arange(faces.shape[0], dtype=jnp.int32), ex_id)
 
     area2 = (X[1] - X[0]) * (Y[2] - Y[0]) - (Y[1] - Y[0]) * (X[2] - X[0])  # > 0: clockwise in NDC
     keep &= (area2 != 0) & jnp.isfinite(area2) & jnp.isfinite(Z[0] + Z[1] + Z[2])
@@ -231,20 +238,23 @@ def _tri_setup(clip, faces, ex, ex_ok, *, H, W, cull):
         best_cost = jnp.where(better, cost, best_cost)
         cls = jnp.where(better, c, cls)
         ntiles = jnp.where(better, n_k, ntiles)
-    cls = jnp.where(keep, cls, -1)
-    return tuple(table), (j0, i0, jnp.maximum(nx, 1)), cls, jnp.where(keep, ntiles, 0)
+    # (two outputs: stacked into one array, XLA:CPU computed them 7x slower at 82k triangles)
+    tiles = (jnp.where(keep, cls, -1), jnp.where(keep, ntiles, 0))
+    return tuple(table), (j0, i0, jnp.maximum(nx, 1)), orig, tiles
 
 
 # ----------------------------------------------------------------------------- kernels (jit)
 
 
-def _cover(table, meta, items, floor, depth_eps, k, H, W):
-    """Coverage and depth of k x k pixel tiles.
+def _cover(table, meta, items, orig, floor, depth_eps, k, H, W):
+    """Coverage and depth-id keys of k x k pixel tiles (call under jax.enable_x64: int64 keys).
 
     items (2, N) i32 [tri, local tile number within the triangle's box]; the tile origin is
     (j0 + k * (local % tx), i0 + k * (local // tx)), tx = ceil(nx / k), shifted back on screen.
     Per-tile gathers (column gathers: fast on CPU) are amortised over the tile's k*k pixels.
-    Returns idx (N*k*k,) flat pixel index or H*W (the trash slot) and z (N*k*k,) NDC depth.
+    orig (T,) i32 original face id per table row; floor (H + _PAD, W + _PAD) f32 depth floor.
+    Returns origin (N, 2) i32 [row, col] of each tile and key (N, k, k) i64 =
+    _depth_key(z, orig[tri]) where the pixel is covered, _EMPTY_KEY elsewhere.
     """
     tri, local = items[0], items[1]
     if k == 1:
@@ -275,24 +285,54 @@ def _cover(table, meta, items, floor, depth_eps, k, H, W):
         E.append(Ee)
     den = jnp.where(inside, E[0] + E[1] + E[2], 1.0)
     z = (E[0] * d[12] + E[1] * d[13] + E[2] * d[14]) / den  # convex combination: robust for slivers
-    pix = jnp.where(inside, py * W + px, H * W)
-    valid = inside & (z >= -1.0) & (z <= 1.0) & (z > floor[pix] + depth_eps)
-    return jnp.where(valid, pix, H * W).reshape(-1), z.reshape(-1)
+    origin = jnp.stack([y0, x0], 1)
+    # the floor under each tile: one k x k window per tile, like the key scatter
+    dn = jax.lax.GatherDimensionNumbers(offset_dims=(1, 2), collapsed_slice_dims=(), start_index_map=(0, 1))
+    fl = jax.lax.gather(floor, origin, dn, (k, k), mode=jax.lax.GatherScatterMode.PROMISE_IN_BOUNDS)
+    valid = inside & (z >= -1.0) & (z <= 1.0) & (z > fl.reshape(-1, k * k) + depth_eps)
+    key = jnp.where(valid, _depth_key(z, orig[tri][:, None]), _EMPTY_KEY)  # the id per tile, not per pixel
+    return origin, key.reshape(-1, k, k)
 
 
-def _tile_tri(items, k):
-    return jnp.broadcast_to(items[0][:, None], (items.shape[1], k * k)).reshape(-1)
+# Depth test and tie-break in ONE int64 scatter-min (instead of a float scatter-min, a gather
+# and an id scatter-max): key = (order-preserving int32 of z) << 32 | (2^32 - 1 - id), so the
+# smallest key is the nearest fragment and, among equal depths, the largest id. The z bits come
+# back exactly (depth peeling compares them). Needs jax.enable_x64 around tracing and calls.
+_EMPTY_KEY = 0x7FFFFFFF << 32  # above every key of a depth in [-1, 1]; its low word decodes to id -1
+_LO = 0 if sys.byteorder == "little" else 1  # the low 32-bit word of an int64 bitcast to 2 x int32
 
 
-def _zmin(zbuf, idx, z):
-    return zbuf.at[idx].min(z, mode="promise_in_bounds")
+def _depth_key(z, ids):
+    """(...) f32 NDC depth (finite) and (...) i32 id >= 0 -> (...) i64 key (see above)."""
+    b = jax.lax.bitcast_convert_type(z, jnp.int32)
+    b = jnp.where(b == np.int32(-2 ** 31), 0, b)  # -0.0 -> +0.0 (they tie); in bits: XLA folds z + 0.0
+    s = b ^ ((b >> 31) & 0x7FFFFFFF)  # float order == signed int order (an involution)
+    return (s.astype(jnp.int64) << 32) | (0xFFFFFFFF - ids.astype(jnp.int64))
 
 
-def _idmax(tbuf, orig, tri, idx, z, zbuf):
-    """Among candidates at the z-buffer depth, the largest original triangle id wins."""
-    hw = zbuf.shape[0] - 1
-    win = (zbuf[idx] == z) & (idx < hw)
-    return tbuf.at[jnp.where(win, idx, hw)].max(orig[tri], mode="promise_in_bounds")
+_PAD = max(_TILES)  # the key buffer is (H + _PAD, W + _PAD): every tile's window fits in it
+
+
+def _key_min(kbuf, origin, key):
+    """kbuf (H + _PAD, W + _PAD) i64; origin (N, 2) i32 [row, col] of each tile; key (N, k, k)
+    i64 (_EMPTY_KEY where a pixel is not covered). One k x k window per tile: the loop runs per
+    tile, not per pixel (2-3x faster than a scatter of single pixels on XLA:CPU)."""
+    dn = jax.lax.ScatterDimensionNumbers(update_window_dims=(1, 2), inserted_window_dims=(),
+                                         scatter_dims_to_operand_dims=(0, 1))
+    return jax.lax.scatter_min(kbuf, origin, key, dn, mode=jax.lax.GatherScatterMode.PROMISE_IN_BOUNDS)
+
+
+def _key_decode(kbuf):
+    """(...) i64 keys -> tri (...) i32 (-1 empty), depth (...) f32 (+inf empty).
+
+    In 32-bit words (a bitcast, no 64-bit arithmetic): fused into the barycentrics' loop,
+    64-bit ops there made LLVM round that loop's float maths differently (1 ulp) from
+    barycentrics() under jit."""
+    words = jax.lax.bitcast_convert_type(kbuf, jnp.int32)
+    tri = ~words[..., _LO]  # = id; -1 for the empty key
+    s = words[..., 1 - _LO]
+    z = jax.lax.bitcast_convert_type(s ^ ((s >> 31) & 0x7FFFFFFF), jnp.float32)
+    return tri, jnp.where(tri >= 0, z, jnp.inf)
 
 
 def barycentrics(clip, faces, tri_id):
@@ -331,9 +371,8 @@ def barycentrics(clip, faces, tri_id):
     return jnp.where(ok[..., None], b, 0.0)
 
 
-def _finish(clip, faces, tbuf, zbuf, H, W, with_bary):
-    tri = tbuf[: H * W].reshape(H, W)
-    depth = jnp.where(tri >= 0, zbuf[: H * W].reshape(H, W), jnp.inf)
+def _finish(clip, faces, kbuf, H, W, with_bary):
+    tri, depth = _key_decode(kbuf[:H, :W])
     if with_bary:
         bary = barycentrics(clip, faces, tri)
     else:
@@ -341,29 +380,24 @@ def _finish(clip, faces, tbuf, zbuf, H, W, with_bary):
     return Raster(tri, bary, depth)
 
 
-@partial(jax.jit, static_argnames=("H", "W", "with_bary"))
-def _raster_one(table, meta, items, orig, floor, depth_eps, clip, faces, *, H, W, with_bary):
-    """Everything in one kernel: items is a tuple with one (2, N_c) array per tile class."""
-    cover = [_cover(table, meta, it, floor, depth_eps, k, H, W) for it, k in zip(items, _TILES)]
-    # one scatter per buffer (fewer fusions: compile time matters as much as run time here)
-    idx = jnp.concatenate([c[0] for c in cover])
-    z = jnp.concatenate([c[1] for c in cover])
-    tri = jnp.concatenate([_tile_tri(it, k) for it, k in zip(items, _TILES)])
-    zbuf = _zmin(jnp.full((H * W + 1,), jnp.inf, jnp.float32), idx, z)
-    tbuf = _idmax(jnp.full((H * W + 1,), -1, jnp.int32), orig, tri, idx, z, zbuf)
-    return _finish(clip, faces, tbuf, zbuf, H, W, with_bary)
+@partial(jax.jit, static_argnames=("sizes", "H", "W", "with_bary"))
+def _raster_one(table, meta, items, orig, floor, depth_eps, clip, faces, *, sizes, H, W, with_bary):
+    """Everything in one kernel: items (2, sum(sizes)) holds the work items of each tile class
+    in turn, sizes[c] of class c (one array: one host-to-device copy)."""
+    offs = np.cumsum((0,) + sizes)
+    cover = [_cover(table, meta, items[:, offs[c]: offs[c + 1]], orig, floor, depth_eps, k, H, W)
+             for c, k in enumerate(_TILES)]
+    # one scatter (fewer fusions: compile time matters as much as run time here)
+    kbuf = jnp.full((H + _PAD, W + _PAD), _EMPTY_KEY, jnp.int64)
+    for origin, key in cover:
+        kbuf = _key_min(kbuf, origin, key)
+    return _finish(clip, faces, kbuf, H, W, with_bary)
 
 
-@partial(jax.jit, static_argnames=("k", "H", "W"), donate_argnames=("zbuf",))
-def _pass1(table, meta, items, floor, depth_eps, zbuf, *, k, H, W):
-    idx, z = _cover(table, meta, items, floor, depth_eps, k, H, W)
-    return _zmin(zbuf, idx, z)
-
-
-@partial(jax.jit, static_argnames=("k", "H", "W"), donate_argnames=("tbuf",))
-def _pass2(table, meta, items, floor, depth_eps, orig, zbuf, tbuf, *, k, H, W):
-    idx, z = _cover(table, meta, items, floor, depth_eps, k, H, W)
-    return _idmax(tbuf, orig, _tile_tri(items, k), idx, z, zbuf)
+@partial(jax.jit, static_argnames=("k", "H", "W"), donate_argnames=("kbuf",))
+def _pass1(table, meta, items, orig, floor, depth_eps, kbuf, *, k, H, W):
+    """One window of work items of tile class k into the key buffer (the windowed path)."""
+    return _key_min(kbuf, *_cover(table, meta, items, orig, floor, depth_eps, k, H, W))
 
 
 _finish_jit = jax.jit(_finish, static_argnames=("H", "W", "with_bary"))
@@ -416,67 +450,94 @@ def _raster(clip, faces, resolution, depth_floor, cull, depth_eps, with_bary):
         ex_x = ex_y = ex_z = np.zeros((3, 0), np.float32)
         ex_id = np.zeros((0,), np.int32)
     Ep = _bucket(len(ex_id), 16)  # always >= 16 slots: no recompile when a mesh starts to need clipping
-    ex = np.zeros((3, 3, Ep), np.float32)
     n_ex = len(ex_id)
-    ex[0, :, :n_ex], ex[1, :, :n_ex], ex[2, :, :n_ex] = ex_x, ex_y, ex_z
-    ex_ok = np.arange(Ep) < n_ex
-    orig = np.concatenate([np.arange(Fp, dtype=np.int32), _pad_bucket(ex_id, Ep, -1)])
-    orig[F:Fp] = -1
+    if n_ex:
+        ex = np.zeros((3, 3, Ep), np.float32)
+        ex[0, :, :n_ex], ex[1, :, :n_ex], ex[2, :, :n_ex] = ex_x, ex_y, ex_z
+        ex, ex_id = to_device(ex), to_device(_pad_bucket(ex_id, Ep, -1))
+    else:  # the usual case: nothing to clip
+        ex = _constant(np.zeros, (3, 3, Ep), np.float32)
+        ex_id = _constant(np.full, (Ep,), np.int32, -1)
     clip_j, faces_j = to_device(cp), to_device(fp)
 
-    table, meta, cls, ntiles = _tri_setup(clip_j, faces_j, to_device(ex), to_device(ex_ok),
-                                          H=H, W=W, cull=cull)
+    table, meta, orig_j, tiles = _tri_setup(clip_j, faces_j, ex, ex_id, H=H, W=W, cull=cull)
     if depth_floor is None:
-        floor = to_device(np.full((H * W + 1,), -np.inf, np.float32))
+        floor = _constant(np.full, (H + _PAD, W + _PAD), np.float32, -np.inf)
     else:
         df = jnp.asarray(depth_floor, jnp.float32)
         if df.shape != (H, W):
             raise LookdevError(f"depth_floor must be (H, W) = {(H, W)}, got {df.shape}")
-        floor = jnp.concatenate([df.reshape(-1), jnp.full((1,), -jnp.inf, jnp.float32)])
-    eps = to_device(np.float32(depth_eps))
-    orig_j = to_device(orig)
+        floor = _pad_floor(df)
+    eps = _constant(np.full, (), np.float32, depth_eps)
     dummy = F  # a padding face: degenerate, never covers
 
-    # work items per tile class: (tri, local tile number); windows bound the memory per launch
-    cls_np, nt_np = np.asarray(cls), np.asarray(ntiles)
-    work = []  # (class index, (2, n) int32 items)
+    # work items (tri, local tile number), grouped by tile class, triangles in increasing order
+    cls_np, nt_np = jax.device_get(tiles)
+    sel = np.nonzero(cls_np >= 0)[0]
+    c_sel = cls_np[sel]
+    sel = sel[np.argsort(c_sel, kind="stable")].astype(np.int32)
+    n_t = nt_np[sel].astype(np.int64)
+    tri_all = np.repeat(sel, n_t)
+    cum = np.concatenate([[0], np.cumsum(n_t)])
+    local_all = (np.arange(len(tri_all), dtype=np.int64) - np.repeat(cum[:-1], n_t)).astype(np.int32)
+    # class c's items are tri_all[tile_end[c]: tile_end[c + 1]]
+    tile_end = cum[np.concatenate([[0], np.cumsum(np.bincount(c_sel, minlength=len(_TILES)))])]
+    work = []  # (class index, start, stop, padded size) into tri_all / local_all
     for c, k in enumerate(_TILES):
-        sel = np.nonzero(cls_np == c)[0].astype(np.int32)
-        if len(sel) == 0:
+        a, b = int(tile_end[c]), int(tile_end[c + 1])
+        if b == a:
             continue
-        n_t = nt_np[sel].astype(np.int64)
-        if np.all(n_t == 1):
-            items = np.stack([sel, np.zeros_like(sel)])
-        else:
-            tri = np.repeat(sel, n_t)
-            local = np.arange(len(tri), dtype=np.int64) - np.repeat(np.cumsum(n_t) - n_t, n_t)
-            items = np.stack([tri, local.astype(np.int32)])
+        # windows bound the memory per launch; equal windows, so every window of a class pads
+        # to one bucket: one compile per class
         per = max(1, _WINDOW // (k * k))
-        # equal windows, so every window of a class pads to one bucket: one compile per class
-        n_win = -(-items.shape[1] // per)
-        per = -(-items.shape[1] // n_win)
-        for i in range(0, items.shape[1], per):
-            work.append((c, items[:, i: i + per], _bucket(per, 512)))
+        n_win = -(-(b - a) // per)
+        per = -(-(b - a) // n_win)
+        for i in range(a, b, per):
+            work.append((c, i, min(i + per, b), _bucket(per, 512)))
 
-    def padded(it, n=None):
-        out = np.zeros((2, n or _bucket(it.shape[1], 512)), np.int32)
+    def padded(pieces):  # [(start, stop, size)] -> (2, sum(size)) items on the device, dummy-padded
+        out = np.zeros((2, sum(n for _, _, n in pieces)), np.int32)
         out[0] = dummy
-        out[:, : it.shape[1]] = it
+        o = 0
+        for i, j, n in pieces:
+            out[0, o: o + j - i], out[1, o: o + j - i] = tri_all[i:j], local_all[i:j]
+            o += n
         return to_device(out)
 
-    per_class = [[w for c, w, _ in work if c == cc] for cc in range(len(_TILES))]
-    if all(len(p) <= 1 for p in per_class):
-        items = tuple(padded(p[0] if p else np.zeros((2, 0), np.int32)) for p in per_class)
-        return _raster_one(table, meta, items, orig_j, floor, eps, clip_j, faces_j,
-                           H=H, W=W, with_bary=with_bary)
-    work_j = [(c, padded(it, n)) for c, it, n in work]
-    zbuf = to_device(np.full((H * W + 1,), np.inf, np.float32))
-    for c, it in work_j:
-        zbuf = _pass1(table, meta, it, floor, eps, zbuf, k=_TILES[c], H=H, W=W)
-    tbuf = to_device(np.full((H * W + 1,), -1, np.int32))
-    for c, it in work_j:
-        tbuf = _pass2(table, meta, it, floor, eps, orig_j, zbuf, tbuf, k=_TILES[c], H=H, W=W)
-    return _finish_jit(clip_j, faces_j, tbuf, zbuf, H=H, W=W, with_bary=with_bary)
+    # the int64 depth-id keys (see _depth_key); the switch is thread-local (the fit builds its
+    # photos' static data in threads: they keep tracing in 32 bits)
+    with jax.enable_x64(True):
+        classes = [c for c, *_ in work]
+        if len(set(classes)) == len(classes):  # at most one window per class: one kernel
+            pieces = {c: (i, j, n) for c, i, j, n in work}
+            pieces = [pieces.get(c, (0, 0, 512)) for c in range(len(_TILES))]
+            return _raster_one(table, meta, padded(pieces), orig_j, floor, eps, clip_j, faces_j,
+                               sizes=tuple(n for *_, n in pieces), H=H, W=W, with_bary=with_bary)
+        kbuf = to_device(np.full((H + _PAD, W + _PAD), _EMPTY_KEY, np.int64))
+        for c, i, j, n in work:
+            kbuf = _pass1(table, meta, padded([(i, j, n)]), orig_j, floor, eps, kbuf, k=_TILES[c], H=H, W=W)
+        return _finish_jit(clip_j, faces_j, kbuf, H=H, W=W, with_bary=with_bary)
+
+
+@jax.jit
+def _pad_floor(df):
+    """(H, W) f32 depth floor -> (H + _PAD, W + _PAD), -inf (no floor) in the margin."""
+    return jnp.pad(df, ((0, _PAD), (0, _PAD)), constant_values=-jnp.inf)
+
+
+_CONSTANTS: dict = {}
+
+
+def _constant(make, shape, dtype, *fill):
+    """A cached device array ``make(shape, *fill, dtype)`` (inputs that are the same every call:
+    no host copy and transfer per call; a few entries, the latest shapes)."""
+    key = (make.__name__, shape, np.dtype(dtype).str, *(float(v) for v in fill))
+    a = _CONSTANTS.get(key)
+    if a is None:
+        if len(_CONSTANTS) >= 16:
+            _CONSTANTS.clear()
+        a = _CONSTANTS[key] = to_device(make(shape, *fill, dtype=dtype))
+    return a
 
 
 def rasterize(clip, faces, resolution, depth_floor=None, cull=None, depth_eps=1e-6) -> Raster:
@@ -556,12 +617,22 @@ def interpolate(attr, rast: Raster, faces):
     Returns:
       (H, W, C) float32; 0 where rast.tri_id == -1. Differentiable in attr and rast.bary.
     """
-    attr = jnp.asarray(attr, jnp.float32)
-    faces = jnp.asarray(faces, jnp.int32)
-    valid = rast.tri_id >= 0
-    f = faces[jnp.maximum(rast.tri_id, 0)]  # (H, W, 3)
+    def arr(a):  # jit takes arrays (and tracers) as they are; lists become one array
+        return a if isinstance(a, (jax.Array, np.ndarray)) else np.asarray(a)
+
+    return _interpolate(arr(attr), arr(rast.tri_id), arr(rast.bary), arr(faces))
+
+
+@jax.jit
+def _interpolate(attr, tri_id, bary, faces):
+    # one program: called eagerly (rasterize + interpolate outside jit), its ~10 ops were
+    # dispatched one by one, 7 ms at 256² against 0.25 ms jitted
+    attr = attr.astype(jnp.float32)
+    faces = faces.astype(jnp.int32)
+    valid = tri_id >= 0
+    f = faces[jnp.maximum(tri_id, 0)]  # (H, W, 3)
     a = attr[f]  # (H, W, 3, C)
-    b1, b2 = rast.bary[..., 0:1], rast.bary[..., 1:2]
+    b1, b2 = bary[..., 0:1], bary[..., 1:2]
     out = a[..., 0, :] * (1.0 - b1 - b2) + a[..., 1, :] * b1 + a[..., 2, :] * b2
     return jnp.where(valid[..., None], out, 0.0)
 
