@@ -3,7 +3,8 @@
 Usage: .venv/bin/python benchmarks/raster.py [--quick] [--repeats N]
 Each row runs in its own subprocess so its peak RSS (resource.getrusage ru_maxrss) is its own;
 "base RSS" is the process after imports and mesh creation, before any rasterization.
-Wall and CPU times are medians of N warm runs (after the first, compiling, call); "compile" is
+Wall and CPU times are medians of N warm runs (default 20; after the first, compiling, call: the
+few calls after a compile run 2-3x slower, so a median of 5 reads high); "compile" is
 the first call's wall time minus the warm median. The icosphere rows time `rasterize` plus
 `interpolate` of the vertex normals (a G-buffer, as the user calls them); before the issue #14
 raster pass (branch `raster`) they timed `rasterize` alone.
@@ -130,7 +131,7 @@ def run_lambert(sub: int, res: int, repeats: int) -> dict:
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--repeats", type=int, default=20)   # the 2-3 calls after a compile run 2-3x slower
     ap.add_argument("--quick", action="store_true", help="skip the 1.3M-triangle rows")
     ap.add_argument("--one", nargs=3, metavar=("KIND", "SUB", "RES"), help=argparse.SUPPRESS)
     a = ap.parse_args()
