@@ -284,13 +284,17 @@ def visibility_batch(tests, points: np.ndarray, normals: np.ndarray, pcf: int = 
                 groups.setdefault((leaf.kind, leaf.res), []).append((leaf, t, pos, idx[pos]))
     pcf = max(int(pcf), 1)
     for (kind, res), items in groups.items():
-        n_maps = 1 << (len(items) - 1).bit_length()   # power-of-two map counts: few compiles
-        pad = n_maps - len(items)
-        depths = np.stack([it[0].depth for it in items] + [np.zeros((res, res), np.float32)] * pad)
-        views = np.stack([it[0].view for it in items] + [np.eye(4)] * pad)
-        frusta = np.array([[it[0].l, it[0].r, it[0].b, it[0].t, it[0].far] for it in items] + [[-1, 1, -1, 1, 1]] * pad)
+        slot: dict = {}   # each frustum stacked once, however many tests use it
+        for it in items:
+            slot.setdefault(id(it[0]), (len(slot), it[0]))
+        maps = [m for _, m in slot.values()]
+        n_maps = 1 << (len(maps) - 1).bit_length()   # power-of-two map counts: few compiles
+        pad = n_maps - len(maps)
+        depths = np.stack([m.depth for m in maps] + [np.zeros((res, res), np.float32)] * pad)
+        views = np.stack([m.view for m in maps] + [np.eye(4)] * pad)
+        frusta = np.array([[m.l, m.r, m.b, m.t, m.far] for m in maps] + [[-1, 1, -1, 1, 1]] * pad)
         args = (to_device(depths, np.float32), to_device(views, np.float32), to_device(frusta, np.float32))
-        li = np.concatenate([np.full(len(it[3]), j, np.int32) for j, it in enumerate(items)])
+        li = np.concatenate([np.full(len(it[3]), slot[id(it[0])][0], np.int32) for it in items])
         pi = np.concatenate([it[3] for it in items])
         vals = np.empty(len(pi), np.float32)
         for a in range(0, len(pi), _VIS_CHUNK):   # power-of-two buckets: a few compiles per map shape
