@@ -345,3 +345,25 @@ def test_why_unconstrained_reasons():
     assert why["a"]["diffuse.softening"].startswith("at its upper bound 1"), why
     for slot in ("a", "b"):   # one reason for every flagged key, none for the others
         assert set(why.get(slot, {})) == {v.key for i, v in enumerate(vs) if v.slot == slot and unc["flagged"][i]}
+
+
+def test_holdouts_built_beside_the_solve_match_a_serial_fit(sphere, monkeypatch):
+    """A one-level fit builds its holdout statics on a thread while the solve runs and renders
+    the before images beside it (fitter.build_levels_later, solve._run_level); everything it
+    reports must equal the all-serial fit (no thread at all), bit for bit."""
+    from lookdev.fitting import fitter as F, solve as S
+
+    start = P.with_values(truth(), DIFFUSE_START)
+    side = fit(sphere, start, params="diffuse", max_steps=6, quality=Q, progress=False)
+    assert side.report["timings"]["static_holdouts_beside_solve"] > 0   # the holdout took the thread path
+    monkeypatch.setattr(F, "BUILD_THREADS", 1)
+    monkeypatch.setattr(S, "BEFORE_ON_THREAD", False)
+    serial = fit(sphere, start, params="diffuse", max_steps=6, quality=Q, progress=False)
+    assert "static_holdouts_beside_solve" not in serial.report["timings"]
+    assert [r["name"] for r in side.photos] == [r["name"] for r in serial.photos] == ["key", "side", "hold"]
+    assert side.losses == serial.losses
+    assert np.array_equal(side.params["food"]["diffuse.color"], serial.params["food"]["diffuse.color"])
+    assert side.photos == serial.photos   # every error before and after, exposures
+    for name, imgs in side.images.items():
+        for which, img in imgs.items():
+            assert np.array_equal(np.asarray(img), np.asarray(serial.images[name][which])), (name, which)

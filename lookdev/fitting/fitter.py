@@ -79,6 +79,7 @@ Method
 """
 from __future__ import annotations
 
+import concurrent.futures
 import dataclasses
 import datetime as _dt
 import math
@@ -171,6 +172,41 @@ def build_levels(pk, scene, photos, presets, settings, scale, max_distance, exp_
 
     with ThreadPoolExecutor(BUILD_THREADS) as ex:
         return list(ex.map(one, photos))
+
+
+@dataclasses.dataclass
+class Pending:
+    """Photo levels still being built on a thread: ``levels`` a future of their PhotoLevels (in
+    ``photos`` order), ``statics`` one future per photo of its StaticPhoto, ``seconds`` the
+    build's own time once done."""
+
+    photos: list
+    levels: concurrent.futures.Future
+    statics: tuple
+    seconds: list
+
+
+def build_levels_later(pk, scene, photos, presets, settings, scale, keys=()) -> Pending:
+    """:func:`build_levels` of ``photos`` on a thread, so a one-level fit's holdout photos (the
+    solve never reads them) are built while the fit photos' solve traces and compiles."""
+    pool = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="lookdev-holdouts")
+    secs: list = []
+
+    def run():
+        t = time.perf_counter()
+        out = build_levels(pk, scene, photos, presets, settings, scale, None, {}, keys)
+        secs.append(time.perf_counter() - t)
+        return out
+
+    levels = pool.submit(run)
+    pool.shutdown(wait=False)
+    statics = []
+    for i in range(len(photos)):
+        f: concurrent.futures.Future = concurrent.futures.Future()
+        levels.add_done_callback(lambda lv, f=f, i=i: f.set_exception(lv.exception()) if lv.exception() is not None
+                                 else f.set_result(lv.result()[i].static))
+        statics.append(f)
+    return Pending(list(photos), levels, tuple(statics), secs)
 
 
 def _make_args(levels: list[PhotoLevel], base: dict, vars_: list, n_exp: int, lo, hi, is_log, z_ref,
@@ -478,19 +514,22 @@ class Solved:
     losses: list[float]
     level_of_step: list[int]
     static_seconds: float
+    background_static_seconds: float = 0.0   # holdouts built beside the solve (build_levels_later)
 
 
 def solve_levels(plan: FitPlan, unk: Unknowns, levels0: list[PhotoLevel], solver: str, max_steps: int, quality,
-                 con=None, stop_rtol: float = STOP_RTOL) -> Solved:
+                 con=None, stop_rtol: float = STOP_RTOL, pending: Pending | None = None) -> Solved:
     """One solve per level, each from the previous level's solution; statics of later levels are
-    built like ``lookdev render`` builds them for the current values (scatter grid margin)."""
+    built like ``lookdev render`` builds them for the current values (scatter grid margin).
+    ``pending``: level 0's photos still being built (a one-level fit's holdouts); they join the
+    final images, in the packet's photo order."""
     pk, slots, scales = plan.packet, plan.slots, plan.scales
     z = unk.z0.copy()
     z_start = unk.z0.copy()
     n_exp = len(unk.exp_index)
     losses, lev_of_step, runs = [], [], []
     levels = args = None
-    static_s = 0.0
+    static_s = later_s = 0.0
     for li, scale in enumerate(scales):
         cur_params = unk.params_at(z, len(slots))
         cur_presets = {s: with_values(plan.work[s].converted(pk.units), {k: np.asarray(cur_params[k][si]) for k in plan.keys})
@@ -506,10 +545,22 @@ def solve_levels(plan: FitPlan, unk: Unknowns, levels0: list[PhotoLevel], solver
         static_s += time.perf_counter() - tt
         args = _make_args(levels, cur_params, unk.vars, n_exp, unk.lo, unk.hi, unk.is_log, z_start, unk.splits)
         label = f"{scale:g}x"
-        final = (jnp.asarray(z_start), tuple(pl.static for pl in levels), tuple(pl.exp_index for pl in levels)) \
-            if last else None
+        later = pending if li == 0 and pending is not None else None
+        order = [ph.name for ph in pk.photos]
+        if later is not None:   # the holdouts' images render from their statics once built
+            both = sorted([(pl.photo.name, pl.static, pl.exp_index) for pl in levels]
+                          + [(ph.name, f, unk.exp_index.get(ph.name, -1)) for ph, f in zip(later.photos, later.statics)],
+                          key=lambda t: order.index(t[0]))
+        else:
+            both = [(pl.photo.name, pl.static, pl.exp_index) for pl in levels]
+        final = (jnp.asarray(z_start), tuple(b[1] for b in both), tuple(b[2] for b in both)) if last else None
         run = _run_level(solver, z, args, max_steps, _progress_line(con, label) if con is not None else None, final,
                          stop_rtol)
+        if later is not None:
+            for pl in later.levels.result():
+                pl.exp_index = unk.exp_index.get(pl.photo.name, -1)
+            levels = sorted(levels + later.levels.result(), key=lambda pl: order.index(pl.photo.name))
+            later_s = later.seconds[0]
         if con is not None:
             con.print(f"  level {label}: {run.steps} steps, {run.result}, loss {run.losses[-1] if run.losses else float('nan'):.4g}, "
                       f"{run.seconds:.1f} s")
@@ -517,7 +568,7 @@ def solve_levels(plan: FitPlan, unk: Unknowns, levels0: list[PhotoLevel], solver
         losses += run.losses
         lev_of_step += [li] * len(run.losses)
         runs.append(run)
-    return Solved(z, runs, levels, args, losses, lev_of_step, static_s)
+    return Solved(z, runs, levels, args, losses, lev_of_step, static_s, later_s)
 
 
 def final_images(sol: Solved, z_start: np.ndarray):
@@ -738,10 +789,18 @@ def fit(packet, start: Preset | str | Path, bind: dict[str, Preset | str | Path]
     # start values instead of adding columns the photos cannot fill.
     tt = time.perf_counter()
     one = len(plan.scales) == 1
+    photos0 = pk.photos if one else plan.fit_photos
+    presets0 = {s: plan.work[s].converted(pk.units) for s in plan.slots}
+    # a one-level fit's holdouts are built on a thread while the solve starts (it reads only
+    # the fit photos); their statics are the same either way
+    later = [ph for ph in photos0 if ph.role != "fit"] if one and BUILD_THREADS > 1 else []
+    if len(later) == len(photos0):
+        later = []
     with _status(con, f"level 0: building static data at {plan.scales[0]:g}x"):
-        levels0 = build_levels(pk, plan.scene, pk.photos if one else plan.fit_photos,
-                               {s: plan.work[s].converted(pk.units) for s in plan.slots}, level_settings(quality, one),
-                               plan.scales[0], None, {}, plan.keys)
+        levels0 = build_levels(pk, plan.scene, [ph for ph in photos0 if ph not in later], presets0,
+                               level_settings(quality, one), plan.scales[0], None, {}, plan.keys)
+    pending = build_levels_later(pk, plan.scene, later, presets0, level_settings(quality, one), plan.scales[0],
+                                 plan.keys) if later else None
     static_s = time.perf_counter() - tt
     unk = make_unknowns(plan, visible_slots(levels0))
     for pl in levels0:
@@ -751,8 +810,10 @@ def fit(packet, start: Preset | str | Path, bind: dict[str, Preset | str | Path]
 
     if not (stop_rtol >= 0):
         raise LookdevError("--stop-rtol must be >= 0", key="--stop-rtol")
-    sol = solve_levels(plan, unk, levels0, solver, max_steps, quality, con, stop_rtol)
+    sol = solve_levels(plan, unk, levels0, solver, max_steps, quality, con, stop_rtol, pending)
     timings = {"static": static_s + sol.static_seconds}
+    if pending is not None:
+        timings["static_holdouts_beside_solve"] = sol.background_static_seconds
     for scale, run in zip(plan.scales, sol.runs):
         timings[f"solve_{scale:g}x"] = run.seconds
 

@@ -1,6 +1,7 @@
 """One optimistix solve per coarse-to-fine level: a host loop over one jitted solver step."""
 from __future__ import annotations
 
+import concurrent.futures
 import dataclasses
 import math
 import time
@@ -174,9 +175,11 @@ def _images_of(z, args, statics, exp_index):
     return tuple(_image(z, args, st, e) for st, e in zip(statics, exp_index))
 
 
-def final_outputs(z, args, z_start, statics, exp_index, held=(), rest=None):
+def final_outputs(z, args, z_start, statics, exp_index, held=(), rest=None, before=None):
     """(J, r, images before, images after) at the solution z: J (m, N) and r (m,) the data
     Jacobian and residual, the images (h, w, 3) per photo of ``statics`` at ``z_start`` and z.
+    ``before``: the images at ``z_start`` when already rendered (:func:`_run_level` renders them
+    while the solve runs).
 
     ``held``: (iterate, state arrays) pairs of solver states produced by steps (``rest`` the
     :class:`_Hold` of the states' other leaves); where one's iterate is z, J and r are read
@@ -189,8 +192,9 @@ def final_outputs(z, args, z_start, statics, exp_index, held=(), rest=None):
             break
     else:
         J, r = _jacobian(jnp.asarray(z), args)
-    return J, r, _images_of(jnp.asarray(z_start), args, statics, exp_index), _images_of(jnp.asarray(z), args, statics,
-                                                                                         exp_index)
+    if before is None:
+        before = _images_of(jnp.asarray(z_start), args, statics, exp_index)
+    return J, r, before, _images_of(jnp.asarray(z), args, statics, exp_index)
 
 
 _init = eqx.filter_jit(_init_impl)
@@ -207,6 +211,10 @@ def _jacobian_impl(z, args):
 
 
 _jacobian = eqx.filter_jit(_jacobian_impl)
+
+
+# The final level's before images render on a thread beside the solve (False: after it).
+BEFORE_ON_THREAD = True
 
 
 @dataclasses.dataclass
@@ -229,8 +237,24 @@ def _run_level(solver_name: str, z0: np.ndarray, args: _Args, max_steps: int,
     import optimistix as optx
 
     t0 = time.perf_counter()
+    before_images = None
+    if final is not None:
+        # A static may be a future (fitter.build_levels_later: a holdout still being built).
+        z_start, statics, exp_index = final
+    if final is not None and BEFORE_ON_THREAD:
+        # The before images need only the start, so they render on a thread while the solve
+        # runs: with an empty compile cache their programs (one per photo structure, as many
+        # seconds as the step's own) compile on the second core beside the step's.
+
+        def render_before():
+            sts = tuple(s.result() if isinstance(s, concurrent.futures.Future) else s for s in statics)
+            return sts, tuple(np.asarray(x) for x in _images_of(jnp.asarray(z_start), args, sts, exp_index))
+
+        pool = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="lookdev-before")
+        before_images = pool.submit(render_before)
+        pool.shutdown(wait=False)
     solver = _make_solver(solver_name, stop_rtol)
-    before = TRACES["solve"]
+    traces0 = TRACES["solve"]
     monitor = StepMonitor(on_step)
     z = jnp.asarray(z0, jnp.float32)
     state, aux = _init(solver, z, args)
@@ -262,12 +286,15 @@ def _run_level(solver_name: str, z0: np.ndarray, args: _Args, max_steps: int,
     z = np.asarray(z, np.float32)
     extra = None
     if final is not None:
-        z_start, statics, exp_index = final
+        if before_images is not None:
+            statics, imgs0 = before_images.result()
+        else:
+            statics, imgs0 = tuple(s.result() if isinstance(s, concurrent.futures.Future) else s for s in statics), None
         extra = tuple(jax.tree_util.tree_map(np.asarray, final_outputs(z, args, z_start, statics, exp_index,
-                                                                         held, rest)))
+                                                                         held, rest, imgs0)))
     losses = monitor.best_losses()
     name = result_name(result)
     if not np.all(np.isfinite(z)):   # cannot happen with BestSoFar, but never hand NaN on
         z, name, extra = np.asarray(z0, np.float32), "nonfinite", None
-    return _LevelRun(z, int(steps), name, losses, float(aux["loss"]), TRACES["solve"] - before,
+    return _LevelRun(z, int(steps), name, losses, float(aux["loss"]), TRACES["solve"] - traces0,
                      time.perf_counter() - t0, extra)
