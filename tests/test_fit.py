@@ -367,3 +367,36 @@ def test_holdouts_built_beside_the_solve_match_a_serial_fit(sphere, monkeypatch)
     for name, imgs in side.images.items():
         for which, img in imgs.items():
             assert np.array_equal(np.asarray(img), np.asarray(serial.images[name][which])), (name, which)
+
+
+def test_render_after_a_fit_runs_the_program_the_fit_rendered_with(sphere):
+    """The fit's before / after images go through ``shading.shade_jit``, the program ``lookdev
+    render`` and ``report`` run, so rendering the fitted presets afterwards traces and compiles
+    no shade program (across processes the same module is what JAX's persistent compile cache
+    keys on). Before, the fit's images were a program of their own and this compiled jit(shade)."""
+    import logging
+
+    import jax
+
+    class Log(logging.Handler):
+        def __init__(self):
+            super().__init__(logging.DEBUG)
+            self.msgs = []
+
+        def emit(self, record):
+            self.msgs.append(record.getMessage())
+
+    jax.clear_caches()   # the packet's truth renders compiled shade too
+    res = fit(sphere, P.with_values(truth(), DIFFUSE_START), params="diffuse", max_steps=2, quality=Q, progress=False)
+    log, logger = Log(), logging.getLogger("jax")
+    level = logger.level
+    logger.addHandler(log)
+    logger.setLevel(logging.DEBUG)
+    try:
+        with jax.log_compiles(True):
+            img = render(sphere, "key", res.presets, quality=Q).image
+    finally:
+        logger.removeHandler(log)
+        logger.setLevel(level)
+    assert np.all(np.isfinite(img)) and img.max() > 0
+    assert not [m for m in log.msgs if m.startswith("Compiling jit(shade)")], [m[:80] for m in log.msgs]

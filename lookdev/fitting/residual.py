@@ -241,12 +241,26 @@ def _residual(z, a: _Args):
 
 
 def _images(z, a: _Args, statics: tuple, exp_index: tuple[int, ...]):
-    """(h, w, 3) renders of ``statics`` at z (exposure fitted where exp_index >= 0)."""
+    """(h, w, 3) float32 numpy renders of ``statics`` at z (exposure fitted where exp_index >= 0).
+
+    Each photo is rendered by ``shading.shade_jit``, the very program ``lookdev render`` /
+    ``report`` run: given the same statics, a report after a fit loads it from the persistent
+    compile cache instead of compiling it again. The parameters come from a small program.
+    """
     from .. import shading
 
     TRACES["images"] += 1
+    params, gains = _image_inputs(z, a, tuple(exp_index))
+    out = []
+    for st, g in zip(statics, np.asarray(gains)):
+        img = np.asarray(shading.shade_jit(params, st), np.float32)
+        out.append(np.asarray(composite(img, None if st.behind is None else np.asarray(st.behind)) * g, np.float32))
+    return tuple(out)
+
+
+@partial(eqx.filter_jit)
+def _image_inputs(z, a: _Args, exp_index: tuple):
+    """(stacked shading parameters, (P,) exposure gains) at z for photos with ``exp_index``."""
     zs = _split(z, a)
-    params = _params(zs, a)
-    return tuple(composite(shading.shade(params, st), st.behind) * _exposure(zs, a, e)
-                 for st, e in zip(statics, exp_index))
+    return _params(zs, a), jnp.stack([jnp.asarray(_exposure(zs, a, e), jnp.float32) for e in exp_index])
 

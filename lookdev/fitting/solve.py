@@ -165,14 +165,10 @@ def _f_info(state):
     return None
 
 
-def _image_impl(z, args, static, exp_index):
-    """One photo's (h, w, 3) render at z: one program per photo structure, shared by the
-    before and after images."""
-    return _images(z, args, (static,), (exp_index,))[0]
-
-
 def _images_of(z, args, statics, exp_index):
-    return tuple(_image(z, args, st, e) for st, e in zip(statics, exp_index))
+    """Each photo's (h, w, 3) render at z (residual._images: one program per photo structure,
+    shared by the before and after images and with ``lookdev render`` / ``report``)."""
+    return _images(z, args, tuple(statics), tuple(exp_index))
 
 
 def final_outputs(z, args, z_start, statics, exp_index, held=(), rest=None, before=None):
@@ -201,7 +197,6 @@ _init = eqx.filter_jit(_init_impl)
 _step = eqx.filter_jit(_step_impl)
 _finish = eqx.filter_jit(_finish_impl)
 _state_jacobian = eqx.filter_jit(_state_jacobian_impl)
-_image = eqx.filter_jit(_image_impl)
 
 
 def _jacobian_impl(z, args):
