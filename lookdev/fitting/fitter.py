@@ -145,6 +145,7 @@ class PhotoLevel:
 
 
 BUILD_THREADS = 2   # photos' static data built side by side (numpy and XLA release the GIL)
+HOLDOUTS_BESIDE_SOLVE = True   # a one-level fit builds its holdouts' statics while it solves
 
 
 def build_levels(pk, scene, photos, presets, settings, scale, max_distance, exp_index, keys=()) -> list[PhotoLevel]:
@@ -793,7 +794,7 @@ def fit(packet, start: Preset | str | Path, bind: dict[str, Preset | str | Path]
     presets0 = {s: plan.work[s].converted(pk.units) for s in plan.slots}
     # a one-level fit's holdouts are built on a thread while the solve starts (it reads only
     # the fit photos); their statics are the same either way
-    later = [ph for ph in photos0 if ph.role != "fit"] if one and BUILD_THREADS > 1 else []
+    later = [ph for ph in photos0 if ph.role != "fit"] if one and BUILD_THREADS > 1 and HOLDOUTS_BESIDE_SOLVE else []
     if len(later) == len(photos0):
         later = []
     with _status(con, f"level 0: building static data at {plan.scales[0]:g}x"):

@@ -263,6 +263,8 @@ def _run_level(solver_name: str, z0: np.ndarray, args: _Args, max_steps: int,
     # the state that went into that step holds f_info there (not init's, which holds zeros)
     at_best = None
     while steps < int(max_steps):
+        if before_images is not None and before_images.done() and before_images.exception() is not None:
+            before_images.result()   # a holdout that cannot be built (bad input) stops the fit now
         z_in, state_in = z, state
         z, state, aux, done, res = _step(solver, z, args, state, rest)
         steps += 1
