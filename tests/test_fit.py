@@ -400,4 +400,3 @@ def test_render_after_a_fit_runs_the_program_the_fit_rendered_with(sphere):
         logger.setLevel(level)
     assert np.all(np.isfinite(img)) and img.max() > 0
     assert not [m for m in log.msgs if m.startswith("Compiling jit(shade)")], [m[:80] for m in log.msgs]
-
