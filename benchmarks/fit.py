@@ -2,6 +2,7 @@
 
     python benchmarks/fit.py [PACKET ...] [--preset materials/generic.toml] [--max-steps 40]
                              [--resolution 1.0] [--out /tmp/lookdev-fit-bench] [--params KEYS]
+                             [--stop-rtol 1e-3] [--stop-window 6] [--json ROWS.json]
 
 Each packet is fitted in its own subprocess (so peak memory is per packet, ru_maxrss) from
 ONE generic start preset for every food slot (a non-food slot, the board in truth.json, is
@@ -11,6 +12,10 @@ total seconds (compile and static work included), peak RSS, mean CIEDE2000 on fi
 photos before -> after, and the worst fit and holdout photo. ``--params`` is ``lookdev fit``'s
 (comma list of keys or sections); a leading ``+`` adds them to the default set, e.g.
 ``--params +depth_tint`` fits the default keys and the ``[depth_tint]`` keys.
+``--stop-rtol`` is ``lookdev fit``'s (0: every step); ``--stop-window`` replaces solve.STOP_WINDOW
+in the packet's subprocess (a benchmark knob only). After the table, one ``losses`` line per
+packet: the best loss after each step and the level of each step (res.losses / res.levels), so
+a run's history is kept with its table; ``--json`` also writes every row, histories included.
 """
 from __future__ import annotations
 
@@ -34,16 +39,21 @@ def _params(spec: str | None):
 
 
 def _one(packet: str, preset: str, max_steps: int, resolution: float, out: str, params: str | None = None,
-         lobes=None, bounce=None, depth_tint=None) -> None:
+         lobes=None, bounce=None, depth_tint=None, stop_rtol=None, stop_window=None) -> None:
     import resource
 
     sys.path.insert(0, str(ROOT))
+    from lookdev.fitting import fitter, solve
     from lookdev.fitting.fitter import fit
+
+    if stop_window is not None:   # read at each solver's construction; fitter's copy goes into fit.json
+        solve.STOP_WINDOW = fitter.STOP_WINDOW = int(stop_window)
+    stop = {} if stop_rtol is None else {"stop_rtol": float(stop_rtol)}
 
     from references import board_binds
 
     res = fit(packet, preset, bind=board_binds(packet), params=_params(params), max_steps=max_steps, resolution=resolution, out=out,
-              progress=False, lobes=lobes, bounce=bounce, depth_tint=depth_tint)
+              progress=False, lobes=lobes, bounce=bounce, depth_tint=depth_tint, **stop)
     new = ("scatter2.", "scatter3.", "bounce.", "depth_tint.")   # the issue-13 extensions' keys, with standard errors
     fitp = [p for p in res.photos if p["role"] == "fit"]
     hold = [p for p in res.photos if p["role"] == "holdout"]
@@ -55,7 +65,8 @@ def _one(packet: str, preset: str, max_steps: int, resolution: float, out: str, 
            "hold_before": mean(hold, "delta_e2000_mean_before"), "hold_after": mean(hold, "delta_e2000_mean_after"),
            "timings": res.report["timings"], "unconstrained": res.unconstrained,
            "photos": {p["name"]: [p["role"], p["delta_e2000_mean_after"]] for p in res.photos},
-           "extensions": res.report.get("extensions"),
+           "extensions": res.report.get("extensions"), "stopping": res.report.get("stopping"),
+           "losses": [float(x) for x in res.losses], "levels": [int(x) for x in res.levels],
            "new_keys": {s: {k: [v, res.stderr[s].get(k)] for k, v in d.items() if k.startswith(new)}
                         for s, d in res.params.items()}}
     print("ROW " + json.dumps(row), flush=True)
@@ -74,11 +85,17 @@ def main() -> int:
     ap.add_argument("--bounce", choices=("auto", "on", "off"), default="auto", help="fit bounce.amount (default auto)")
     ap.add_argument("--depth-tint", choices=("auto", "on", "off"), default="auto",
                     help="fit the bounded view-depth tint (default auto: lookdev fit's rule)")
+    ap.add_argument("--stop-rtol", type=float, default=None,
+                    help="lookdev fit --stop-rtol (default: solve.STOP_RTOL; 0 runs every step)")
+    ap.add_argument("--stop-window", type=int, default=None, help="steps in the early stop's window "
+                    "(default: solve.STOP_WINDOW)")
+    ap.add_argument("--json", default=None, help="also write the rows (loss histories included) to this file")
     ap.add_argument("--one", help=argparse.SUPPRESS)
     a = ap.parse_args()
     if a.one:
         _one(a.one, a.preset, a.max_steps, a.resolution, a.out, a.params, a.lobes,
-             {"auto": None, "on": True, "off": False}[a.bounce], {"auto": None, "on": True, "off": False}[a.depth_tint])
+             {"auto": None, "on": True, "off": False}[a.bounce], {"auto": None, "on": True, "off": False}[a.depth_tint],
+             a.stop_rtol, a.stop_window)
         return 0
     packets = a.packets or sorted(str(p.parent) for p in (ROOT / "references").glob("*/packet.toml"))
     rows = []
@@ -87,7 +104,9 @@ def main() -> int:
         out = str(Path(a.out) / Path(pk).name)
         cmd = [sys.executable, __file__, "--one", pk, "--preset", a.preset, "--max-steps", str(a.max_steps),
                "--resolution", str(a.resolution), "--out", out, "--bounce", a.bounce, "--depth-tint", a.depth_tint] + \
-            (["--lobes", str(a.lobes)] if a.lobes else []) + (["--params", a.params] if a.params else [])
+            (["--lobes", str(a.lobes)] if a.lobes else []) + (["--params", a.params] if a.params else []) + \
+            (["--stop-rtol", repr(a.stop_rtol)] if a.stop_rtol is not None else []) + \
+            (["--stop-window", str(a.stop_window)] if a.stop_window is not None else [])
         p = subprocess.run(cmd, capture_output=True, text=True, env=env)
         line = [x for x in p.stdout.splitlines() if x.startswith("ROW ")]
         if p.returncode != 0 or not line:
@@ -112,6 +131,13 @@ def main() -> int:
     for r in rows:   # which extensions each fit used, the new keys with their standard errors
         print(f"{r['packet']}: extensions {json.dumps(r.get('extensions'))}; photos {json.dumps(r['photos'])}; "
               f"new keys (value, s.e.) {json.dumps(r.get('new_keys'))}")
+    for r in rows:   # the solve's history: best loss after each step, and each step's level
+        print(f"{r['packet']}: stopping {json.dumps(r.get('stopping'))}; result {r['result']}; "
+              f"losses {json.dumps(r['losses'])}; levels {json.dumps(r['levels'])}")
+    if a.json:
+        from lookdev.io.atomic import atomic_write_text
+
+        atomic_write_text(a.json, json.dumps(rows, indent=1))
     return 0
 
 

@@ -5,7 +5,8 @@ import jax.numpy as jnp
 import optimistix as optx
 import pytest
 
-from lookdev.fitting.stopping import WindowStopLeastSquares
+from lookdev.fitting.solve import STOP_RTOL, STOP_WINDOW
+from lookdev.fitting.stopping import WindowStopLeastSquares, stop_step
 
 T = jnp.linspace(0.0, 4.0, 200)
 TRUE = jnp.array([2.0, 1.3, 0.3])
@@ -76,3 +77,49 @@ def test_the_host_step_loop_is_optimistix_own_solve(name, monkeypatch):
     assert run.steps == int(ref.stats["num_steps"]) and run.result == S.result_name(ref.result)
     np.testing.assert_array_equal(run.z, np.asarray(ref.value))
     assert run.loss == pytest.approx(float(ref.aux["loss"]), rel=1e-6)
+
+
+# The default rule on synthetic loss histories (stop_step replays the solver's own push / flat).
+# A history that keeps improving by 1.5x the tolerance over every window must run to the end; one
+# that improves by half of it stops as soon as the first window has passed; a plateau reached at
+# step 12 stops exactly one window later.
+
+def _geometric(window_drop, n=60):
+    # best loss L_k = q^k with (L_{k-W} - L_k) / L_k = q^-W - 1 = window_drop
+    q = (1.0 + window_drop) ** (-1.0 / STOP_WINDOW)
+    return [float(q ** k) for k in range(n)]
+
+
+def test_the_default_does_not_stop_while_each_window_improves_by_more_than_the_tolerance():
+    assert stop_step(_geometric(1.5 * STOP_RTOL), STOP_WINDOW, STOP_RTOL) is None
+
+
+def test_the_default_stops_after_one_window_when_each_window_improves_by_less():
+    assert stop_step(_geometric(0.5 * STOP_RTOL), STOP_WINDOW, STOP_RTOL) == STOP_WINDOW + 1
+
+
+def test_the_default_stops_one_window_after_a_plateau():
+    # 10 % a step (far above any tolerance), flat from step 12; rejected steps (inf / NaN,
+    # which leave the best loss) do not count as improvement
+    h = [0.9 ** k for k in range(12)] + [0.9 ** 11] * 3 + [float("nan"), float("inf")] + [0.9 ** 11] * 20
+    assert stop_step(h, STOP_WINDOW, STOP_RTOL) == 12 + STOP_WINDOW
+
+
+def test_the_solver_stops_where_its_replayed_history_says(monkeypatch):
+    """The host loop with the default rule stops at the step stop_step finds in the same
+    problem's full (rule off) history: the replay and the solver share one rule."""
+    import numpy as np
+
+    from lookdev.fitting import solve as S
+
+    monkeypatch.setattr(S, "_residual", _residual)
+    # LM's own test off (it ends this small problem first), so only the window stops it
+    monkeypatch.setattr(S, "RTOL", 0.0)
+    monkeypatch.setattr(S, "ATOL", 0.0)
+    z0 = np.array([1.0, 0.2, 0.0], np.float32)
+    full = S._run_level("lm", z0, None, 60, None, stop_rtol=0.0)
+    assert full.steps == 60
+    want = stop_step(full.losses, STOP_WINDOW, STOP_RTOL)
+    assert want is not None and want < 60
+    early = S._run_level("lm", z0, None, 60, None)
+    assert early.steps == want and early.losses == full.losses[:want]

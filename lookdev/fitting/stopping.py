@@ -14,6 +14,36 @@ import optimistix as optx
 from jaxtyping import Array, PyTree
 
 
+def push(best: Array, history: Array, loss: Array) -> tuple[Array, Array]:
+    """One step of the window's bookkeeping: ``best`` () f32 the best finite loss so far
+    (a NaN / inf loss, a failed step, leaves it), ``history`` (window + 1,) f32 the best loss
+    after each of the last window + 1 steps, oldest first. Returns the new (best, history)."""
+    best = jnp.where(jnp.isfinite(loss), jnp.minimum(best, loss), best)
+    return best, jnp.concatenate([history[1:], best[None]])
+
+
+def flat(best: Array, history: Array, count: Array, window: int, rtol: float) -> Array:
+    """() bool: stop, since the best loss of the last ``window`` steps improved on the best
+    loss ``window`` steps ago by at most ``rtol`` of itself (and at least window + 1 steps,
+    ``count``, were taken, so the first window never stops the solve on its own)."""
+    oldest = history[0]
+    return (count > window) & jnp.isfinite(oldest) & (oldest - best <= rtol * best)
+
+
+def stop_step(losses, window: int, rtol: float) -> int | None:
+    """The step (1-based) at which :class:`WindowStopLeastSquares` stops a solve whose steps
+    see the losses ``losses`` (a sequence of floats, one per step), by the same :func:`push` /
+    :func:`flat` in float32; None if it runs through them all. For tests and for replaying a
+    fit's history (fit.json ``losses``) under another window or tolerance."""
+    best = jnp.array(jnp.inf, jnp.float32)
+    history = jnp.full((window + 1,), jnp.inf, jnp.float32)
+    for i, x in enumerate(losses, 1):
+        best, history = push(best, history, jnp.asarray(x, jnp.float32))
+        if bool(flat(best, history, jnp.array(i, jnp.int32), window, rtol)):
+            return i
+    return None
+
+
 def _auxmented(fn, y, args):
     out, aux = fn(y, args)
     return out, (out, aux)
@@ -61,15 +91,13 @@ class WindowStopLeastSquares(optx.AbstractLeastSquaresSolver):
     def step(self, fn, y, args, options, state, tags):
         new_y, inner, (f, aux) = self.solver.step(eqx.Partial(_auxmented, fn), y, args, options, state.state, tags)
         loss = 0.5 * sum(jnp.sum(jnp.square(x)) for x in _leaves(f))
-        best = jnp.where(jnp.isfinite(loss), jnp.minimum(state.best, loss), state.best)
-        history = jnp.concatenate([state.history[1:], best[None]])
+        best, history = push(state.best, state.history, loss)
         return new_y, _WindowState(best=best, history=history, count=state.count + 1, state=inner), aux
 
     def terminate(self, fn, y, args, options, state, tags):
         done, result = self.solver.terminate(eqx.Partial(_auxmented, fn), y, args, options, state.state, tags)
-        oldest, best = state.history[0], state.best
-        flat = (state.count > self.window) & jnp.isfinite(oldest) & (oldest - best <= self.loss_rtol * best)
-        return done | flat, optx.RESULTS.where(done, result, optx.RESULTS.successful)
+        stop = flat(state.best, state.history, state.count, self.window, self.loss_rtol)
+        return done | stop, optx.RESULTS.where(done, result, optx.RESULTS.successful)
 
     def postprocess(self, fn, y, aux, args, options, state, tags, result):
         y, aux2, stats = self.solver.postprocess(eqx.Partial(_auxmented, fn), y, (None, aux), args, options,
