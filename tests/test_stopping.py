@@ -123,3 +123,18 @@ def test_the_solver_stops_where_its_replayed_history_says(monkeypatch):
     assert want is not None and want < 60
     early = S._run_level("lm", z0, None, 60, None)
     assert early.steps == want and early.losses == full.losses[:want]
+
+
+# potato-sphere's best loss per step (benchmarks/fit.py at 40 steps, the rule off; 6 decimals):
+# its loss falls 8 % between steps 20 and 26 after a slow stretch, then creeps (0.5 % over steps
+# 26-40). Window 7 / 2e-3 stops it at 34 (its photos' errors within 0.005 of the 40-step fit);
+# the old 6 / 1e-3 never stopped it.
+POTATO = [1.011989, 1.011989, 0.648621, 0.412863, 0.271197, 0.147382, 0.128413, 0.11583, 0.106916, 0.106916,
+          0.10139, 0.10139, 0.099384, 0.099384, 0.097886, 0.097886, 0.096943, 0.096943, 0.096062, 0.095818,
+          0.093303, 0.092209, 0.090531, 0.089993, 0.088556, 0.088334, 0.088225, 0.088198, 0.088128, 0.088128,
+          0.088128, 0.08809, 0.08809, 0.088065, 0.087995, 0.087995, 0.087907, 0.087824, 0.087824, 0.08778]
+
+
+def test_the_default_stops_potato_spheres_recorded_history_at_34_and_the_old_rule_did_not():
+    assert stop_step(POTATO, STOP_WINDOW, STOP_RTOL) == 34
+    assert stop_step(POTATO, 6, 1e-3) is None

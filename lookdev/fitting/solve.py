@@ -20,9 +20,11 @@ SOLVERS = ("lm", "gauss-newton", "bfgs")
 
 RTOL, ATOL = 1e-3, 1e-6
 # Early stop: the best loss of the last STOP_WINDOW steps improved by less than STOP_RTOL of
-# itself. Measured on the reference packets (README, Fit quality): it stopped the three chicken
-# fits at 31-33 steps, and no packet's error moved by more than 0.05.
-STOP_WINDOW, STOP_RTOL = 6, 1e-3
+# itself. Replayed on the nine reference packets' loss histories (benchmarks/fit.py): 7 / 2e-3
+# stops potato-sphere at 34 steps instead of its 40-step limit (errors within 0.005) and every
+# other packet at the same step as 6 / 1e-3; looser rules stopped chicken-cluster or
+# chocmilk-pudding in a slow stretch, with photo errors 0.07-0.09 off.
+STOP_WINDOW, STOP_RTOL = 7, 2e-3
 
 
 class StepMonitor:
