@@ -72,7 +72,7 @@ def test_the_host_step_loop_is_optimistix_own_solve(name, monkeypatch):
     z0 = jnp.array([1.0, 0.2, 0.0])
     ref = optx.least_squares(_residual, solver, z0, has_aux=True, max_steps=30, throw=False)
     before = TRACES["solve"]
-    run = S._run_level(name, np.asarray(z0), None, 30, None)
+    run = S._run_level(name, np.asarray(z0), None, 30, None, stop_rtol=0.0)   # the same solver as ref
     assert TRACES["solve"] - before == 1
     assert run.steps == int(ref.stats["num_steps"]) and run.result == S.result_name(ref.result)
     np.testing.assert_array_equal(run.z, np.asarray(ref.value))
@@ -127,7 +127,7 @@ def test_the_solver_stops_where_its_replayed_history_says(monkeypatch):
 
 # potato-sphere's best loss per step (benchmarks/fit.py at 40 steps, the rule off; 6 decimals):
 # its loss falls 8 % between steps 20 and 26 after a slow stretch, then creeps (0.5 % over steps
-# 26-40). Window 7 / 2e-3 stops it at 34 (its photos' errors within 0.005 of the 40-step fit);
+# 26-40). Window 5 / 1e-3 stops it at 34 (its photos' errors within 0.005 of the 40-step fit);
 # the old 6 / 1e-3 never stopped it.
 POTATO = [1.011989, 1.011989, 0.648621, 0.412863, 0.271197, 0.147382, 0.128413, 0.11583, 0.106916, 0.106916,
           0.10139, 0.10139, 0.099384, 0.099384, 0.097886, 0.097886, 0.096943, 0.096943, 0.096062, 0.095818,

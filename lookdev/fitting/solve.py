@@ -20,11 +20,12 @@ SOLVERS = ("lm", "gauss-newton", "bfgs")
 
 RTOL, ATOL = 1e-3, 1e-6
 # Early stop: the best loss of the last STOP_WINDOW steps improved by less than STOP_RTOL of
-# itself. Replayed on the nine reference packets' loss histories (benchmarks/fit.py): 7 / 2e-3
-# stops potato-sphere at 34 steps instead of its 40-step limit (errors within 0.005) and every
-# other packet at the same step as 6 / 1e-3; looser rules stopped chicken-cluster or
-# chocmilk-pudding in a slow stretch, with photo errors 0.07-0.09 off.
-STOP_WINDOW, STOP_RTOL = 7, 2e-3
+# itself. Measured on the nine reference packets (benchmarks/fit.py; issue 14): 5 / 1e-3 stops
+# potato-sphere at 34 steps instead of its 40-step limit and the others at most one step before
+# 6 / 1e-3 did, no photo's error moving by more than 0.05. Every rule (window 3-9, rtol 5e-4 to
+# 5e-3) that stops potato-sphere sooner, replayed on their loss histories, stops chicken-cluster
+# by step 26, where its holdout moved by 0.07.
+STOP_WINDOW, STOP_RTOL = 5, 1e-3
 
 
 class StepMonitor:
