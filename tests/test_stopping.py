@@ -44,9 +44,13 @@ def test_never_stops_before_the_window_has_passed():
 
 
 def test_a_zero_tolerance_waits_for_no_improvement_at_all():
+    # a loss that keeps creeping down: 1e-3 stops after one window, 0 only when it stops moving
+    creep = [1.0 - 1e-5 * k for k in range(40)] + [1.0 - 1e-5 * 39] * 30
+    assert stop_step(creep, 6, 1e-3) == 7
+    assert stop_step(creep, 6, 0.0) == 40 + 2 * 6
     loose = _solve(WindowStopLeastSquares(INNER, window=6, loss_rtol=1e-3))
     strict = _solve(WindowStopLeastSquares(INNER, window=6, loss_rtol=0.0))
-    assert int(strict.stats["num_steps"]) > int(loose.stats["num_steps"])
+    assert int(strict.stats["num_steps"]) >= int(loose.stats["num_steps"])
     assert float(strict.aux["loss"]) <= float(loose.aux["loss"])
 
 
@@ -98,11 +102,37 @@ def test_the_default_stops_after_one_window_when_each_window_improves_by_less():
     assert stop_step(_geometric(0.5 * STOP_RTOL), STOP_WINDOW, STOP_RTOL) == STOP_WINDOW + 1
 
 
-def test_the_default_stops_one_window_after_a_plateau():
-    # 10 % a step (far above any tolerance), flat from step 12; rejected steps (inf / NaN,
-    # which leave the best loss) do not count as improvement
-    h = [0.9 ** k for k in range(12)] + [0.9 ** 11] * 3 + [float("nan"), float("inf")] + [0.9 ** 11] * 20
-    assert stop_step(h, STOP_WINDOW, STOP_RTOL) == 12 + STOP_WINDOW
+def test_the_default_stops_at_the_first_improving_step_after_a_plateau():
+    # 10 % a step (far above any tolerance), then 8 rejected steps from step 13 (the best loss
+    # stays; inf / NaN losses, failed steps, leave it too): no stop while nothing improves; the
+    # first improving step after them (a tiny one, far under the tolerance) stops the solve
+    h = [0.9 ** k for k in range(12)] + [0.9 ** 11 * 1.01] * 3 + [float("nan"), float("inf")] + [0.9 ** 10] * 3
+    assert stop_step(h, STOP_WINDOW, STOP_RTOL) is None
+    assert stop_step(h + [0.9 ** 11 * (1 - 1e-6)], STOP_WINDOW, STOP_RTOL) == len(h) + 1
+    # and a plateau that never improves again ends once 2 windows have passed without a gain
+    assert stop_step(h + [0.9 ** 10] * 30, STOP_WINDOW, STOP_RTOL) == 11 + 2 * STOP_WINDOW + 1
+
+
+def test_a_run_of_rejected_steps_longer_than_the_window_does_not_stop_the_solve():
+    # Gauss-Newton on the problem above rejects its steps 5-9, then converges: a window of
+    # rejections is not convergence
+    h = [8.0, 4.0, 2.0, 1.0] + [1.5] * (STOP_WINDOW + 3) + [0.1 * 0.5 ** k for k in range(10)]
+    assert stop_step(h, STOP_WINDOW, STOP_RTOL) is None
+
+
+def test_gauss_newton_converges_through_its_rejected_steps(monkeypatch):
+    """The default rule on ``--solver gauss-newton``: it rejects steps 5-9 of this problem; the
+    window must wait them out and reach the loss of the run without the rule."""
+    import numpy as np
+
+    from lookdev.fitting import solve as S
+
+    monkeypatch.setattr(S, "_residual", _residual)
+    z0 = np.array([1.0, 0.2, 0.0], np.float32)
+    off = S._run_level("gauss-newton", z0, None, 40, None, stop_rtol=0.0)
+    on = S._run_level("gauss-newton", z0, None, 40, None)
+    assert min(off.losses) < 0.1
+    assert min(on.losses) == pytest.approx(min(off.losses), rel=1e-3), (on.steps, on.losses[-1])
 
 
 def test_the_solver_stops_where_its_replayed_history_says(monkeypatch):

@@ -21,9 +21,10 @@ SOLVERS = ("lm", "gauss-newton", "bfgs")
 
 RTOL, ATOL = 1e-3, 1e-6
 # Early stop: the best loss of the last STOP_WINDOW steps improved by less than STOP_RTOL of
-# itself. Measured on the nine reference packets (benchmarks/fit.py; issue 14): 5 / 1e-3 stops
+# itself, at a step that improved it (or after 2 STOP_WINDOW steps without a gain; stopping.flat).
+# Measured on the nine reference packets (benchmarks/fit.py; issue 14): 5 / 1e-3 stops
 # potato-sphere at 34 steps instead of its 40-step limit and the others at most one step before
-# 6 / 1e-3 did, no photo's error moving by more than 0.05. Every rule (window 3-9, rtol 5e-4 to
+# 6 / 1e-3 did (apple-wedge and chicken-ketchup at the same step), no photo's error moving by more than 0.05. Every rule (window 3-9, rtol 5e-4 to
 # 5e-3) that stops potato-sphere sooner, replayed on their loss histories, stops chicken-cluster
 # by step 26, where its holdout moved by 0.07.
 STOP_WINDOW, STOP_RTOL = 5, 1e-3
