@@ -291,7 +291,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="a 0.5x level first: auto = only for photos of 320 px or more (default)")
     f.add_argument("--stop-rtol", type=_NONNEG,
                    help="stop a level when the best loss of the last 5 steps improved by less than this share "
-                        "of itself (default 1e-3; 0 runs --max-steps every time)")
+                        "of itself, at a step that improved it (default 1e-3; 0 runs --max-steps every time)")
     f.add_argument("--max-delta-e", type=_NONNEG,
                    help="exit 1 when a fit photo's mean CIEDE2000 inside its mask ends above this (as report's; "
                         "default: not checked)")
