@@ -258,7 +258,7 @@ def _images(z, a: _Args, statics: tuple, exp_index: tuple[int, ...]):
     return tuple(out)
 
 
-@partial(eqx.filter_jit)
+@eqx.filter_jit
 def _image_inputs(z, a: _Args, exp_index: tuple):
     """(stacked shading parameters, (P,) exposure gains) at z for photos with ``exp_index``."""
     zs = _split(z, a)

@@ -24,9 +24,10 @@ RTOL, ATOL = 1e-3, 1e-6
 # itself, at a step that improved it (or after 2 STOP_WINDOW steps without a gain; stopping.flat).
 # Measured on the nine reference packets (benchmarks/fit.py; issue 14): 5 / 1e-3 stops
 # potato-sphere at 34 steps instead of its 40-step limit and the others at most one step before
-# 6 / 1e-3 did (apple-wedge and chicken-ketchup at the same step), no photo's error moving by more than 0.05. Every rule (window 3-9, rtol 5e-4 to
-# 5e-3) that stops potato-sphere sooner, replayed on their loss histories, stops chicken-cluster
-# by step 26, where its holdout moved by 0.07.
+# 6 / 1e-3 did (apple-wedge and chicken-ketchup at the same step), no photo's error moving by
+# more than 0.05. Every rule (window 3-9, rtol 5e-4 to 5e-3) that stops potato-sphere sooner,
+# replayed on their loss histories, stops chicken-cluster by step 26, where its holdout moved
+# by 0.07.
 STOP_WINDOW, STOP_RTOL = 5, 1e-3
 
 
@@ -216,6 +217,11 @@ _jacobian = eqx.filter_jit(_jacobian_impl)
 BEFORE_ON_THREAD = True
 
 
+def _resolved(statics) -> tuple:
+    """The StaticPhotos of ``statics``, waiting for those that are futures (holdouts being built)."""
+    return tuple(s.result() if isinstance(s, concurrent.futures.Future) else s for s in statics)
+
+
 @dataclasses.dataclass
 class _LevelRun:
     z: np.ndarray
@@ -246,7 +252,7 @@ def _run_level(solver_name: str, z0: np.ndarray, args: _Args, max_steps: int,
         # seconds as the step's own) compile on the second core beside the step's.
 
         def render_before():
-            sts = tuple(s.result() if isinstance(s, concurrent.futures.Future) else s for s in statics)
+            sts = _resolved(statics)
             return sts, tuple(np.asarray(x) for x in _images_of(jnp.asarray(z_start), args, sts, exp_index))
 
         pool = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="lookdev-before")
@@ -290,7 +296,7 @@ def _run_level(solver_name: str, z0: np.ndarray, args: _Args, max_steps: int,
         if before_images is not None:
             statics, imgs0 = before_images.result()
         else:
-            statics, imgs0 = tuple(s.result() if isinstance(s, concurrent.futures.Future) else s for s in statics), None
+            statics, imgs0 = _resolved(statics), None
         extra = tuple(jax.tree_util.tree_map(np.asarray, final_outputs(z, args, z_start, statics, exp_index,
                                                                          held, rest, imgs0)))
     losses = monitor.best_losses()
