@@ -2,7 +2,7 @@
 
     python benchmarks/fit.py [PACKET ...] [--preset materials/generic.toml] [--max-steps 40]
                              [--resolution 1.0] [--out /tmp/lookdev-fit-bench] [--params KEYS]
-                             [--stop-rtol 1e-3] [--stop-window 6] [--json ROWS.json]
+                             [--stop-rtol 1e-3] [--stop-window 5] [--json ROWS.json]
 
 Each packet is fitted in its own subprocess (so peak memory is per packet, ru_maxrss) from
 ONE generic start preset for every food slot (a non-food slot, the board in truth.json, is
