@@ -548,12 +548,10 @@ def solve_levels(plan: FitPlan, unk: Unknowns, levels0: list[PhotoLevel], solver
         label = f"{scale:g}x"
         later = pending if li == 0 and pending is not None else None
         order = [ph.name for ph in pk.photos]
-        if later is not None:   # the holdouts' images render from their statics once built
-            both = sorted([(pl.photo.name, pl.static, pl.exp_index) for pl in levels]
-                          + [(ph.name, f, unk.exp_index.get(ph.name, -1)) for ph, f in zip(later.photos, later.statics)],
-                          key=lambda t: order.index(t[0]))
-        else:
-            both = [(pl.photo.name, pl.static, pl.exp_index) for pl in levels]
+        # the final images in the packet's photo order; the holdouts' from their statics once built
+        both = sorted([(pl.photo.name, pl.static, pl.exp_index) for pl in levels]
+                      + ([(ph.name, f, unk.exp_index.get(ph.name, -1)) for ph, f in zip(later.photos, later.statics)]
+                         if later is not None else []), key=lambda t: order.index(t[0]))
         final = (jnp.asarray(z_start), tuple(b[1] for b in both), tuple(b[2] for b in both)) if last else None
         run = _run_level(solver, z, args, max_steps, _progress_line(con, label) if con is not None else None, final,
                          stop_rtol)

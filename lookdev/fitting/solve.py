@@ -274,7 +274,7 @@ def _run_level(solver_name: str, z0: np.ndarray, args: _Args, max_steps: int,
     at_best = None
     while steps < int(max_steps):
         if before_images is not None and before_images.done() and before_images.exception() is not None:
-            before_images.result()   # a holdout that cannot be built (bad input) stops the fit now
+            before_images.result()   # a holdout that could not be built, or its image, stops the fit now
         z_in, state_in = z, state
         z, state, aux, done, res = _step(solver, z, args, state, rest)
         steps += 1
