@@ -111,7 +111,7 @@ def cmd_fit(a) -> int:
               coarse=_AUTO[a.coarse],
               max_delta_e=a.max_delta_e, max_holdout_delta_e=a.max_holdout_delta_e, lobes=a.lobes,
               bounce=_AUTO[a.bounce],
-              depth_tint=_AUTO[a.depth_tint],
+              depth_tint=_AUTO[a.depth_tint], depth_reach=a.depth_reach,
               **({} if a.stop_rtol is None else {"stop_rtol": a.stop_rtol}))
     if a.export:
         from .interchange.files import export_beside
@@ -307,6 +307,10 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--depth-tint", choices=("auto", "on", "off"), default="auto",
                    help="fit the view-depth tint (thin edges see through): auto = on with the default keys, "
                         "its reach a tenth of the food's size (README Fit quality); off = the fit without it")
+    f.add_argument("--depth-reach", choices=("bounded", "free"), default="bounded",
+                   help="the fitted depth tint's reach: bounded = at most a tenth of the food's size (default); "
+                        "free = any, its amount held at 1, for media that are see-through over much of their size "
+                        "(chicken, milks; README Fit quality)")
     f.set_defaults(fn=cmd_fit)
 
     ex = sub.add_parser("export", help="presets to MaterialX (.mtlx) or USD (.usda)",

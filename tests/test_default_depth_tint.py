@@ -20,6 +20,7 @@ from lookdev import shading
 from lookdev.extras.synth import SynthObject, SynthPhoto, write_packet
 from lookdev.fitting import unknowns
 from lookdev.fitting.fitter import make_unknowns, plan_fit
+from lookdev.io.errors import LookdevError
 from lookdev.io.packet import load_packet
 from lookdev.io.preset import load_preset, preset_from_dict, with_values
 from lookdev.tools.metrics import delta_e2000
@@ -62,6 +63,19 @@ def test_default_fit_adds_a_bounded_depth_tint(ball):
     p2 = plan_fit(ball, own)
     assert p2.extensions["depth_tint"] == {"food": "start preset"}
     assert [v.hi for v in make_unknowns(p2, {"food"}).vars if v.key == "depth_tint.color"] == [1.0] * 3
+    # --depth-reach free: amount held at 1 (not fitted), the colour over the key's whole range from the
+    # same start; a bad choice names the flag
+    assert plan.extensions["depth_reach"] == "bounded"
+    free = plan_fit(ball, GENERIC, depth_reach="free")
+    assert free.extensions["depth_reach"] == "free"
+    assert "depth_tint.amount" not in free.keys and "depth_tint.color" in free.keys
+    fw = free.work["food"].values
+    assert fw["depth_tint.amount"] == 1.0 and fw["depth_tint.distance"] == w["depth_tint.distance"]
+    assert np.array_equal(fw["depth_tint.color"], w["depth_tint.color"])
+    assert [v.hi for v in make_unknowns(free, {"food"}).vars if v.key == "depth_tint.color"] == [1.0] * 3
+    with pytest.raises(LookdevError, match="bounded, free") as e:
+        plan_fit(ball, GENERIC, depth_reach="far")
+    assert e.value.key == "--depth-reach"
     # --params (explicit keys) and depth_tint=False leave it out: the preset renders without the term
     for p in (plan_fit(ball, GENERIC, params="diffuse.color"), plan_fit(ball, GENERIC, depth_tint=False)):
         assert not any(k.startswith("depth_tint.") for k in p.keys) and "depth_tint" not in p.work["food"].sections
@@ -146,3 +160,38 @@ def test_default_fit_draws_the_see_through_rim_of_the_path_traced_jelly():
     print(err)
     assert err["on"][0] < err["off"][0] - RIM_MARGIN, err
     assert err["on"][1] < err["off"][1], err
+
+
+# ---------------------------------------------------------------- the free reach, against the path-traced chicken
+
+SLAB = ROOT / "references" / "chicken-slab"
+SLAB_BOUNDED = ROOT / "materials" / "lobes" / "chicken-depth-tint.toml"   # the default fit, full resolution
+SLAB_FREE = ROOT / "materials" / "lobes" / "chicken-free-reach.toml"      # the same with --depth-reach free
+# measured (draft quality, full 160 px, this test): whole mask 4.37 -> 3.75, outer 4 px 9.04 -> 4.86
+FREE_MARGIN = 0.4
+
+
+def test_free_reach_draws_the_see_through_chicken_slab():
+    """The held-out top-key photo of references/chicken-slab (Jensen's Chicken1, red mean free path
+    6 mm in a 10 mm slab, index-matched: the dome shows through much of it): the fit with
+    ``--depth-reach free`` (amount 1, the colour free) against the default (bounded) fit. The whole mask must improve by
+    FREE_MARGIN and the outer 4 px (where the bound holds the default back) by more."""
+    from scipy.ndimage import binary_erosion
+
+    from lookdev.io.packet import load_photo_and_mask
+    from lookdev.tools.rendering import render
+
+    pk = load_packet(SLAB)
+    (ph,) = [p for p in pk.photos if p.role == "holdout"]
+    photo, mask = load_photo_and_mask(pk, ph)
+    rim = mask & ~binary_erosion(mask, np.ones((3, 3), bool), iterations=4)
+    cache = RenderCache()
+    err = {}
+    for name, f in (("bounded", SLAB_BOUNDED), ("free", SLAB_FREE)):
+        p = load_preset(f)
+        assert "depth_tint" in p.sections
+        de = delta_e2000(photo, render(pk, ph.name, {"chicken": p}, quality="draft", cache=cache).picture())
+        err[name] = (float(de[rim].mean()), float(de[mask].mean()))
+    print(err)
+    assert err["free"][1] < err["bounded"][1] - FREE_MARGIN, err
+    assert err["bounded"][0] - err["free"][0] > err["bounded"][1] - err["free"][1], err

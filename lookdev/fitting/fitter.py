@@ -102,7 +102,8 @@ from .uncertainty import _uncertainty, why_unconstrained
 from .unknowns import (DEFAULT_KEYS, DEFAULT_LOBES, LOBES, PRODUCT_KEY, PRODUCT_KEYS, Z_EXP, Unknown,
                        _flatten, _from_z_np, _offsets, _to_z, _unflatten, lobe_keys, lobe_start, product_start,
                        select_params, split_product)
-from .unknowns import DEFAULT_DEPTH_TINT, DEPTH_COLOR_HI, DEPTH_KEYS, depth_start, object_size
+from .unknowns import (DEFAULT_DEPTH_TINT, DEPTH_COLOR_HI, DEPTH_KEYS, DEPTH_KEYS_FREE, DEPTH_REACHES, depth_start,
+                       object_size)
 
 __all__ = ["fit", "FitResult", "FitPlan", "Unknowns", "plan_fit", "level_settings", "build_levels", "visible_slots",
            "make_unknowns", "solve_levels", "photo_rows", "fitted_presets", "fit_report", "backlit", "select_params",
@@ -284,7 +285,7 @@ BOUNCE_DEFAULT = True   # does a default fit of a packet with a board fit bounce
 
 def plan_fit(packet, start, bind=None, params=None, solver: str = "lm", max_steps: int = 40, resolution: float = 1.0,
              out=None, coarse: bool | None = None, cache=None, lobes: int | None = None,
-             bounce: bool | None = None, depth_tint: bool | None = None) -> FitPlan:
+             bounce: bool | None = None, depth_tint: bool | None = None, depth_reach: str = "bounded") -> FitPlan:
     """Validate the inputs, switch on fitted sections absent in a start preset (their defaults),
     choose the levels (a 0.5x level first when ``coarse``, or for photos of COARSE_MIN_PX or
     more when None) and warn when no fit photo is backlit. No static data, no solve.
@@ -296,7 +297,9 @@ def plan_fit(packet, start, bind=None, params=None, solver: str = "lm", max_step
     packet has an open mesh and does not say ``bounce = false``. ``depth_tint``: fit the view-depth
     tint (``depth_tint.amount``, ``.color``), from ``unknowns.depth_start`` (reach tied to the object's
     size, colour bounded) where the start preset has no ``[depth_tint]``; None means: when
-    ``DEFAULT_DEPTH_TINT`` and ``params`` is None."""
+    ``DEFAULT_DEPTH_TINT`` and ``params`` is None. ``depth_reach``: "bounded" (that colour bound,
+    the default) or "free" (``amount`` held at 1, the colour over its whole range; a start
+    preset's own ``[depth_tint]`` keeps its amount too), fit.json ``extensions.depth_reach``."""
     from ..io.packet import Packet, load_packet
     from ..tools.rendering import RenderCache
 
@@ -333,10 +336,12 @@ def plan_fit(packet, start, bind=None, params=None, solver: str = "lm", max_step
         bounce = BOUNCE_DEFAULT and params is None and pk.bounce and any(not o.closed for o in scene.objects)
     if bounce and "bounce.amount" not in keys:
         keys += ("bounce.amount",)
+    if depth_reach not in DEPTH_REACHES:
+        raise LookdevError(f"must be one of {', '.join(DEPTH_REACHES)}, got {depth_reach!r}", key="--depth-reach")
     if depth_tint is None:
         depth_tint = DEFAULT_DEPTH_TINT and params is None
     if depth_tint:
-        keys += tuple(k for k in DEPTH_KEYS if k not in keys)
+        keys += tuple(k for k in (DEPTH_KEYS_FREE if depth_reach == "free" else DEPTH_KEYS) if k not in keys)
     depth_from: dict[str, str] = {}
     work: dict[str, Preset] = {}
     lobe_from: dict[str, dict[str, str]] = {}
@@ -354,7 +359,7 @@ def plan_fit(packet, start, bind=None, params=None, solver: str = "lm", max_step
             if "depth_tint" in p.sections:
                 depth_from[s] = "start preset"
             else:
-                add.update(depth_start(size * unit_factor(pk.units, p.units)))
+                add.update(depth_start(size * unit_factor(pk.units, p.units), depth_reach))
                 depth_from[s] = "unknowns.depth_start"
         p = with_values(p, add) if add else p
         turn_on = {SPECS[k].section for k in keys} - set(p.sections)
@@ -373,7 +378,8 @@ def plan_fit(packet, start, bind=None, params=None, solver: str = "lm", max_step
         warnings.append("no fit photo is backlit: scatter and Gummi (translucency) are barely constrained; "
                         "add a photo lit from behind the food for a preset that holds up in backlight")
     ext = {"lobes": lobes, "lobe_start": lobe_from if lobes > 1 else {},
-           "bounce": bool(bounce and "bounce.amount" in keys), "depth_tint": depth_from}
+           "bounce": bool(bounce and "bounce.amount" in keys), "depth_tint": depth_from,
+           "depth_reach": depth_reach if "unknowns.depth_start" in depth_from.values() else None}
     return FitPlan(pk, scene, keys, slots, starts, work, fit_photos, scales, inputs, out, warnings, ext)
 
 
@@ -485,7 +491,8 @@ def make_unknowns(plan: FitPlan, seen: set[str]) -> Unknowns:
                 continue
             sp = SPECS[k]
             hi = sp.hi
-            if k == "depth_tint.color" and plan.extensions.get("depth_tint", {}).get(s) == "unknowns.depth_start":
+            if (k == "depth_tint.color" and plan.extensions.get("depth_tint", {}).get(s) == "unknowns.depth_start"
+                    and plan.extensions.get("depth_reach") != "free"):
                 hi = DEPTH_COLOR_HI   # reach <= depth_tint.distance: no colour change over the whole body
             for c in (range(3) if sp.size == 3 else [-1]):
                 is_log = sp.hi == INF
@@ -753,7 +760,7 @@ def fit(packet, start: Preset | str | Path, bind: dict[str, Preset | str | Path]
         out: str | Path | None = None, *, quality: str = "draft", coarse: bool | None = None, progress: bool = True,
         console=None, stop_rtol: float = STOP_RTOL, max_delta_e: float | None = None,
         max_holdout_delta_e: float | None = None, lobes: int | None = None,
-        bounce: bool | None = None, depth_tint: bool | None = None) -> FitResult:
+        bounce: bool | None = None, depth_tint: bool | None = None, depth_reach: str = "bounded") -> FitResult:
     """Fit the packet's material slots to its ``fit`` photos, starting from ``start`` (every slot)
     or ``bind[slot]``. Writes SLOT.toml, fit.json, PNGs and loss.png into ``out`` when given.
 
@@ -768,11 +775,12 @@ def fit(packet, start: Preset | str | Path, bind: dict[str, Preset | str | Path]
     (the presets are written all the same). None: not checked. ``lobes`` (1-3) / ``bounce`` /
     ``depth_tint``: the
     issue-13 extensions fitted (:func:`plan_fit`; None: the default rule); fit.json ``extensions``
-    says which were used.
+    says which were used. ``depth_reach``: "bounded" | "free", the fitted tint's reach
+    (:func:`plan_fit`).
     """
     t_start = time.perf_counter()
     plan = plan_fit(packet, start, bind, params, solver, max_steps, resolution, out, coarse, lobes=lobes, bounce=bounce,
-                    depth_tint=depth_tint)
+                    depth_tint=depth_tint, depth_reach=depth_reach)
     pk = plan.packet
     con = console
     if progress and con is None:

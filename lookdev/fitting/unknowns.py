@@ -35,7 +35,11 @@ times the food's size (:func:`object_size`) and fits ``amount`` and ``color``, t
 to ``DEPTH_COLOR_HI`` = 1/e: every channel's reach (where ``T`` falls to 1/e) is then at most a
 tenth of the object, so the term thins edges and small pieces and cannot act as a colour change
 over the whole body (unbounded it did on potato-sphere: README "Fit quality", where 0.1 and 0.25
-are compared).
+are compared). ``depth_reach="free"`` (``lookdev fit --depth-reach free``) holds ``amount`` at 1
+(the physical mix of what lies behind and the food) and fits the colour over its whole range
+[0, 1]: for media that are see-through over much of their size (the chicken and milk-like
+references fit better that way; potato-sphere's backlit holdout gets worse, README "Fit
+quality", *See-through media*).
 """
 from __future__ import annotations
 
@@ -104,6 +108,7 @@ DEPTH_REACH = 0.1          # depth_tint.distance = DEPTH_REACH * the slot's obje
 DEPTH_COLOR_HI = math.exp(-1.0)   # fitted colour bound: T(distance) <= 1/e per channel
 DEPTH_START_COLOR = (0.3, 0.15, 0.05)   # red passes furthest: a thin edge turns cool
 DEPTH_AMOUNT = 0.5
+DEPTH_REACHES = ("bounded", "free")   # depth_reach: colour bounded to DEPTH_COLOR_HI, or its full range
 
 
 def object_size(scene, slot: str) -> float | None:
@@ -115,19 +120,26 @@ def object_size(scene, slot: str) -> float | None:
     return min(ext) if ext else None
 
 
-def depth_start(size: float) -> dict:
+def depth_start(size: float, reach: str = "bounded") -> dict:
     """Start values of ``[depth_tint]`` a start preset lacks (the fit's default), in the units of
     ``size``: ``distance = DEPTH_REACH * size``, colour ``DEPTH_START_COLOR``, amount
     ``DEPTH_AMOUNT``. The fit keeps ``distance`` (only ``-ln(color) / distance`` reaches a pixel)
     and bounds ``color`` to ``DEPTH_COLOR_HI`` (1/e), so every channel's reach (the length over
     which the view path's transmittance falls by 1/e) is at most ``DEPTH_REACH * size``: the term
     can thin the edges and small pieces but not act as a colour change over a body as thick as
-    the object (at its size, T <= e^-10)."""
-    return {"depth_tint.amount": float(DEPTH_AMOUNT), "depth_tint.distance": float(DEPTH_REACH * size),
+    the object (at its size, T <= e^-10). With ``reach="free"`` the amount starts (and stays) at
+    ``DEPTH_AMOUNT_FREE`` = 1, the physical mix (``T`` of what lies behind, ``1 - T`` of the food),
+    and only the colour is fitted, over [0, 1] (:data:`DEPTH_KEYS_FREE`)."""
+    amount = DEPTH_AMOUNT_FREE if reach == "free" else DEPTH_AMOUNT
+    return {"depth_tint.amount": float(amount), "depth_tint.distance": float(DEPTH_REACH * size),
             "depth_tint.color": np.asarray(DEPTH_START_COLOR, np.float32)}
 
 
 DEPTH_KEYS = ("depth_tint.amount", "depth_tint.color")   # the fitted keys of a default [depth_tint]
+# --depth-reach free: amount held at 1 (measured on the nine references: equal or better than fitting
+# it, chicken-slab 3.04 / 4.01 -> 2.84 / 3.67; README "See-through media"), the colour over [0, 1]
+DEPTH_AMOUNT_FREE = 1.0
+DEPTH_KEYS_FREE = ("depth_tint.color",)
 
 
 TINT_HI = 16.0      # the tints' preset range is [0, 16] (io.preset.PARAMS)
