@@ -136,8 +136,8 @@ def depth_start(size: float, reach: str = "bounded") -> dict:
 
 
 DEPTH_KEYS = ("depth_tint.amount", "depth_tint.color")   # the fitted keys of a default [depth_tint]
-# --depth-reach free: amount held at 1 (measured on the nine references: equal or better than fitting
-# it, chicken-slab 3.04 / 4.01 -> 2.84 / 3.67; README "See-through media"), the colour over [0, 1]
+# --depth-reach free: amount held at 1 (against fitting it, on the nine references: chicken-slab
+# 3.04 / 4.01 -> 2.84 / 3.67, the others within 0.03; README "See-through media"), colour over [0, 1]
 DEPTH_AMOUNT_FREE = 1.0
 DEPTH_KEYS_FREE = ("depth_tint.color",)
 
