@@ -3,7 +3,7 @@
     python benchmarks/fit.py [PACKET ...] [--preset materials/generic.toml] [--max-steps 40]
                              [--resolution 1.0] [--out /tmp/lookdev-fit-bench] [--params KEYS]
                              [--stop-rtol 1e-3] [--stop-window 5] [--json ROWS.json]
-                             [--depth-reach bounded|free]
+                             [--depth-reach bounded|free|auto]
 
 Each packet is fitted in its own subprocess (so peak memory is per packet, ru_maxrss) from
 ONE generic start preset for every food slot (a non-food slot, the board in truth.json, is
@@ -86,7 +86,7 @@ def main() -> int:
     ap.add_argument("--bounce", choices=("auto", "on", "off"), default="auto", help="fit bounce.amount (default auto)")
     ap.add_argument("--depth-tint", choices=("auto", "on", "off"), default="auto",
                     help="fit the bounded view-depth tint (default auto: lookdev fit's rule)")
-    ap.add_argument("--depth-reach", choices=("bounded", "free"), default="bounded",
+    ap.add_argument("--depth-reach", choices=("bounded", "free", "auto"), default="bounded",
                     help="lookdev fit --depth-reach: the fitted tint's reach (default bounded)")
     ap.add_argument("--stop-rtol", type=float, default=None,
                     help="lookdev fit --stop-rtol (default: solve.STOP_RTOL; 0 runs every step)")

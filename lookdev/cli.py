@@ -307,10 +307,11 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--depth-tint", choices=("auto", "on", "off"), default="auto",
                    help="fit the view-depth tint (thin edges see through): auto = on with the default keys, "
                         "its reach a tenth of the food's size (README Fit quality); off = the fit without it")
-    f.add_argument("--depth-reach", choices=("bounded", "free"), default="bounded",
+    f.add_argument("--depth-reach", choices=("bounded", "free", "auto"), default="bounded",
                    help="the fitted depth tint's reach: bounded = at most a tenth of the food's size (default); "
                         "free = any, its amount held at 1, for media that are see-through over much of their size "
-                        "(chicken, milks; README Fit quality)")
+                        "(chicken, milks); auto = fit both, keep free only if no fit photo gets worse (a second "
+                        "fit; README Fit quality)")
     f.set_defaults(fn=cmd_fit)
 
     ex = sub.add_parser("export", help="presets to MaterialX (.mtlx) or USD (.usda)",

@@ -195,3 +195,56 @@ def test_free_reach_draws_the_see_through_chicken_slab():
     print(err)
     assert err["free"][1] < err["bounded"][1] - FREE_MARGIN, err
     assert err["bounded"][0] - err["free"][0] > err["bounded"][1] - err["free"][1], err
+
+
+# ---------------------------------------------------------------- --depth-reach auto: the rule and the fit
+
+def _rows(fit: dict, hold: float = 3.0) -> list[dict]:
+    return [{"name": n, "role": "fit", "delta_e2000_mean_after": v} for n, v in fit.items()] + \
+        [{"name": "h", "role": "holdout", "delta_e2000_mean_after": hold}]
+
+
+def test_choose_reach_keeps_free_only_where_no_fit_photo_gets_worse():
+    from lookdev.fitting.fitter import choose_reach
+
+    b = _rows({"a": 2.0, "b": 3.0})
+    # better on both fit photos: free, whatever the holdout does (it is never looked at)
+    assert choose_reach(b, _rows({"a": 1.9, "b": 2.5}, hold=9.0))[0] == "free"
+    # potato-sphere's case: one fit photo better, one worse -> bounded, and the reason names it
+    reach, why = choose_reach(b, _rows({"a": 2.11, "b": 2.0}, hold=1.0))
+    assert reach == "bounded" and "a 2.000 -> 2.110" in why
+    # no gain at all, or a NaN error, keeps the default
+    assert choose_reach(b, _rows({"a": 2.0, "b": 3.0}))[0] == "bounded"
+    assert choose_reach(b, _rows({"a": float("nan"), "b": 1.0}))[0] == "bounded"
+
+
+def test_auto_reach_fits_both_and_writes_the_free_one_for_a_see_through_ball(tmp_path):
+    """A ball rendered with a see-through tint (colour 0.75, 0.65, 0.55 at 3 mm) that the bounded
+    reach (colour <= 1/e at 3 mm) cannot make: auto fits both, keeps the free one (its fit
+    photo is better), and says so in fit.json; the written preset holds amount 1 (free)."""
+    import json
+
+    from lookdev.fitting import fit
+    from lookdev.tools.rendering import render
+
+    see = with_values(load_preset(GENERIC), {"depth_tint.amount": 1.0, "depth_tint.distance": 3.0,
+                                             "depth_tint.color": (0.75, 0.65, 0.55)})
+    mesh = trimesh.creation.icosphere(subdivisions=3, radius=RADIUS)
+    photos = [SynthPhoto("p", CAM, LIGHTS, size=(48, 48))]
+    folder = tmp_path / "see"
+    write_packet(folder, "see", [SynthObject("ball", mesh, "food")], photos)
+    photos[0].image = render(folder, "p", {"food": see}, quality="draft").picture()
+    write_packet(folder, "see", [SynthObject("ball", mesh, "food")], photos)
+    out = tmp_path / "fit"
+    # the ball is generic.toml plus the tint: fit the tint only, so the free reach can make the photo
+    # and the bounded one (colour <= 1/e) cannot
+    res = fit(folder, GENERIC, params="depth_tint.color", depth_tint=True, max_steps=16, out=out, progress=False,
+              depth_reach="auto")
+    rep = json.loads((out / "fit.json").read_text())
+    auto = rep["depth_reach_auto"]
+    print(auto)
+    assert set(auto["fit_photos"]) == {"bounded", "free"} and auto["chosen"] == "free"
+    # measured: bounded 0.77, free 0.0007 (ΔE00 of the fit photo)
+    assert auto["fit_photos"]["free"]["p"] < 0.5 * auto["fit_photos"]["bounded"]["p"]
+    assert rep["extensions"]["depth_reach"] == "free" and "depth_tint.amount" not in res.params["food"]
+    assert load_preset(out / "food.toml").values["depth_tint.amount"] == 1.0

@@ -105,7 +105,7 @@ from .unknowns import (DEFAULT_KEYS, DEFAULT_LOBES, LOBES, PRODUCT_KEY, PRODUCT_
 from .unknowns import (DEFAULT_DEPTH_TINT, DEPTH_COLOR_HI, DEPTH_KEYS, DEPTH_KEYS_FREE, DEPTH_REACHES, depth_start,
                        object_size)
 
-__all__ = ["fit", "FitResult", "FitPlan", "Unknowns", "plan_fit", "level_settings", "build_levels", "visible_slots",
+__all__ = ["fit", "FitResult", "FitPlan", "choose_reach", "Unknowns", "plan_fit", "level_settings", "build_levels", "visible_slots",
            "make_unknowns", "solve_levels", "photo_rows", "fitted_presets", "fit_report", "backlit", "select_params",
            "SOLVERS", "TRACES", "DEFAULT_KEYS"]
 
@@ -338,6 +338,9 @@ def plan_fit(packet, start, bind=None, params=None, solver: str = "lm", max_step
         keys += ("bounce.amount",)
     if depth_reach not in DEPTH_REACHES:
         raise LookdevError(f"must be one of {', '.join(DEPTH_REACHES)}, got {depth_reach!r}", key="--depth-reach")
+    if depth_reach == "auto":   # fit() runs a bounded and a free plan and chooses (_fit_reach_auto)
+        raise LookdevError("a fit plan's reach is bounded or free; auto is fit()'s choice between two fits",
+                           key="--depth-reach")
     if depth_tint is None:
         depth_tint = DEFAULT_DEPTH_TINT and params is None
     if depth_tint:
@@ -760,7 +763,8 @@ def fit(packet, start: Preset | str | Path, bind: dict[str, Preset | str | Path]
         out: str | Path | None = None, *, quality: str = "draft", coarse: bool | None = None, progress: bool = True,
         console=None, stop_rtol: float = STOP_RTOL, max_delta_e: float | None = None,
         max_holdout_delta_e: float | None = None, lobes: int | None = None,
-        bounce: bool | None = None, depth_tint: bool | None = None, depth_reach: str = "bounded") -> FitResult:
+        bounce: bool | None = None, depth_tint: bool | None = None, depth_reach: str = "bounded",
+        _summary: bool = True) -> FitResult:
     """Fit the packet's material slots to its ``fit`` photos, starting from ``start`` (every slot)
     or ``bind[slot]``. Writes SLOT.toml, fit.json, PNGs and loss.png into ``out`` when given.
 
@@ -776,8 +780,15 @@ def fit(packet, start: Preset | str | Path, bind: dict[str, Preset | str | Path]
     ``depth_tint``: the
     issue-13 extensions fitted (:func:`plan_fit`; None: the default rule); fit.json ``extensions``
     says which were used. ``depth_reach``: "bounded" | "free", the fitted tint's reach
-    (:func:`plan_fit`).
+    (:func:`plan_fit`), or "auto": both, and the one :func:`choose_reach` picks from the fit
+    photos is kept (twice the time).
     """
+    if depth_reach == "auto":
+        return _fit_reach_auto(packet, start, out, progress, console,
+                               dict(bind=bind, params=params, solver=solver, max_steps=max_steps, resolution=resolution,
+                                    quality=quality, coarse=coarse, stop_rtol=stop_rtol, max_delta_e=max_delta_e,
+                                    max_holdout_delta_e=max_holdout_delta_e, lobes=lobes, bounce=bounce,
+                                    depth_tint=depth_tint))
     t_start = time.perf_counter()
     plan = plan_fit(packet, start, bind, params, solver, max_steps, resolution, out, coarse, lobes=lobes, bounce=bounce,
                     depth_tint=depth_tint, depth_reach=depth_reach)
@@ -854,6 +865,63 @@ def fit(packet, start: Preset | str | Path, bind: dict[str, Preset | str | Path]
     if plan.out is not None:
         res.out = write_outputs(res, plan.out, plan.inputs, [f"{s:g}x" for s in plan.scales])
         res.report["seconds"] = res.seconds = time.perf_counter() - t_start
+    if con is not None and _summary:
+        print_summary(res, con)
+    return res
+
+
+def choose_reach(bounded_rows: list[dict], free_rows: list[dict]) -> tuple[str, str]:
+    """``--depth-reach auto``'s rule: ("free" | "bounded", why). Free where it is a gain on every
+    fit photo: no fit photo's mean CIEDE2000 inside its mask (``delta_e2000_mean_after``) is higher
+    than with the bounded reach, and their sum is lower. The holdouts are not looked at (they stay
+    a validation). Measured on the nine reference packets (README "See-through media"): it picks
+    free on the five see-through media and bounded on potato-sphere, whose key-left photo the free
+    reach makes worse (+0.11) while its backlit rim-left holdout would miss (3.24)."""
+    b = {r["name"]: r["delta_e2000_mean_after"] for r in bounded_rows if r["role"] == "fit"}
+    f = {r["name"]: r["delta_e2000_mean_after"] for r in free_rows if r["role"] == "fit"}
+    worse = [n for n in b if not f[n] <= b[n]]   # NaN counts as worse
+    if worse:
+        return "bounded", "the free reach makes fit photo(s) worse: " + ", ".join(
+            f"{n} {b[n]:.3f} -> {f[n]:.3f}" for n in worse)
+    if not sum(f.values()) < sum(b.values()):
+        return "bounded", "the free reach gains nothing on the fit photos"
+    return "free", "the free reach is no worse on any fit photo: " + ", ".join(
+        f"{n} {b[n]:.3f} -> {f[n]:.3f}" for n in b)
+
+
+def _fit_reach_auto(packet, start, out, progress: bool, console, kw: dict) -> FitResult:
+    """``fit(..., depth_reach="auto")``: fit with the bounded and the free reach (in that order,
+    nothing written), keep the one :func:`choose_reach` picks, write it. fit.json:
+    ``extensions.depth_reach`` the chosen reach, ``depth_reach_auto`` the choice, why, both fits'
+    fit-photo errors and seconds. Without a tint from ``unknowns.depth_start`` it is one bounded fit."""
+    t_start = time.perf_counter()
+    plan = plan_fit(packet, start, kw["bind"], kw["params"], kw["solver"], kw["max_steps"], kw["resolution"], out,
+                    kw["coarse"], lobes=kw["lobes"], bounce=kw["bounce"], depth_tint=kw["depth_tint"])
+    if plan.extensions.get("depth_reach") is None:   # no tint started from the rule: nothing to choose
+        return fit(plan.packet, start, out=out, progress=progress, console=console, **kw)
+    con = console
+    if progress and con is None:
+        from rich.console import Console
+
+        con = Console(stderr=True)
+    runs = {}
+    for i, reach in enumerate(("bounded", "free")):
+        if con is not None:
+            con.print(f"--depth-reach auto: fit {i + 1} of 2, the {reach} reach")
+        runs[reach] = fit(plan.packet, start, out=None, progress=progress, console=con, depth_reach=reach,
+                          _summary=False, **kw)
+    chosen, why = choose_reach(runs["bounded"].photos, runs["free"].photos)
+    res = runs[chosen]
+    res.report["extensions"]["depth_reach"] = chosen
+    res.report["depth_reach_auto"] = {
+        "chosen": chosen, "why": why, "rule": "fitter.choose_reach",
+        "fit_photos": {r: {p["name"]: p["delta_e2000_mean_after"] for p in runs[r].photos if p["role"] == "fit"}
+                       for r in runs},
+        "seconds": {r: runs[r].seconds for r in runs}}
+    if plan.out is not None:
+        res.out = write_outputs(res, plan.out, plan.inputs, [f"{s:g}x" for s in plan.scales])
+    res.report["seconds"] = res.seconds = time.perf_counter() - t_start
     if con is not None:
         print_summary(res, con)
+        con.print(f"--depth-reach auto: kept the {chosen} reach ({why})")
     return res

@@ -108,7 +108,8 @@ DEPTH_REACH = 0.1          # depth_tint.distance = DEPTH_REACH * the slot's obje
 DEPTH_COLOR_HI = math.exp(-1.0)   # fitted colour bound: T(distance) <= 1/e per channel
 DEPTH_START_COLOR = (0.3, 0.15, 0.05)   # red passes furthest: a thin edge turns cool
 DEPTH_AMOUNT = 0.5
-DEPTH_REACHES = ("bounded", "free")   # depth_reach: colour bounded to DEPTH_COLOR_HI, or its full range
+# depth_reach: colour bounded to DEPTH_COLOR_HI, its full range, or both fitted and one chosen (fitter.choose_reach)
+DEPTH_REACHES = ("bounded", "free", "auto")
 
 
 def object_size(scene, slot: str) -> float | None:
