@@ -105,9 +105,9 @@ from .unknowns import (DEFAULT_KEYS, DEFAULT_LOBES, LOBES, PRODUCT_KEY, PRODUCT_
 from .unknowns import (DEFAULT_DEPTH_TINT, DEPTH_COLOR_HI, DEPTH_KEYS, DEPTH_KEYS_FREE, DEPTH_REACHES, depth_start,
                        object_size)
 
-__all__ = ["fit", "FitResult", "FitPlan", "choose_reach", "Unknowns", "plan_fit", "level_settings", "build_levels", "visible_slots",
-           "make_unknowns", "solve_levels", "photo_rows", "fitted_presets", "fit_report", "backlit", "select_params",
-           "SOLVERS", "TRACES", "DEFAULT_KEYS"]
+__all__ = ["fit", "FitResult", "FitPlan", "choose_reach", "Unknowns", "plan_fit", "level_settings", "build_levels",
+           "visible_slots", "make_unknowns", "solve_levels", "photo_rows", "fitted_presets", "fit_report", "backlit",
+           "select_params", "SOLVERS", "TRACES", "DEFAULT_KEYS"]
 
 COVERED = 0.999     # a residual pixel must be fully covered by the render
 
@@ -781,7 +781,7 @@ def fit(packet, start: Preset | str | Path, bind: dict[str, Preset | str | Path]
     issue-13 extensions fitted (:func:`plan_fit`; None: the default rule); fit.json ``extensions``
     says which were used. ``depth_reach``: "bounded" | "free", the fitted tint's reach
     (:func:`plan_fit`), or "auto": both, and the one :func:`choose_reach` picks from the fit
-    photos is kept (twice the time).
+    photos is kept (a second fit).
     """
     if depth_reach == "auto":
         return _fit_reach_auto(packet, start, out, progress, console,
@@ -918,9 +918,9 @@ def _fit_reach_auto(packet, start, out, progress: bool, console, kw: dict) -> Fi
         "fit_photos": {r: {p["name"]: p["delta_e2000_mean_after"] for p in runs[r].photos if p["role"] == "fit"}
                        for r in runs},
         "seconds": {r: runs[r].seconds for r in runs}}
+    res.report["seconds"] = res.seconds = time.perf_counter() - t_start   # both fits: what the user waited
     if plan.out is not None:
         res.out = write_outputs(res, plan.out, plan.inputs, [f"{s:g}x" for s in plan.scales])
-    res.report["seconds"] = res.seconds = time.perf_counter() - t_start
     if con is not None:
         print_summary(res, con)
         con.print(f"--depth-reach auto: kept the {chosen} reach ({why})")
