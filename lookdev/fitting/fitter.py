@@ -781,7 +781,8 @@ def fit(packet, start: Preset | str | Path, bind: dict[str, Preset | str | Path]
     issue-13 extensions fitted (:func:`plan_fit`; None: the default rule); fit.json ``extensions``
     says which were used. ``depth_reach``: "bounded" | "free", the fitted tint's reach
     (:func:`plan_fit`), or "auto": both, and the one :func:`choose_reach` picks from the fit
-    photos is kept (a second fit).
+    photos is kept (a second fit). ``_summary``: print the summary at the end (False for the two
+    fits inside an auto fit, which prints the kept one's).
     """
     if depth_reach == "auto":
         return _fit_reach_auto(packet, start, out, progress, console,
