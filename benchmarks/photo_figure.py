@@ -29,6 +29,7 @@ def main() -> int:
 
     import numpy as np
 
+    from lookdev.io.images import srgb_decode
     from lookdev.io.packet import load_packet, load_photo_and_mask
     from lookdev.io.preset import load_preset
     from lookdev.tools.gallery import contact_sheet
@@ -48,8 +49,7 @@ def main() -> int:
             pic = render(pk, name, {a.slot: p}, quality=a.quality, cache=cache).picture()
             de = np.asarray(delta_e2000(photo, pic))
             # heat maps are display-referred sRGB; the sheet encodes linear tiles, so decode them
-            heat = np.asarray(heat_map_rgb(np.where(mask, de, np.nan)), np.float32)
-            heat = np.where(heat <= 0.04045, heat / 12.92, ((heat + 0.055) / 1.055) ** 2.4)
+            heat = srgb_decode(heat_map_rgb(np.where(mask, de, np.nan)))
             row += [pic, heat]
             lab += [p.name, f"dE {de[mask].mean():.2f} (0-{HEAT_MAX:g})"]
             print(f"{name} {p.name}: mean CIEDE2000 in the mask {de[mask].mean():.2f}", flush=True)
