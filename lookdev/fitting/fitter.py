@@ -764,7 +764,7 @@ def fit(packet, start: Preset | str | Path, bind: dict[str, Preset | str | Path]
         console=None, stop_rtol: float = STOP_RTOL, max_delta_e: float | None = None,
         max_holdout_delta_e: float | None = None, lobes: int | None = None,
         bounce: bool | None = None, depth_tint: bool | None = None, depth_reach: str = "bounded",
-        _summary: bool = True) -> FitResult:
+        cache=None, _summary: bool = True) -> FitResult:
     """Fit the packet's material slots to its ``fit`` photos, starting from ``start`` (every slot)
     or ``bind[slot]``. Writes SLOT.toml, fit.json, PNGs and loss.png into ``out`` when given.
 
@@ -781,18 +781,19 @@ def fit(packet, start: Preset | str | Path, bind: dict[str, Preset | str | Path]
     issue-13 extensions fitted (:func:`plan_fit`; None: the default rule); fit.json ``extensions``
     says which were used. ``depth_reach``: "bounded" | "free", the fitted tint's reach
     (:func:`plan_fit`), or "auto": both, and the one :func:`choose_reach` picks from the fit
-    photos is kept (a second fit). ``_summary``: print the summary at the end (False for the two
-    fits inside an auto fit, which prints the kept one's).
+    photos is kept (a second fit). ``cache``: a ``tools.rendering.RenderCache`` whose scene the
+    fit uses (None: a new one; an auto fit shares one between its fits). ``_summary``: print the
+    summary at the end (False for the two fits inside an auto fit, which prints the kept one's).
     """
     if depth_reach == "auto":
         return _fit_reach_auto(packet, start, out, progress, console,
                                dict(bind=bind, params=params, solver=solver, max_steps=max_steps, resolution=resolution,
                                     quality=quality, coarse=coarse, stop_rtol=stop_rtol, max_delta_e=max_delta_e,
                                     max_holdout_delta_e=max_holdout_delta_e, lobes=lobes, bounce=bounce,
-                                    depth_tint=depth_tint))
+                                    depth_tint=depth_tint, cache=cache))
     t_start = time.perf_counter()
-    plan = plan_fit(packet, start, bind, params, solver, max_steps, resolution, out, coarse, lobes=lobes, bounce=bounce,
-                    depth_tint=depth_tint, depth_reach=depth_reach)
+    plan = plan_fit(packet, start, bind, params, solver, max_steps, resolution, out, coarse, cache, lobes=lobes,
+                    bounce=bounce, depth_tint=depth_tint, depth_reach=depth_reach)
     pk = plan.packet
     con = console
     if progress and con is None:
@@ -896,8 +897,12 @@ def _fit_reach_auto(packet, start, out, progress: bool, console, kw: dict) -> Fi
     ``extensions.depth_reach`` the chosen reach, ``depth_reach_auto`` the choice, why, both fits'
     fit-photo errors and seconds. Without a tint from ``unknowns.depth_start`` it is one bounded fit."""
     t_start = time.perf_counter()
+    if kw["cache"] is None:   # one scene for the check and both fits
+        from ..tools.rendering import RenderCache
+
+        kw = dict(kw, cache=RenderCache())
     plan = plan_fit(packet, start, kw["bind"], kw["params"], kw["solver"], kw["max_steps"], kw["resolution"], out,
-                    kw["coarse"], lobes=kw["lobes"], bounce=kw["bounce"], depth_tint=kw["depth_tint"])
+                    kw["coarse"], kw["cache"], lobes=kw["lobes"], bounce=kw["bounce"], depth_tint=kw["depth_tint"])
     if plan.extensions.get("depth_reach") is None:   # no tint started from the rule: nothing to choose
         return fit(plan.packet, start, out=out, progress=progress, console=console, **kw)
     con = console
