@@ -94,6 +94,19 @@ def _bucket(n: int, lo: int = 256) -> int:
     return -(-n // step) * step
 
 
+_COARSE_ITEMS = 1 << 16   # a tile class's items up to here pad to a power of two
+
+
+def _item_bucket(n: int) -> int:
+    """Padded size of one tile class's work items in a kernel launch: a power of two (at least
+    512) up to _COARSE_ITEMS, then :func:`_bucket`. Why coarse: the photos of a packet differ in
+    how many (triangle, tile) items each class gets, and with 8 steps per octave potato-sphere's
+    four draft photos compiled six raster kernels; dummy items cost next to nothing at these
+    sizes, and each kernel compile saved is ~0.9 s with an empty compile cache."""
+    n = max(int(n), 512)
+    return 1 << (n - 1).bit_length() if n <= _COARSE_ITEMS else _bucket(n, 512)
+
+
 def _concrete(a, name):
     if isinstance(a, jax.core.Tracer):
         raise LookdevError(
@@ -493,7 +506,7 @@ def _raster(clip, faces, resolution, depth_floor, cull, depth_eps, with_bary):
         n_win = -(-(b - a) // per)
         per = -(-(b - a) // n_win)
         for i in range(a, b, per):
-            work.append((c, i, min(i + per, b), _bucket(per, 512)))
+            work.append((c, i, min(i + per, b), _item_bucket(per)))
 
     def padded(pieces):  # [(start, stop, size)] -> (2, sum(size)) items on the device, dummy-padded
         out = np.zeros((2, sum(n for _, _, n in pieces)), np.int32)
