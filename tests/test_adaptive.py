@@ -64,7 +64,8 @@ def pair(scene_packet):
     out = []
     for ad in (False, True):
         st = shading.build_static(pk, scene, pk.photo("sun"), PRESETS, _settings(ad))
-        out += [st, np.asarray(shading.shade_jit(shading.preset_params(PRESETS, st, pk.units), st))]
+        img = np.asarray(shading.shade_jit(shading.preset_params(PRESETS, st, pk.units), st))
+        out += [shading.unpadded(st), img]   # the real points, for the per-point checks below
     return tuple(out)
 
 

@@ -146,7 +146,7 @@ class PhotoLevel:
 
 
 BUILD_THREADS = 2   # photos' static data built side by side (numpy and XLA release the GIL)
-HOLDOUTS_BESIDE_SOLVE = True   # a one-level fit builds its holdouts' statics while it solves
+HOLDOUTS_BESIDE_SOLVE = False   # True: a one-level fit builds its holdouts' statics on a thread while it solves (see solve.BEFORE_ON_THREAD)
 
 
 def build_levels(pk, scene, photos, presets, settings, scale, max_distance, exp_index, keys=()) -> list[PhotoLevel]:
@@ -398,12 +398,15 @@ def level_settings(quality, last: bool):
 
 def visible_slots(levels: list[PhotoLevel]) -> set[str]:
     """Slots some fit-photo pixel (inside its mask, fully covered) shows at this level."""
+    from ..shading import real_points
+
     seen = set()
     for pl in levels:
         if pl.photo.role == "fit":
             st = pl.static
-            on = pl.mask_fit.reshape(-1)[np.asarray(st.pix)]
-            seen |= {st.slot_names[i] for i in np.unique(np.asarray(st.slot)[on])}
+            n = real_points(st)
+            on = pl.mask_fit.reshape(-1)[np.asarray(st.pix)[:n]]
+            seen |= {st.slot_names[i] for i in np.unique(np.asarray(st.slot)[:n][on])}
     return seen
 
 
@@ -740,15 +743,18 @@ def _products_entry(unk: Unknowns, slot: str) -> dict | None:
 def _seen_by_fit_photos(plan: FitPlan, levels: list[PhotoLevel]) -> dict:
     """slot -> which lights of the fit photos reach its residual pixels: a point-like light
     (specular highlights), a Gummi light, and whether any fit photo is backlit."""
+    from ..shading import real_points
+
     back = not any("no fit photo is backlit" in w for w in plan.warnings)
     out = {s: {"point_light": False, "gummi_light": False, "backlit": back} for s in plan.slots}
     for pl in levels:
         if pl.photo.role != "fit":
             continue
         st = pl.static
-        on = pl.mask_fit.reshape(-1)[np.asarray(st.pix)]
-        sl = np.asarray(st.slot)
-        se, ge = np.asarray(st.spec_e), np.asarray(st.gummi_e)
+        n = real_points(st)
+        on = pl.mask_fit.reshape(-1)[np.asarray(st.pix)[:n]]
+        sl = np.asarray(st.slot)[:n]
+        se, ge = np.asarray(st.spec_e)[:n], np.asarray(st.gummi_e)[:n]
         for si, s in enumerate(st.slot_names):
             m = on & (sl == si)
             out[s]["point_light"] |= bool(se.shape[1] and np.any(se[m] > 0))

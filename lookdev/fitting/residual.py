@@ -151,17 +151,47 @@ def _split(z, a: _Args) -> tuple:
 
 def _data(zs, a: _Args):
     """(m,) data residual over the fit photos (robust, sRGB, weighted); ``zs`` z by group."""
-    from .. import shading
-
     params = _params(zs, a)
     rs = []
-    for ph in a.photos:
-        # like the photo: the render over what the camera sees behind it (edge pixels mix both)
-        img = composite(shading.shade(params, ph.static), ph.static.behind).reshape(-1, 3)
-        pred = img[ph.idx] * _exposure(zs, a, ph.exp_index)
+    for ph, img in zip(a.photos, _renders(params, [ph.static for ph in a.photos])):
+        pred = img.reshape(-1, 3)[ph.idx] * _exposure(zs, a, ph.exp_index)
         d = srgb_encode(pred, clip=False) - ph.target
         rs.append((robust(d) * ph.weight).reshape(-1))
     return jnp.concatenate(rs)
+
+
+def _structure(st) -> tuple:
+    """What a traced ``shade`` of ``st`` depends on: its tree structure (static fields included)
+    and every leaf's shape and dtype."""
+    leaves, treedef = jax.tree_util.tree_flatten(st)
+    return treedef, tuple((np.shape(x), str(x.dtype)) for x in leaves)
+
+
+def _renders(params: dict, statics: list) -> list:
+    """Each static's (H, W, 3) render over what the camera sees behind it (edge pixels mix both,
+    like the photo). Statics of one structure (the photos of a packet mostly are: their shaded
+    points are padded to one size bucket, ``shading.static.pad_points``) are stacked and shaded by
+    one ``jax.vmap``, so the fit's step program holds one copy of the shade graph for them instead
+    of one per photo (half the step's XLA compile for two fit photos). Each photo's maths is the
+    same either way."""
+    from .. import shading
+
+    def one(st):
+        return composite(shading.shade(params, st), st.behind)
+
+    groups: dict = {}
+    for i, st in enumerate(statics):
+        groups.setdefault(_structure(st), []).append(i)
+    out: list = [None] * len(statics)
+    for idx in groups.values():
+        if len(idx) == 1:
+            out[idx[0]] = one(statics[idx[0]])
+            continue
+        stacked = jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *[statics[i] for i in idx])
+        imgs = jax.vmap(one)(stacked)
+        for j, i in enumerate(idx):
+            out[i] = imgs[j]
+    return out
 
 
 class _Hold:

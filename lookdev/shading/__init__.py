@@ -13,7 +13,7 @@ from ..geometry.lights import Quality
 from .settings import QUALITIES, RenderSettings
 from .model import TERMS, preset_params, resolve, shade, shade_jit, shade_points, shade_terms, stack_params
 from .static import (OPTIONAL_TERMS, ScatterGroup, StaticPhoto, build_static, coverage, gbuffer, lobes_of_keys,
-                     terms_of_keys, used_lobes, used_terms)
+                     real_points, terms_of_keys, unpadded, used_lobes, used_terms)
 
-__all__ = ["OPTIONAL_TERMS", "terms_of_keys", "used_terms", "lobes_of_keys", "used_lobes", "TERMS", "QUALITIES", "Quality", "RenderSettings", "ScatterGroup", "StaticPhoto", "build_static", "coverage", "gbuffer",
+__all__ = ["OPTIONAL_TERMS", "terms_of_keys", "used_terms", "lobes_of_keys", "used_lobes", "TERMS", "QUALITIES", "Quality", "RenderSettings", "ScatterGroup", "StaticPhoto", "build_static", "coverage", "gbuffer", "real_points", "unpadded",
            "preset_params", "resolve", "shade", "shade_jit", "shade_points", "shade_terms", "stack_params"]

@@ -70,8 +70,12 @@ class ScatterGroup(eqx.Module):
 class StaticPhoto(eqx.Module):
     """Everything about one photo that does not depend on material parameters.
 
-    Shaded points P are the covered supersamples. Arrays (float32 unless noted):
-      pix (P,) i32: flat pixel index (row-major, H*W); slot (P,) i32; obj (P,) i32;
+    Shaded points P are the covered supersamples, then padding up to a size bucket
+    (:func:`pad_points`): padded points repeat the last real one, with ``pix`` = H*W (no pixel:
+    ``resolve`` drops them) and ``weight`` 0; :func:`real_points` counts the real ones. Why: photos
+    of a packet then share one traced and compiled shade program (and the fit's step maps one
+    over its photos) instead of one per photo. Arrays (float32 unless noted):
+      pix (P,) i32: flat pixel index (row-major, H*W; H*W on padding); slot (P,) i32; obj (P,) i32;
       pos, nrm, view (P,3): world position, unit normal, unit direction to the camera;
       e_diffuse (P,3): direct irradiance, all lights, shadowed;
       tex_cell, tex_noise, tex_brown, fleck, pv_scatter (P,): texture / primvar fields in [0,1];
@@ -746,15 +750,88 @@ def build_static(packet, scene: Scene, photo, presets: dict[str, Preset], settin
 
     # to_device: jnp.asarray would compile a tiny XLA program per new array shape
     f32 = lambda a: _raster.to_device(a, np.float32)  # noqa: E731
+    n = len(pos)
+    pad = pad_points(n, H * W)
     return StaticPhoto(
-        pix=_raster.to_device(g["pix"]), slot=_raster.to_device(slot), obj=_raster.to_device(g["obj"]), pos=f32(pos), nrm=f32(nrm),
-        view=f32(g["view"]), e_diffuse=f32(e_diffuse), tex_cell=f32(tex["tex_cell"]), tex_noise=f32(tex["tex_noise"]),
-        tex_brown=f32(tex["tex_brown"]), fleck=f32(tex["fleck"]), pv_scatter=f32(tex["pv_scatter"]),
-        jitter=f32(jitter), gummi_e=f32(gummi_e), gummi_t=f32(gummi_t), spec_l=f32(spec_l), spec_e=f32(spec_e),
-        cards=cards, groups=groups, height=H, width=W, ss=st.ss, slot_names=tuple(slots),
+        pix=_raster.to_device(pad(g["pix"], H * W)), slot=_raster.to_device(pad(slot)),
+        obj=_raster.to_device(pad(g["obj"])), pos=f32(pad(pos)), nrm=f32(pad(nrm)),
+        view=f32(pad(g["view"])), e_diffuse=f32(pad(e_diffuse)), tex_cell=f32(pad(tex["tex_cell"])),
+        tex_noise=f32(pad(tex["tex_noise"])), tex_brown=f32(pad(tex["tex_brown"])), fleck=f32(pad(tex["fleck"])),
+        pv_scatter=f32(pad(tex["pv_scatter"])), jitter=f32(pad(jitter)), gummi_e=f32(pad(gummi_e)),
+        gummi_t=f32(pad(gummi_t)), spec_l=f32(pad(spec_l)), spec_e=f32(pad(spec_e)),
+        cards=cards, groups=tuple(_pad_group(gr, pad) for gr in groups), height=H, width=W, ss=st.ss,
+        slot_names=tuple(slots),
         terms=tuple(t for t in (*OPTIONAL_TERMS, CRUMB, DEPTH, ROUGH, JITTER) if t in terms), lobes=lobes, crumb=crumb,
-        behind=_behind(g["coverage"], photo), bounce_e=None if bounce_e is None else f32(bounce_e),
-        weight=None if weight is None else f32(weight), depth=depth)
+        behind=_behind(g["coverage"], photo), bounce_e=None if bounce_e is None else f32(pad(bounce_e)),
+        weight=None if weight is None else f32(pad(weight, 0.0)),
+        depth=None if depth is None else _depth.DepthData(t=f32(pad(depth.t)), w=f32(pad(depth.w)),
+                                                           open=f32(pad(depth.open)), behind=depth.behind))
+
+
+def pad_points(n: int, no_pixel: int):
+    """The padding of ``n`` shaded points up to ``raster`` size bucket of n + 1 (8 steps per
+    octave, at most 12.5 % more points to shade): a function ``pad(a, fill=None)`` that pads a
+    host or device array's first axis (length n) by repeating its last row (finite values the
+    shade maths takes as any real point's), or with ``fill``. ``no_pixel`` (H*W) is the ``pix``
+    of a padded point. No real point is ever padding, so at least one padded point exists; a
+    photo without points (nothing visible) stays unpadded."""
+    size = _raster._bucket(n + 1) if n else 0
+
+    def pad(a, fill=None):
+        if size == n:
+            return a
+        a = np.asarray(a)
+        if fill is None:
+            tail = np.repeat(a[-1:], size - n, axis=0)
+        else:
+            tail = np.full((size - n,) + a.shape[1:], fill, a.dtype)
+        return np.concatenate([a, tail])
+
+    pad.size = size
+    return pad
+
+
+def _pad_group(gr: ScatterGroup, pad) -> ScatterGroup:
+    """A scatter group's shaded-point arrays (pix (Pg,), geom.idx_pix / w_pix (Pg, 8)) padded to
+    a bucket of their own: the extra entries read the grid like the group's last point and write
+    the last padded shaded point (never a pixel)."""
+    m = int(gr.pix.shape[0])
+    if pad.size == 0 or m == 0:
+        return gr
+    gpad = pad_points(m, pad.size - 1)
+    geom = dataclasses.replace(gr.geom, idx_pix=_raster.to_device(gpad(np.asarray(gr.geom.idx_pix))),
+                               w_pix=_raster.to_device(gpad(np.asarray(gr.geom.w_pix))))
+    return eqx.tree_at(lambda g: (g.pix, g.geom), gr,
+                       (_raster.to_device(gpad(np.asarray(gr.pix), pad.size - 1)), geom))
+
+
+def real_points(st: StaticPhoto) -> int:
+    """How many of ``st``'s shaded points are real (the first ones; the rest are padding, see
+    :func:`pad_points`). Host-side."""
+    return int(np.count_nonzero(np.asarray(st.pix) < st.height * st.width))
+
+
+# StaticPhoto's arrays with one row per shaded point (padded by build_static); depth's t, w, open
+# and each scatter group's pix / geom.idx_pix / geom.w_pix are the others
+POINT_FIELDS = ("pix", "slot", "obj", "pos", "nrm", "view", "e_diffuse", "tex_cell", "tex_noise", "tex_brown",
+                "fleck", "pv_scatter", "jitter", "gummi_e", "gummi_t", "spec_l", "spec_e", "bounce_e", "weight")
+
+
+def unpadded(st: StaticPhoto) -> StaticPhoto:
+    """``st`` with its padding removed (:func:`pad_points`): every per-point array cut to the
+    real points, for host-side analysis of a photo's points (``shade`` takes either)."""
+    n = real_points(st)
+    if n == st.pix.shape[0]:
+        return st
+    cut = {f: getattr(st, f)[:n] for f in POINT_FIELDS if getattr(st, f) is not None}
+    groups = []
+    for gr in st.groups:
+        m = int(np.count_nonzero(np.asarray(gr.pix) < n))
+        geom = dataclasses.replace(gr.geom, idx_pix=gr.geom.idx_pix[:m], w_pix=gr.geom.w_pix[:m])
+        groups.append(eqx.tree_at(lambda g: (g.pix, g.geom), gr, (gr.pix[:m], geom)))
+    depth = None if st.depth is None else _depth.DepthData(t=st.depth.t[:n], w=st.depth.w[:n],
+                                                             open=st.depth.open[:n], behind=st.depth.behind)
+    return dataclasses.replace(st, **cut, groups=tuple(groups), depth=depth)
 
 
 def _behind(cov: np.ndarray, photo):
@@ -779,6 +856,7 @@ def bounce_light(packet, scene: Scene, photo, lights: list, obj_slot: np.ndarray
 def coverage(st: StaticPhoto) -> np.ndarray:
     """(H, W) float32 antialiased fraction of each pixel covered by any geometry the camera sees
     (food and open meshes such as boards alike): covered supersamples / ss^2."""
-    w = None if st.weight is None else np.asarray(st.weight, np.float64)
-    c = np.bincount(np.asarray(st.pix), weights=w, minlength=st.height * st.width) / float(st.ss * st.ss)
+    n = real_points(st)
+    w = None if st.weight is None else np.asarray(st.weight, np.float64)[:n]
+    c = np.bincount(np.asarray(st.pix)[:n], weights=w, minlength=st.height * st.width) / float(st.ss * st.ss)
     return c.reshape(st.height, st.width).astype(np.float32)

@@ -145,7 +145,7 @@ def render(packet, photo: str, presets: dict[str, Preset], *, quality="final", s
                 "presets": {s: (str(p.file) if p.file else p.name) for s, p in presets.items()},
                 "settings": shading.RenderSettings.named(quality).as_dict(), "built": list(st.terms),
                 # adaptive supersampling applied (shading.static.adaptive_on) and the points shaded
-                "adaptive": st.weight is not None, "shaded_points": int(st.pix.shape[0]),
+                "adaptive": st.weight is not None, "shaded_points": shading.real_points(st),
                 "lookdev": __version__}
     return RenderResult(img, shading.coverage(st), settings, time.perf_counter() - t0, dome_radiance(ph))
 
