@@ -348,15 +348,19 @@ def test_why_unconstrained_reasons():
 
 
 def test_holdouts_built_beside_the_solve_match_a_serial_fit(sphere, monkeypatch):
-    """A one-level fit builds its holdout statics on a thread while the solve runs and renders
-    the before images beside it (fitter.build_levels_later, solve._run_level); everything it
-    reports must equal the all-serial fit (no thread at all), bit for bit."""
+    """With the threads switched on, a one-level fit builds its holdout statics on a thread while
+    the solve runs and renders the before images beside it (fitter.build_levels_later,
+    solve._run_level); everything it reports must equal the all-serial fit (no thread at all,
+    the default), bit for bit."""
     from lookdev.fitting import fitter as F, solve as S
 
     start = P.with_values(truth(), DIFFUSE_START)
+    monkeypatch.setattr(F, "HOLDOUTS_BESIDE_SOLVE", True)
+    monkeypatch.setattr(S, "BEFORE_ON_THREAD", True)
     side = fit(sphere, start, params="diffuse", max_steps=6, quality=Q, progress=False)
     assert side.report["timings"]["static_holdouts_beside_solve"] > 0   # the holdout took the thread path
     monkeypatch.setattr(F, "BUILD_THREADS", 1)
+    monkeypatch.setattr(F, "HOLDOUTS_BESIDE_SOLVE", False)
     monkeypatch.setattr(S, "BEFORE_ON_THREAD", False)
     serial = fit(sphere, start, params="diffuse", max_steps=6, quality=Q, progress=False)
     assert "static_holdouts_beside_solve" not in serial.report["timings"]
