@@ -348,10 +348,10 @@ def test_why_unconstrained_reasons():
 
 
 def test_holdouts_built_beside_the_solve_match_a_serial_fit(sphere, monkeypatch):
-    """With the threads switched on, a one-level fit builds its holdout statics on a thread while
-    the solve runs and renders the before images beside it (fitter.build_levels_later,
-    solve._run_level); everything it reports must equal the all-serial fit (no thread at all,
-    the default), bit for bit."""
+    """With the threads on (the default), a one-level fit builds its holdout statics on a thread
+    while the solve runs and renders the before images beside it (fitter.build_levels_later,
+    solve._run_level); everything it reports must equal the all-serial fit (no thread at all),
+    bit for bit."""
     from lookdev.fitting import fitter as F, solve as S
 
     start = P.with_values(truth(), DIFFUSE_START)

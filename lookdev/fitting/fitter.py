@@ -146,7 +146,7 @@ class PhotoLevel:
 
 
 BUILD_THREADS = 2   # photos' static data built side by side (numpy and XLA release the GIL)
-HOLDOUTS_BESIDE_SOLVE = False   # True: a one-level fit builds its holdouts' statics on a thread while it solves (see solve.BEFORE_ON_THREAD)
+HOLDOUTS_BESIDE_SOLVE = True   # a one-level fit builds its holdouts' statics on a thread while it solves (False: after it; measured at solve.BEFORE_ON_THREAD)
 
 
 def build_levels(pk, scene, photos, presets, settings, scale, max_distance, exp_index, keys=()) -> list[PhotoLevel]:

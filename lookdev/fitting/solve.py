@@ -213,13 +213,12 @@ def _jacobian_impl(z, args):
 _jacobian = eqx.filter_jit(_jacobian_impl)
 
 
-# True: the final level's before images render on a thread beside the solve; False (the default):
-# after it, with the after images. Why not beside: on 2 cores the thread bought 0.8 s of a cold
-# potato-sphere fit (XLA's compile of the step already keeps both cores busy: 13.7 s alone, 22 s
-# beside the thread's compiles) and cost 3 s of a warm one (the thread's tracing holds the GIL
-# the solve's tracing needs, and its renders take the cores from the steps): 51.0 / 23.0 s with
-# both threads (this and fitter.HOLDOUTS_BESIDE_SOLVE), 51.8 / 20.1 s without.
-BEFORE_ON_THREAD = False
+# True (the default): the final level's before images render on a thread beside the solve; False:
+# after it, with the after images. Measured with fitter.HOLDOUTS_BESIDE_SOLVE (both on / both off),
+# `benchmarks/whole.py --rows fit` on potato-sphere, 2 cores, alternating, two rounds: cold 38.9,
+# 40.6 s against 46.0, 46.3 s; warm 22.9, 24.0 s against 25.1, 26.4 s; peak 1.55 against 1.40 GB.
+# (In-process, before the shaded points were padded, the threads had cost 3 s warm.)
+BEFORE_ON_THREAD = True
 
 
 def _resolved(statics) -> tuple:
