@@ -71,7 +71,7 @@ def _time(pk, preset, settings, size, grid, ss) -> dict:
         t0 = time.perf_counter()
         jax.block_until_ready(f(params))
         times.append(time.perf_counter() - t0)
-    return {"size": f"{size}x{size}", "ss": ss, "points": int(st.pos.shape[0]), "grid": grid,
+    return {"size": f"{size}x{size}", "ss": ss, "points": shading.real_points(st), "grid": grid,
             "crumb_points": int(st.crumb.pix.shape[0]) if st.crumb is not None else 0,
             "static_s": t_static, "compile_s": t_compile, "fwd_bwd_ms": 1000 * float(np.median(times)),
             "peak_mb": peak_mb()}
