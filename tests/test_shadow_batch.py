@@ -52,9 +52,14 @@ def test_batch_equals_one_map_at_a_time_and_keeps_the_umbra(monkeypatch):
         idx = tests[k][1]
         v = batched[k]
         assert np.all(v[r[idx] < 1.0] == 0.0) and np.all(v[r[idx] > 20.0] == 1.0)
-    # the sample maps of one light are one kernel shape: one group, one call for 3000 points
+    # the sample maps of one light are one kernel shape: one group, 8 maps x 3000 points in calls
+    # of one chunk shape (the last padded: one compiled kernel per map stack)
     calls = []
     real = shadows._pcf_visibility
     monkeypatch.setattr(shadows, "_pcf_visibility", lambda *a, **k: calls.append(a[3].shape) or real(*a, **k))
     shadows.visibility_batch([(m, np.arange(len(p))) for m in dome], p, n, pcf=2)
-    assert len(calls) == 1 and calls[0] == (32768,), calls
+    assert calls == [(shadows._VIS_CHUNK,)] * 2, calls
+    # a small stack pads to a power of two instead (2 maps x 1000 points -> 2048)
+    calls.clear()
+    shadows.visibility_batch([(m, np.arange(1000)) for m in dome[:2]], p, n, pcf=2)
+    assert calls == [(2048,)], calls

@@ -239,7 +239,12 @@ class ShadowMap:
         return out
 
 
-_VIS_CHUNK = 65536   # (map, point) pairs per kernel call
+# (map, point) pairs per kernel call. Every call of a map stack is one chunk, the last one padded
+# (why: one compiled kernel per map stack instead of one per remainder size; a potato-sphere fit
+# compiled 7 PCF kernels, ~0.6 s each cold). 16,384-pair calls run as fast per pair as 65,536 ones
+# (22 against 25-30 ms for 65,536 pairs, 64 maps of 96^2 or 16 of 256^2).
+_VIS_CHUNK = 16384
+_VIS_SMALL = 4096   # a map stack with fewer pairs pads them to a power of two (at least _VIS_MIN)
 _VIS_MIN = 1024
 
 
@@ -297,9 +302,10 @@ def visibility_batch(tests, points: np.ndarray, normals: np.ndarray, pcf: int = 
         li = np.concatenate([np.full(len(it[3]), slot[id(it[0])][0], np.int32) for it in items])
         pi = np.concatenate([it[3] for it in items])
         vals = np.empty(len(pi), np.float32)
-        for a in range(0, len(pi), _VIS_CHUNK):   # power-of-two buckets: a few compiles per map shape
+        small = len(pi) < _VIS_SMALL
+        for a in range(0, len(pi), _VIS_CHUNK):
             k = min(_VIS_CHUNK, len(pi) - a)
-            size = max(_VIS_MIN, 1 << (k - 1).bit_length())
+            size = max(_VIS_MIN, 1 << (k - 1).bit_length()) if small else _VIS_CHUNK
             sl = np.pad(li[a:a + k], (0, size - k))
             sp = np.pad(pi[a:a + k], (0, size - k))
             vals[a:a + k] = np.asarray(_pcf_visibility(*args, sl, p32[sp], n32[sp], persp=kind == "persp", pcf=pcf))[:k]
