@@ -90,6 +90,7 @@ from typing import Any, Sequence
 import jax.numpy as jnp
 import numpy as np
 
+from ..geometry.raster import to_device as dev   # host arrays to the device without an XLA program each
 from ..io.errors import LookdevError
 from ..io.images import resize_area, srgb_encode
 from ..io.preset import INF, PARAMS, SPECS, Preset, check_bound_slots, load_preset, with_values
@@ -221,9 +222,9 @@ def _make_args(levels: list[PhotoLevel], base: dict, vars_: list, n_exp: int, lo
             raise LookdevError("no pixel of this fit photo is both inside its mask and covered by the food",
                                file=pl.photo.file, key=f"{pl.photo.key}.mask")
         # encoded by XLA like the renders it is compared with (numpy's pow differs in the last bit)
-        tgt = np.asarray(srgb_encode(jnp.asarray(pl.target_lin.reshape(-1, 3)[idx]), clip=False), np.float32)
+        tgt = np.asarray(srgb_encode(dev(pl.target_lin.reshape(-1, 3)[idx], np.float32), clip=False), np.float32)
         w = SCALE / math.sqrt(3.0 * len(idx) * len(fits))
-        data.append(_PhotoData(pl.static, jnp.asarray(idx), jnp.asarray(tgt), jnp.float32(w), pl.exp_index))
+        data.append(_PhotoData(pl.static, dev(idx), dev(tgt), dev(w, np.float32), pl.exp_index))
     all_slots = levels[0].static.slot_names
     keys: dict[str, tuple[list, list]] = {}
     for i, v in enumerate(vars_):
@@ -241,14 +242,14 @@ def _make_args(levels: list[PhotoLevel], base: dict, vars_: list, n_exp: int, lo
     for g in grp:
         loc.append((g, counts[g]))
         counts[g] += 1
-    return _Args(base={k: jnp.asarray(v, jnp.float32) for k, v in base.items()},
-                 lo=jnp.asarray(lo, jnp.float32), hi=jnp.asarray(hi, jnp.float32), is_log=jnp.asarray(is_log),
-                 z_ref=jnp.asarray(z_ref, jnp.float32), photos=tuple(data),
+    return _Args(base={k: dev(v, np.float32) for k, v in base.items()},
+                 lo=dev(lo, np.float32), hi=dev(hi, np.float32), is_log=dev(is_log),
+                 z_ref=dev(z_ref, np.float32), photos=tuple(data),
                  keys=tuple((k, tuple(zp), tuple(fl)) for k, (zp, fl) in keys.items()), loc=tuple(loc),
                  groups=tuple(tuple(i for i, g in enumerate(grp) if g == k) for k in (0, 1)),
                  split=tuple((zi, all_slots.index(vars_[zi].slot) * 3 + vars_[zi].comp, vars_[zi].key.split(".")[0])
                              for zi, *_ in splits),
-                 split_k=jnp.asarray([[kp, kq] for *_, kp, kq in splits], jnp.float32).reshape(-1, 2))
+                 split_k=dev(np.asarray([[kp, kq] for *_, kp, kq in splits], np.float32).reshape(-1, 2)))
 
 
 def _as_preset(p) -> Preset:
@@ -565,7 +566,7 @@ def solve_levels(plan: FitPlan, unk: Unknowns, levels0: list[PhotoLevel], solver
         both = sorted([(pl.photo.name, pl.static, pl.exp_index) for pl in levels]
                       + ([(ph.name, f, unk.exp_index.get(ph.name, -1)) for ph, f in zip(later.photos, later.statics)]
                          if later is not None else []), key=lambda t: order.index(t[0]))
-        final = (jnp.asarray(z_start), tuple(b[1] for b in both), tuple(b[2] for b in both)) if last else None
+        final = (dev(z_start), tuple(b[1] for b in both), tuple(b[2] for b in both)) if last else None
         run = _run_level(solver, z, args, max_steps, _progress_line(con, label) if con is not None else None, final,
                          stop_rtol)
         if later is not None:

@@ -120,10 +120,12 @@ def to_device(a, dtype=None) -> jax.Array:
     """A host array on the default device, as ``jnp.asarray(a, dtype)`` gives it, without the
     per-shape ``stage`` / ``convert_element_type`` program that jnp.asarray compiles for each
     new shape (some 20 tiny XLA compiles, ~1 s, in a cold 1.3M-triangle render). The dtype
-    conversion runs in numpy (the same round-to-nearest as XLA's)."""
+    conversion runs in numpy (the same round-to-nearest as XLA's); without ``dtype``, the dtype
+    jnp.asarray gives (float64 -> float32 and int64 -> int32 unless x64 is on)."""
     if isinstance(a, jax.Array) and (dtype is None or a.dtype == dtype):
         return a
-    return jax.device_put(np.asarray(a, dtype))
+    a = np.asarray(a)
+    return jax.device_put(a.astype(jax.dtypes.canonicalize_dtype(a.dtype) if dtype is None else dtype, copy=False))
 
 
 def _clip_polygon(poly: np.ndarray) -> np.ndarray:

@@ -104,11 +104,13 @@ def make_card(shape, centre=(0.0, 0.0, 0.0), normal=(0.0, 0.0, 1.0), up=(0.0, 1.
             u = u - np.dot(u, n) * n
         u /= np.linalg.norm(u)
         r = np.cross(n, u)
-    f = lambda a: jnp.asarray(np.asarray(a, np.float32))  # noqa: E731
+    from ..geometry.raster import to_device
+
+    f = lambda a: to_device(a, np.float32)  # noqa: E731  (not jnp.asarray: no per-shape XLA program)
     img = None if image is None else f(np.asarray(image, np.float32)[..., :3])
     pat = None if pattern is None else tuple(float(x) for x in pattern[:2]) + (int(pattern[2]),)
     return Card(shape, f(centre), f(n), f(u), f(r), f(size), f(radiance),
-                jnp.float32(softness_scale), img, pat)
+                f(softness_scale), img, pat)
 
 
 # ------------------------------------------------------------------ geometry of one card

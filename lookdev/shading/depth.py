@@ -91,9 +91,10 @@ def view_depth(scene, clip, resolution, sub, view_dirs, forward, near: float, fa
     P = len(sub)
     zero = np.zeros(P, np.float32)
     if P == 0 or not np.any(closed):
-        return DepthData(jnp.asarray(zero), jnp.asarray(zero), jnp.asarray(zero), jnp.asarray(behind, jnp.float32))
-    clip_j = jnp.asarray(clip, jnp.float32)
-    faces_j = jnp.asarray(F)
+        return DepthData(raster.to_device(zero), raster.to_device(zero), raster.to_device(zero),
+                         raster.to_device(behind, np.float32))
+    clip_j = raster.to_device(clip, np.float32)
+    faces_j = raster.to_device(F)
 
     def render(floor):
         r = raster.rasterize(clip_j, faces_j, resolution, depth_floor=floor)
@@ -130,8 +131,9 @@ def view_depth(scene, clip, resolution, sub, view_dirs, forward, near: float, fa
     # view depth is along the camera axis; the path along the ray is longer by 1 / cos
     cos = np.maximum(ray @ np.asarray(forward, np.float64), 1e-3)
     t_path = np.where(w, np.maximum(t_view, 0.0) / cos, 0.0)
-    return DepthData(t=jnp.asarray(t_path, jnp.float32), w=jnp.asarray(w, jnp.float32),
-                     open=jnp.asarray(is_open & w, jnp.float32), behind=jnp.asarray(behind, jnp.float32))
+    dev = raster.to_device   # not jnp.asarray: no per-shape XLA program
+    return DepthData(t=dev(t_path, np.float32), w=dev(w, np.float32), open=dev(is_open & w, np.float32),
+                     behind=dev(behind, np.float32))
 
 
 # ------------------------------------------------------------------ differentiable part

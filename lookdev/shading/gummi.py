@@ -164,13 +164,16 @@ def thickness_at(tmap: ThicknessMap, uv, depth=None, bias: float | None = None,
     n = int(np.floor(off[-1] - off[0] + 1.0 - 1e-9)) + 2
     x = uv[:, 0] * W - 0.5
     y = uv[:, 1] * H - 0.5
-    args = (jnp.asarray(tmap.depth, jnp.float32), jnp.asarray(tmap.inside, jnp.float32))
+    from ..geometry.raster import to_device   # not jnp.asarray: no per-shape XLA program
+
+    args = (to_device(tmap.depth, np.float32), to_device(tmap.inside, np.float32))
     m = len(z)
     out = np.zeros(m, np.float32)
+    off = to_device(off, np.float32)
     for s0 in range(0, m, _CHUNK):   # fixed-size chunks (the last one padded): one compile
         k = min(_CHUNK, m - s0)
         xs, ys, zs = (np.pad(a[s0:s0 + k], (0, _CHUNK - k)).astype(np.float32) for a in (x, y, z))
-        out[s0:s0 + k] = np.asarray(_thickness_taps(*args, xs, ys, zs, jnp.asarray(off, jnp.float32), n=n))[:k]
+        out[s0:s0 + k] = np.asarray(_thickness_taps(*args, xs, ys, zs, off, n=n))[:k]
     return out
 
 

@@ -410,9 +410,10 @@ def prepare(surface_points, area, pixel_points, max_distance, resolution: int = 
     idx_s, w_s = splat_weights(layout, surface_points)
     idx_p, w_p = splat_weights(layout, pixel_points)
     mean = area.mean() if area.size and area.mean() > 0 else 1.0
-    return ScatterGeometry(layout, jnp.asarray(idx_s), jnp.asarray(w_s),
-                           jnp.asarray(area / mean, jnp.float32),
-                           jnp.asarray(idx_p), jnp.asarray(w_p))
+    from ..geometry.raster import to_device   # not jnp.asarray: no per-shape XLA program
+
+    return ScatterGeometry(layout, to_device(idx_s), to_device(w_s), to_device(area / mean, np.float32),
+                           to_device(idx_p), to_device(w_p))
 
 
 def blurred_grid(layout: GridLayout, idx_surface, w_surface, irradiance, area, distance, pre_tint):

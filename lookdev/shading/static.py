@@ -578,12 +578,13 @@ def scatter_groups(packet, scene: Scene, slots: list[str], obj_slot: np.ndarray,
         voxel = float(geom.layout.voxel)
         geom = dataclasses.replace(geom, layout=_scatter.GridLayout(origin=(0.0, 0.0, 0.0), voxel=1.0,
                                                                     shape=geom.layout.shape))
-        groups.append(ScatterGroup(geom=geom, e_scatter=jnp.asarray(e_sc), e_soft=jnp.asarray(e_so),
-                                   sample_slot=jnp.asarray(np.concatenate(sslot)),
-                                   sample_amount=jnp.asarray(np.concatenate(samt).astype(np.float32)),
-                                   pix=jnp.asarray(pix_sel), voxel=jnp.asarray(voxel, jnp.float32),
+        dev = _raster.to_device
+        groups.append(ScatterGroup(geom=geom, e_scatter=dev(e_sc), e_soft=dev(e_so),
+                                   sample_slot=dev(np.concatenate(sslot)),
+                                   sample_amount=dev(np.concatenate(samt), np.float32),
+                                   pix=dev(pix_sel), voxel=dev(voxel, np.float32),
                                    slots=tuple(int(x) for x in gs), march=mst,
-                                   bounce_e=None if bounce is None else jnp.asarray(bounce.at(pts, nms, geos))))
+                                   bounce_e=None if bounce is None else dev(bounce.at(pts, nms, geos))))
     return tuple(groups)
 
 
