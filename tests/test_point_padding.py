@@ -8,6 +8,8 @@ share one program and the step holds one copy for its two fit photos.
 """
 from __future__ import annotations
 
+from pathlib import Path
+
 import jax
 import numpy as np
 import pytest
@@ -31,14 +33,8 @@ def _cam(x, z=60.0):
     return {"position": [x, 0.0, z], "look_at": [0.0, 0.0, 0.0], "up": [0.0, 1.0, 0.0], "fov_y_deg": 30.0}
 
 
-PRESET = P.preset_from_dict({
-    "format": "lookdev-material/1", "name": "t", "units": "mm",
-    "diffuse": {"color": [0.6, 0.35, 0.2], "softening": 0.3, "softening_distance": 0.8},
-    "scatter": {"distance": 2.0, "pre_tint": [1.0, 0.7, 0.5], "post_tint": [1.0, 0.9, 0.8], "amount": 0.6,
-                "blend": 0.3},
-    "gummi": {"falloff": [0.2, 0.4, 0.8], "amount": 0.5},
-    "reflection": {"strength": 1.0, "softness": 0.2, "ior": 1.33},
-    "specular": {"strength": 0.05, "roughness": 0.1}})
+# a library preset with every core term (scatter, Gummi, cards, specular) and a texture
+PRESET = P.load_preset(Path(__file__).resolve().parent.parent / "materials" / "potato-raw.toml")
 
 
 @pytest.fixture(scope="module")
