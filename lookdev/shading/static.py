@@ -770,7 +770,7 @@ def build_static(packet, scene: Scene, photo, presets: dict[str, Preset], settin
 
 
 def pad_points(n: int, no_pixel: int):
-    """The padding of ``n`` shaded points up to ``raster`` size bucket of n + 1 (8 steps per
+    """The padding of ``n`` shaded points up to the raster size bucket of n + 1 (8 steps per
     octave, at most 12.5 % more points to shade): a function ``pad(a, fill=None)`` that pads a
     host or device array's first axis (length n) by repeating its last row (finite values the
     shade maths takes as any real point's), or with ``fill``. ``no_pixel`` (H*W) is the ``pix``
