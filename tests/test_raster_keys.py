@@ -109,3 +109,6 @@ def test_bary_of_rasterize_is_barycentrics_and_repeat_calls_do_not_recompile():
         r2 = raster.rasterize(moved, faces, res)
         jax.block_until_ready(raster.interpolate(normals, r2, faces))
     assert [p._cache_size() for p in programs] == sizes
+    # another resolution of the same mesh reuses the triangle set-up program (H, W are arguments)
+    raster.rasterize(clip, faces, (40, 32))
+    assert raster._tri_setup._cache_size() == sizes[0]

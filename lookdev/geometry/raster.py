@@ -175,13 +175,15 @@ def _near_triangles(clip: np.ndarray, faces: np.ndarray, nearbad: np.ndarray, H:
     return np.stack(xs, 1), np.stack(ys, 1), np.stack(zs, 1), np.asarray(ids, np.int32)
 
 
-@partial(jax.jit, static_argnames=("H", "W", "cull"))
-def _tri_setup(clip, faces, ex, ex_id, *, H, W, cull):
+@partial(jax.jit, static_argnames=("cull",))
+def _tri_setup(clip, faces, ex, ex_id, hw, *, cull):
     """Per-triangle coverage data, structure-of-arrays (column gathers are ~7x faster on CPU).
 
     clip (Vp,4) f32; faces (Fp,3) i32 (padding faces are degenerate); ex (3, 3, Ep) f32 extra
     screen-space triangles [X; Y; Z] from host near-plane clipping, ex_id (Ep,) i32 their
-    original face ids (-1: unused slot).
+    original face ids (-1: unused slot); hw (2,) i32 the image's (H, W), an argument rather than
+    static (why: one compiled program serves every resolution of a mesh bucket: a fit's G-buffers
+    and Gummi maps, a render's final G-buffer).
     Returns table: tuple of 15 (T,) f32 = edge e (opposite vertex e) at 4e..4e+3
     [ax, ay, s*dx, s*dy], then the three vertex NDC depths; meta: tuple (j0, i0, nx) (T,) i32
     (bounding box of pixel centres); orig (T,) i32 the face id of each row; tiles: tuple of
@@ -198,9 +200,10 @@ def _tri_setup(clip, faces, ex, ex_id, *, H, W, cull):
         | ((z < -w).astype(jnp.int32) << 5)
         | (((z < -w) | (w <= 0)).astype(jnp.int32) << 6)  # needs clipping: handled on the host
     )
+    H, W = hw[0], hw[1]
     ws = jnp.where(w > 0, w, 1.0)
-    sx = (x / ws + 1.0) * (0.5 * W)
-    sy = (1.0 - y / ws) * (0.5 * H)
+    sx = (x / ws + 1.0) * (0.5 * W.astype(jnp.float32))
+    sy = (1.0 - y / ws) * (0.5 * H.astype(jnp.float32))
     zn = z / ws
     f = [faces[:, i] for i in range(3)]
     c = [code[v] for v in f]
@@ -475,7 +478,8 @@ def _raster(clip, faces, resolution, depth_floor, cull, depth_eps, with_bary):
         ex_id = _constant(np.full, (Ep,), np.int32, -1)
     clip_j, faces_j = to_device(cp), to_device(fp)
 
-    table, meta, orig_j, tiles = _tri_setup(clip_j, faces_j, ex, ex_id, H=H, W=W, cull=cull)
+    table, meta, orig_j, tiles = _tri_setup(clip_j, faces_j, ex, ex_id, to_device(np.array([H, W], np.int32)),
+                                            cull=cull)
     if depth_floor is None:
         floor = _constant(np.full, (H + _PAD, W + _PAD), np.float32, -np.inf)
     else:
