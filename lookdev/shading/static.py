@@ -516,7 +516,8 @@ def _warn_open_translucent(scene: Scene, slots: list[str], pre: dict[str, Preset
 def scatter_groups(packet, scene: Scene, slots: list[str], obj_slot: np.ndarray, slot: np.ndarray, pos, lights: list,
                    pre: dict[str, Preset], packet_objects: list, st: RenderSettings,
                    max_distance: dict[str, float] | None, lobes: int = 1,
-                   march: tuple[np.ndarray, np.ndarray] | None = None, bounce=None) -> tuple[ScatterGroup, ...]:
+                   march: tuple[np.ndarray, np.ndarray] | None = None, bounce=None,
+                   no_point: int | None = None) -> tuple[ScatterGroup, ...]:
     """One ScatterGroup per scatter grid: one per slot unless the packet's scatter_groups share
     one. Whole-surface samples of the group's closed objects, their irradiance (all lights for
     softening; times each light's scatter weight for scatter), texture weights of the scatter
@@ -524,7 +525,10 @@ def scatter_groups(packet, scene: Scene, slots: list[str], obj_slot: np.ndarray,
     the largest distance of the first ``lobes`` scatter lobes a slot's preset has). ``march``:
     (points (M,3) world, slot (M,) i32) of the crumb's march points, given read stencils in the
     grid of their slot (crumb_fields). ``bounce`` (a bounce.Bounce or None): its irradiance at
-    the samples too, so board light scatters."""
+    the samples too, so board light scatters. ``no_point``: a padding shaded point's index
+    (:func:`pad_points`); each group's own rows (pix, geom.idx_pix / w_pix) are padded to a size
+    bucket of theirs, the extra ones reading the grid like the group's last point and writing
+    that padding point (never a pixel). None: unpadded."""
     spec: list[tuple[int, ...]] = []
     grouped = set()
     for grp in (packet.scatter_groups if packet is not None else ()):
@@ -566,7 +570,11 @@ def scatter_groups(packet, scene: Scene, slots: list[str], obj_slot: np.ndarray,
             want = (max_distance or {}).get(slots[si], 2.0 * lobe_d)
             md = max(md, want, v["diffuse.softening_distance"] * 2)
         md = max(md, 1e-3 * float(np.linalg.norm(np.ptp(pts, axis=0))))
-        geom = _scatter.prepare(pts, ars, pos[pix_sel], md, resolution=st.grid)
+        pix_pts = pos[pix_sel]
+        if no_point is not None:
+            gpad = pad_points(len(pix_sel), no_point)
+            pix_pts, pix_sel = gpad(pix_pts), gpad(pix_sel, no_point)
+        geom = _scatter.prepare(pts, ars, pix_pts, md, resolution=st.grid)
         mst = None
         if march is not None and np.any(np.isin(march[1], gs)):
             rows = np.nonzero(np.isin(march[1], gs))[0]
@@ -731,8 +739,10 @@ def build_static(packet, scene: Scene, photo, presets: dict[str, Preset], settin
     cards = _cards.cards_for_photo(photo) if "cards" in terms else []
     crumb, march = crumb_fields(scene, g, pobjs, pre, slot, slots, st) if CRUMB in terms else (None, None)
     bounce = bounce_light(packet, scene, photo, lights, obj_slot, len(slots), st) if "bounce" in terms else None
+    pad = pad_points(len(pos), H * W)   # every per-point array is padded to this (see pad_points)
     groups = scatter_groups(packet, scene, slots, obj_slot, slot, pos, lights, pre, pobjs, st, max_distance, lobes,
-                            march=march, bounce=bounce) if "scatter" in terms else ()
+                            march=march, bounce=bounce, no_point=pad.size - 1 if pad.size else None
+                            ) if "scatter" in terms else ()
     depth = None
     if DEPTH in terms and len(pos):
         cam = photo.camera
@@ -751,8 +761,6 @@ def build_static(packet, scene: Scene, photo, presets: dict[str, Preset], settin
 
     # to_device: jnp.asarray would compile a tiny XLA program per new array shape
     f32 = lambda a: _raster.to_device(a, np.float32)  # noqa: E731
-    n = len(pos)
-    pad = pad_points(n, H * W)
     return StaticPhoto(
         pix=_raster.to_device(pad(g["pix"], H * W)), slot=_raster.to_device(pad(slot)),
         obj=_raster.to_device(pad(g["obj"])), pos=f32(pad(pos)), nrm=f32(pad(nrm)),
@@ -760,7 +768,7 @@ def build_static(packet, scene: Scene, photo, presets: dict[str, Preset], settin
         tex_noise=f32(pad(tex["tex_noise"])), tex_brown=f32(pad(tex["tex_brown"])), fleck=f32(pad(tex["fleck"])),
         pv_scatter=f32(pad(tex["pv_scatter"])), jitter=f32(pad(jitter)), gummi_e=f32(pad(gummi_e)),
         gummi_t=f32(pad(gummi_t)), spec_l=f32(pad(spec_l)), spec_e=f32(pad(spec_e)),
-        cards=cards, groups=tuple(_pad_group(gr, pad) for gr in groups), height=H, width=W, ss=st.ss,
+        cards=cards, groups=groups, height=H, width=W, ss=st.ss,
         slot_names=tuple(slots),
         terms=tuple(t for t in (*OPTIONAL_TERMS, CRUMB, DEPTH, ROUGH, JITTER) if t in terms), lobes=lobes, crumb=crumb,
         behind=_behind(g["coverage"], photo), bounce_e=None if bounce_e is None else f32(pad(bounce_e)),
@@ -790,20 +798,6 @@ def pad_points(n: int, no_pixel: int):
 
     pad.size = size
     return pad
-
-
-def _pad_group(gr: ScatterGroup, pad) -> ScatterGroup:
-    """A scatter group's shaded-point arrays (pix (Pg,), geom.idx_pix / w_pix (Pg, 8)) padded to
-    a bucket of their own: the extra entries read the grid like the group's last point and write
-    the last padded shaded point (never a pixel)."""
-    m = int(gr.pix.shape[0])
-    if pad.size == 0 or m == 0:
-        return gr
-    gpad = pad_points(m, pad.size - 1)
-    geom = dataclasses.replace(gr.geom, idx_pix=_raster.to_device(gpad(np.asarray(gr.geom.idx_pix))),
-                               w_pix=_raster.to_device(gpad(np.asarray(gr.geom.w_pix))))
-    return eqx.tree_at(lambda g: (g.pix, g.geom), gr,
-                       (_raster.to_device(gpad(np.asarray(gr.pix), pad.size - 1)), geom))
 
 
 def real_points(st: StaticPhoto) -> int:
