@@ -37,6 +37,7 @@ def toy(monkeypatch):
         return real(z, args)
 
     monkeypatch.setattr(S, "_residual", _residual)
+    monkeypatch.setattr(S, "_residual_struct", lambda z, a: jax.eval_shape(_residual, z, a))
     monkeypatch.setattr(S, "_data_residual", _data)
     monkeypatch.setattr(S, "_images", _image)
     monkeypatch.setattr(S, "_jacobian", counted)

@@ -108,3 +108,13 @@ def test_the_jacobian_is_forward_mode_and_finite_differences(problem):
         assert float(jnp.linalg.norm(col)) > 1e-4, key
         err = float(jnp.linalg.norm(fd - col) / jnp.linalg.norm(col))
         assert err < 2e-2, (key, err)
+
+
+def test_the_solver_init_gets_the_residual_shape_without_tracing_it(problem):
+    # solve._init_impl takes the residual's shape from its layout instead of tracing the shade
+    # graph: it must be what tracing gives, for the least-squares and the minimiser objective
+    from lookdev.fitting import solve as S
+
+    unk, args, z, plan = problem
+    assert S._structs(S._residual, z, args) == jax.eval_shape(R._residual, z, args)
+    assert S._structs(S._loss_fn, z, args) == jax.eval_shape(S._loss_fn, z, args)

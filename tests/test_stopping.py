@@ -72,6 +72,7 @@ def test_the_host_step_loop_is_optimistix_own_solve(name, monkeypatch):
     from lookdev.fitting.residual import TRACES
 
     monkeypatch.setattr(S, "_residual", _residual)   # the test problem above in place of a packet's
+    monkeypatch.setattr(S, "_residual_struct", lambda z, a: jax.eval_shape(_residual, z, a))
     solver = S._make_solver(name, stop_rtol=0.0)
     z0 = jnp.array([1.0, 0.2, 0.0])
     ref = optx.least_squares(_residual, solver, z0, has_aux=True, max_steps=30, throw=False)
@@ -128,6 +129,7 @@ def test_gauss_newton_converges_through_its_rejected_steps(monkeypatch):
     from lookdev.fitting import solve as S
 
     monkeypatch.setattr(S, "_residual", _residual)
+    monkeypatch.setattr(S, "_residual_struct", lambda z, a: jax.eval_shape(_residual, z, a))
     z0 = np.array([1.0, 0.2, 0.0], np.float32)
     off = S._run_level("gauss-newton", z0, None, 40, None, stop_rtol=0.0)
     on = S._run_level("gauss-newton", z0, None, 40, None)
@@ -143,6 +145,7 @@ def test_the_solver_stops_where_its_replayed_history_says(monkeypatch):
     from lookdev.fitting import solve as S
 
     monkeypatch.setattr(S, "_residual", _residual)
+    monkeypatch.setattr(S, "_residual_struct", lambda z, a: jax.eval_shape(_residual, z, a))
     # LM's own test off (it ends this small problem first), so only the window stops it
     monkeypatch.setattr(S, "RTOL", 0.0)
     monkeypatch.setattr(S, "ATOL", 0.0)

@@ -248,12 +248,21 @@ def _data_and_jacobian(same, z, dyn):
     its trace is cached, see _Same)."""
     a = eqx.combine(dyn, same.v)
     zs = _split(z, a)
-    r = _data(zs, a)
-    cols = jnp.zeros((r.shape[0], z.shape[0]), r.dtype)
+    r, cols = None, None
     for g, idx in enumerate(a.groups):
         if idx:
-            with_g = lambda q, g=g: _data(zs[:g] + (q,) + zs[g + 1:], a)  # noqa: E731
-            cols = cols.at[:, np.array(idx, np.int32)].set(jax.jacfwd(with_g)(zs[g]))
+            def with_g(q, g=g):
+                out = _data(zs[:g] + (q,) + zs[g + 1:], a)
+                return out, out
+            # the residual itself comes out of the first group's forward pass (has_aux): tracing the
+            # shade graph once more for it cost ~0.5 s of every fit's init (issue 14)
+            jg, rg = jax.jacfwd(with_g, has_aux=True)(zs[g])
+            if r is None:
+                r, cols = rg, jnp.zeros((rg.shape[0], z.shape[0]), rg.dtype)
+            cols = cols.at[:, np.array(idx, np.int32)].set(jg)
+    if r is None:   # no unknowns
+        r = _data(zs, a)
+        cols = jnp.zeros((r.shape[0], 0), r.dtype)
     return r, cols
 
 
@@ -268,6 +277,14 @@ def _residual(z, a: _Args):
     """(m + N,) residual: the data residual and the weak prior; aux {'loss': 0.5 sum r^2}."""
     r = jnp.concatenate([_data_residual(z, a), PRIOR * (z - a.z_ref)])
     return r, {"loss": 0.5 * jnp.sum(r * r)}
+
+
+def _residual_struct(z, a: _Args):
+    """``jax.eval_shape(_residual, z, a)`` without tracing the shade graph: the (m + N,) float32
+    residual (m = 3 x each fit photo's residual pixels) and its aux. The solver's ``init`` needs
+    only these; tracing the residual for them cost ~0.8 s of every fit (issue 14)."""
+    m = sum(3 * int(ph.idx.shape[0]) for ph in a.photos)
+    return jax.ShapeDtypeStruct((m + int(z.shape[0]),), jnp.float32), {"loss": jax.ShapeDtypeStruct((), jnp.float32)}
 
 
 def _images(z, a: _Args, statics: tuple, exp_index: tuple[int, ...]):

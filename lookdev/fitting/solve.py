@@ -13,7 +13,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..io.errors import LookdevError
-from .residual import TRACES, _Args, _data_residual, _Hold, _images, _residual
+from .residual import TRACES, _Args, _data_residual, _Hold, _images, _residual, _residual_struct
 
 
 SOLVERS = ("lm", "gauss-newton", "bfgs")
@@ -110,9 +110,16 @@ def _fn_for(solver):
     return _loss_fn if isinstance(solver, optx.AbstractMinimiser) else _residual
 
 
+def _structs(fn, z0, args):
+    """(f_struct, aux_struct) of ``fn`` at z0, from the residual's layout (residual._residual_struct)
+    rather than a trace of the shade graph."""
+    f_struct, aux_struct = _residual_struct(z0, args)
+    return (jax.ShapeDtypeStruct((), f_struct.dtype), aux_struct) if fn is _loss_fn else (f_struct, aux_struct)
+
+
 def _init_impl(solver, z0, args):
     fn = _fn_for(solver)
-    f_struct, aux_struct = jax.eval_shape(fn, z0, args)
+    f_struct, aux_struct = _structs(fn, z0, args)
     return solver.init(fn, z0, args, _OPTIONS, f_struct, aux_struct, _TAGS), jax.tree_util.tree_map(
         lambda s: jnp.zeros(s.shape, s.dtype), aux_struct)
 
