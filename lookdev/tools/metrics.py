@@ -7,12 +7,16 @@ Definitions (the report's ``settings.metrics`` repeats them):
   composited over the photo's background (``RenderResult.picture()``: + (1 - coverage) times
   the dome radiance), so partly covered edge pixels mix food and sky as the photo does.
   No exposure or white-balance normalisation is fitted here.
-* Lab: linear Rec.709 -> XYZ (colour-science, ITU-R BT.709 primaries, D65) -> CIE Lab with
-  the D65 white point, where linear RGB (1, 1, 1) is the reference white (Y = 1, L* = 100).
-  Values above 1 give L* > 100 (they are not clipped); negative values (noise, ringing) are
-  clamped to 0 first.
-* ΔE: per-pixel ``colour.delta_E(Lab_photo, Lab_render, method="CIE 2000")``; the report
-  gives mean, median, 95th percentile and max over the mask.
+* Lab: linear Rec.709 -> XYZ (ITU-R BT.709 primaries, D65) -> CIE Lab with the D65 white
+  point, where linear RGB (1, 1, 1) is the reference white (Y = 1, L* = 100). Values above 1
+  give L* > 100 (they are not clipped); negative values (noise, ringing) are clamped to 0 first.
+* ΔE: per-pixel CIEDE2000 (Sharma, Wu & Dalal 2005, k_L = k_C = k_H = 1); the report gives
+  mean, median, 95th percentile and max over the mask.
+
+Both are numpy here, the same maths as colour-science 0.4's ``RGB_to_XYZ`` ("ITU-R BT.709", no
+chromatic adaptation), ``XYZ_to_Lab`` and ``delta_E(method="CIE 2000")``, which the tests call
+as the independent truth (agreement ~1e-12). Importing colour-science took ~1.1 s of every
+``fit`` and ``report`` process (issue 14); calibration still uses it.
 * SSIM: ``skimage.metrics.structural_similarity`` on the sRGB-encoded images (IEC 61966-2-1,
   clipped to [0, 1]), ``data_range=1``, ``channel_axis=-1``, 7x7 uniform window (smaller for
   tiny images). The score is the mean of the full SSIM map over the mask pixels that are at
@@ -35,23 +39,82 @@ D65 = np.array([0.3127, 0.3290])
 HEAT_MAX = 10.0  # ΔE at the top of the heat-map colour scale
 
 
+# ITU-R BT.709-6 primaries (x, y) and the CIE 1931 2-degree D65 white
+BT709_PRIMARIES = np.array([[0.64, 0.33], [0.30, 0.60], [0.15, 0.06]])
+
+
+def _xy_to_XYZ(xy: np.ndarray) -> np.ndarray:
+    """Chromaticity (..., 2) -> XYZ (..., 3) at Y = 1."""
+    x, y = xy[..., 0], xy[..., 1]
+    return np.stack([x / y, np.ones_like(x), (1.0 - (x + y)) / y], axis=-1)
+
+
+def normalised_primary_matrix_SMPTE_RP177(primaries: np.ndarray, white: np.ndarray) -> np.ndarray:
+    """(3, 3) float64 linear RGB -> XYZ for ``primaries`` (3, 2) xy and ``white`` (2,) xy
+    (SMPTE RP 177-1993, sec. 3.3: the primaries' xyz columns scaled so RGB (1, 1, 1) is the
+    white at Y = 1)."""
+    p = np.asarray(primaries, np.float64)
+    cols = np.stack([p[:, 0], p[:, 1], 1.0 - p[:, 0] - p[:, 1]])   # xyz of each primary, as columns
+    return cols @ np.diagflat(np.linalg.inv(cols) @ _xy_to_XYZ(np.asarray(white, np.float64)))
+
+
+M_BT709_TO_XYZ = normalised_primary_matrix_SMPTE_RP177(BT709_PRIMARIES, D65)
+_WHITE_XYZ = _xy_to_XYZ(D65)
+
+
+def _f_CIE1976(t: np.ndarray) -> np.ndarray:
+    """The CIE 1976 L*a*b* intermediate function of t = X / X_n (CIE 15:2004, 8.2.1)."""
+    return np.where(t > (24 / 116) ** 3, np.abs(t) ** (1 / 3), (841 / 108) * t + 16 / 116)
+
+
 def linear_to_lab(rgb: np.ndarray) -> np.ndarray:
     """(..., 3) linear Rec.709 -> (..., 3) float64 CIE Lab (D65, RGB white 1.0 -> L* 100)."""
-    import colour
-
     rgb = np.maximum(np.asarray(rgb, dtype=np.float64), 0.0)
-    with colour.utilities.domain_range_scale("reference"):
-        xyz = colour.RGB_to_XYZ(rgb, colour.RGB_COLOURSPACES["ITU-R BT.709"], illuminant=D65,
-                                chromatic_adaptation_transform=None)
-        return np.asarray(colour.XYZ_to_Lab(xyz, illuminant=D65), dtype=np.float64)
+    f = _f_CIE1976(np.einsum("ij,...j->...i", M_BT709_TO_XYZ, rgb) / _WHITE_XYZ)
+    return np.stack([116 * f[..., 1] - 16, 500 * (f[..., 0] - f[..., 1]), 200 * (f[..., 1] - f[..., 2])], axis=-1)
+
+
+def delta_E_CIE2000(lab_1: np.ndarray, lab_2: np.ndarray) -> np.ndarray:
+    """CIEDE2000 colour difference of two (..., 3) CIE Lab arrays -> (...) float64.
+
+    Sharma, G., Wu, W., Dalal, E. N. (2005), "The CIEDE2000 color-difference formula:
+    implementation notes, supplementary test data, and mathematical observations", Color Res.
+    Appl. 30(1), eqs. 1-22, with k_L = k_C = k_H = 1. Hue angles in degrees; a hue is 0 where
+    a' = b = 0, and the hue difference / mean follow the paper's case rules (C'1 C'2 = 0 included).
+    """
+    L1, a1, b1 = np.moveaxis(np.asarray(lab_1, np.float64), -1, 0)
+    L2, a2, b2 = np.moveaxis(np.asarray(lab_2, np.float64), -1, 0)
+    c7 = ((np.hypot(a1, b1) + np.hypot(a2, b2)) / 2) ** 7
+    g = 0.5 * (1 - np.sqrt(c7 / (c7 + 25.0 ** 7)))
+    ap1, ap2 = (1 + g) * a1, (1 + g) * a2
+    cp1, cp2 = np.hypot(ap1, b1), np.hypot(ap2, b2)
+    hp1 = np.where((b1 == 0) & (ap1 == 0), 0, np.degrees(np.arctan2(b1, ap1)) % 360)
+    hp2 = np.where((b2 == 0) & (ap2 == 0), 0, np.degrees(np.arctan2(b2, ap2)) % 360)
+    cc = cp1 * cp2
+    dh = hp2 - hp1
+    dhp = np.select([cc == 0, np.fabs(dh) <= 180, dh > 180, dh < -180], [0, dh, dh - 360, dh + 360])
+    dHp = 2 * np.sqrt(cc) * np.sin(np.deg2rad(dhp / 2))
+    sh = hp1 + hp2
+    adh = np.fabs(hp1 - hp2)
+    hbar = np.select([cc == 0, adh <= 180, (adh > 180) & (sh < 360), (adh > 180) & (sh >= 360)],
+                     [sh, sh / 2, (sh + 360) / 2, (sh - 360) / 2])
+    t = (1 - 0.17 * np.cos(np.deg2rad(hbar - 30)) + 0.24 * np.cos(np.deg2rad(2 * hbar))
+         + 0.32 * np.cos(np.deg2rad(3 * hbar + 6)) - 0.20 * np.cos(np.deg2rad(4 * hbar - 63)))
+    dtheta = 30 * np.exp(-(((hbar - 275) / 25) ** 2))
+    cbar7 = ((cp1 + cp2) / 2) ** 7
+    rc = 2 * np.sqrt(cbar7 / (cbar7 + 25.0 ** 7))
+    l50 = ((L1 + L2) / 2 - 50) ** 2
+    sl = 1 + (0.015 * l50) / np.sqrt(20 + l50)
+    sc = 1 + 0.045 * (cp1 + cp2) / 2
+    shh = 1 + 0.015 * (cp1 + cp2) / 2 * t
+    rt = -np.sin(np.deg2rad(2 * dtheta)) * rc
+    dl, dc, dH = (L2 - L1) / sl, (cp2 - cp1) / sc, dHp / shh
+    return np.sqrt(dl ** 2 + dc ** 2 + dH ** 2 + rt * dc * dH)
 
 
 def delta_e2000(reference: np.ndarray, image: np.ndarray) -> np.ndarray:
     """Per-pixel CIEDE2000 between two (H, W, 3) linear Rec.709 images -> (H, W) float64."""
-    import colour
-
-    return np.asarray(colour.delta_E(linear_to_lab(reference), linear_to_lab(image), method="CIE 2000"),
-                      dtype=np.float64)
+    return delta_E_CIE2000(linear_to_lab(reference), linear_to_lab(image))
 
 
 def ssim_win_size(h: int, w: int) -> int:
