@@ -1,4 +1,4 @@
-"""Image comparison for validation reports: CIEDE2000 (colour-science) and SSIM (scikit-image).
+"""Image comparison for validation reports: CIEDE2000 and SSIM (scikit-image).
 
 Definitions (the report's ``settings.metrics`` repeats them):
 
@@ -12,16 +12,16 @@ Definitions (the report's ``settings.metrics`` repeats them):
   give L* > 100 (they are not clipped); negative values (noise, ringing) are clamped to 0 first.
 * ΔE: per-pixel CIEDE2000 (Sharma, Wu & Dalal 2005, k_L = k_C = k_H = 1); the report gives
   mean, median, 95th percentile and max over the mask.
-
-Both are numpy here, the same maths as colour-science 0.4's ``RGB_to_XYZ`` ("ITU-R BT.709", no
-chromatic adaptation), ``XYZ_to_Lab`` and ``delta_E(method="CIE 2000")``, which the tests call
-as the independent truth (agreement ~1e-12). Importing colour-science took ~1.1 s of every
-``fit`` and ``report`` process (issue 14); calibration still uses it.
 * SSIM: ``skimage.metrics.structural_similarity`` on the sRGB-encoded images (IEC 61966-2-1,
   clipped to [0, 1]), ``data_range=1``, ``channel_axis=-1``, 7x7 uniform window (smaller for
   tiny images). The score is the mean of the full SSIM map over the mask pixels that are at
   least half a window from the border (skimage drops that border the same way, so a full
   mask gives exactly skimage's mean SSIM).
+
+Lab and ΔE are numpy here: the maths of colour-science 0.4's ``RGB_to_XYZ`` ("ITU-R BT.709",
+no chromatic adaptation), ``XYZ_to_Lab`` and ``delta_E(method="CIE 2000")``, which the tests
+call as the independent truth (agreement ~1e-12). Importing colour-science cost ~1.1 s of
+every ``fit`` and ``report`` process (issue 14); calibration still uses it.
 """
 from __future__ import annotations
 

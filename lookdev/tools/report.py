@@ -592,7 +592,7 @@ METRIC_NOTES = {
     "compare": "photo (packet exposure applied) and render compared as linear Rec.709, no normalisation; the "
                "render is composited over the photo's background: image + (1 - coverage) * dome radiance",
     "lab": "linear Rec.709 -> XYZ -> CIE Lab, D65; RGB (1,1,1) is the white (L*=100); negatives clamped to 0",
-    "delta_e": "colour.delta_E(method='CIE 2000') per pixel, statistics over the mask",
+    "delta_e": "CIEDE2000 (Sharma, Wu & Dalal 2005; kL = kC = kH = 1) per pixel, statistics over the mask",
     "ssim": "skimage structural_similarity on sRGB-encoded [0,1] images, 7x7 window, mean of the map over "
             "the mask minus a half-window border",
     "heat_map": f"magma colour map, 0 to {HEAT_MAX:g} ΔE2000, grey outside the mask",
