@@ -3,7 +3,7 @@
     python benchmarks/fit.py [PACKET ...] [--preset materials/generic.toml] [--max-steps 40]
                              [--resolution 1.0] [--out /tmp/lookdev-fit-bench] [--params KEYS]
                              [--stop-rtol 1e-3] [--stop-window 5] [--json ROWS.json]
-                             [--depth-reach bounded|free|auto]
+                             [--depth-reach bounded|free|auto] [--residual srgb|lab]
 
 Each packet is fitted in its own subprocess (so peak memory is per packet, ru_maxrss) from
 ONE generic start preset for every food slot (a non-food slot, the board in truth.json, is
@@ -40,7 +40,8 @@ def _params(spec: str | None):
 
 
 def _one(packet: str, preset: str, max_steps: int, resolution: float, out: str, params: str | None = None,
-         lobes=None, bounce=None, depth_tint=None, stop_rtol=None, stop_window=None, depth_reach="bounded") -> None:
+         lobes=None, bounce=None, depth_tint=None, stop_rtol=None, stop_window=None, depth_reach="bounded",
+         residual="srgb") -> None:
     import resource
 
     sys.path.insert(0, str(ROOT))
@@ -54,7 +55,8 @@ def _one(packet: str, preset: str, max_steps: int, resolution: float, out: str, 
     from references import board_binds
 
     res = fit(packet, preset, bind=board_binds(packet), params=_params(params), max_steps=max_steps, resolution=resolution, out=out,
-              progress=False, lobes=lobes, bounce=bounce, depth_tint=depth_tint, depth_reach=depth_reach, **stop)
+              progress=False, lobes=lobes, bounce=bounce, depth_tint=depth_tint, depth_reach=depth_reach,
+              residual=residual, **stop)
     new = ("scatter2.", "scatter3.", "bounce.", "depth_tint.")   # the issue-13 extensions' keys, with standard errors
     fitp = [p for p in res.photos if p["role"] == "fit"]
     hold = [p for p in res.photos if p["role"] == "holdout"]
@@ -88,6 +90,8 @@ def main() -> int:
                     help="fit the bounded view-depth tint (default auto: lookdev fit's rule)")
     ap.add_argument("--depth-reach", choices=("bounded", "free", "auto"), default="bounded",
                     help="lookdev fit --depth-reach: the fitted tint's reach (default bounded)")
+    ap.add_argument("--residual", choices=("srgb", "lab"), default="srgb",
+                    help="lookdev fit --residual: the residual's colour space (default srgb)")
     ap.add_argument("--stop-rtol", type=float, default=None,
                     help="lookdev fit --stop-rtol (default: solve.STOP_RTOL; 0 runs every step)")
     ap.add_argument("--stop-window", type=int, default=None, help="steps in the early stop's window "
@@ -98,7 +102,7 @@ def main() -> int:
     if a.one:
         _one(a.one, a.preset, a.max_steps, a.resolution, a.out, a.params, a.lobes,
              {"auto": None, "on": True, "off": False}[a.bounce], {"auto": None, "on": True, "off": False}[a.depth_tint],
-             a.stop_rtol, a.stop_window, a.depth_reach)
+             a.stop_rtol, a.stop_window, a.depth_reach, a.residual)
         return 0
     packets = a.packets or sorted(str(p.parent) for p in (ROOT / "references").glob("*/packet.toml"))
     rows = []
@@ -107,7 +111,7 @@ def main() -> int:
         out = str(Path(a.out) / Path(pk).name)
         cmd = [sys.executable, __file__, "--one", pk, "--preset", a.preset, "--max-steps", str(a.max_steps),
                "--resolution", str(a.resolution), "--out", out, "--bounce", a.bounce, "--depth-tint", a.depth_tint,
-               "--depth-reach", a.depth_reach] + \
+               "--depth-reach", a.depth_reach, "--residual", a.residual] + \
             (["--lobes", str(a.lobes)] if a.lobes else []) + (["--params", a.params] if a.params else []) + \
             (["--stop-rtol", repr(a.stop_rtol)] if a.stop_rtol is not None else []) + \
             (["--stop-window", str(a.stop_window)] if a.stop_window is not None else [])

@@ -111,7 +111,7 @@ def cmd_fit(a) -> int:
               coarse=_AUTO[a.coarse],
               max_delta_e=a.max_delta_e, max_holdout_delta_e=a.max_holdout_delta_e, lobes=a.lobes,
               bounce=_AUTO[a.bounce],
-              depth_tint=_AUTO[a.depth_tint], depth_reach=a.depth_reach,
+              depth_tint=_AUTO[a.depth_tint], depth_reach=a.depth_reach, residual=a.residual,
               **({} if a.stop_rtol is None else {"stop_rtol": a.stop_rtol}))
     if a.export:
         from .interchange.files import export_beside
@@ -312,6 +312,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "free = any, its amount held at 1, for media that are see-through over much of their size "
                         "(chicken, milks); auto = fit both, keep free only if no fit photo gets worse (a second "
                         "fit; README Fit quality)")
+    f.add_argument("--residual", choices=("srgb", "lab"), default="srgb",
+                   help="the residual's colour space: srgb = sRGB-encoded radiance (default); lab = CIE L*a*b* with "
+                        "CIEDE2000's chroma weight: closer fit photos, but some holdouts worse (README Fit quality)")
     f.set_defaults(fn=cmd_fit)
 
     ex = sub.add_parser("export", help="presets to MaterialX (.mtlx) or USD (.usda)",

@@ -208,6 +208,21 @@ def test_cli_end_to_end(sphere, tmp_path):
     assert P.dumps(back) == P.dumps(P.load_preset(out / "food.toml"))
 
 
+def test_cli_lab_residual_recovers_the_colour(sphere, tmp_path):
+    """``--residual lab`` (CIE Lab with CIEDE2000's chroma weight) fits the same truth: the
+    diffuse colour within 1 %, and fit.json says which space the residual was in."""
+    start = tmp_path / "start.toml"
+    P.save_preset(P.with_values(truth(), DIFFUSE_START, name="start"), start)
+    out = tmp_path / "out"
+    rc = main(["fit", str(sphere), "--preset", str(start), "-o", str(out), "--params", "diffuse", "--max-steps", "20",
+               "--residual", "lab"])
+    doc = json.loads((out / "fit.json").read_text())
+    assert rc == 0, (rc, doc["result"], doc["steps"], doc["loss"])
+    assert doc["residual"]["name"] == "lab" and "CIEDE2000" in doc["residual"]["space"]
+    assert _close(doc["slots"]["food"]["params"]["diffuse.color"], truth().values["diffuse.color"], 0.01), doc["slots"]
+    assert all(p["delta_e2000_mean_after"] < 0.1 for p in doc["photos"]), doc["photos"]
+
+
 def test_cli_thresholds_set_the_exit_status(sphere, tmp_path, capsys):
     """Exit 1 only for a threshold asked for and missed (the presets are written all the same);
     the same fit within generous thresholds exits 0. 2 steps from a start far off (same problem
@@ -313,6 +328,8 @@ def test_reference_packet_fits_from_the_generic_preset(tmp_path):
     assert set(doc["why_unconstrained"]) == set(doc["unconstrained"]), doc["why_unconstrained"]
     assert all(isinstance(r, str) and len(r) > 10 for r in doc["why_unconstrained"].values())
     assert doc["exit_status"] == 0 and doc["status"] in ("converged", "stopped at the step limit")
+    assert doc["residual"] == {"name": "srgb", "space": "sRGB-encoded linear Rec.709", "robust": "sqrt-Cauchy, c = 0.04",
+                               "mask": "photo mask AND render coverage >= 0.999", "metric_mask": "photo mask"}
     assert P.load_preset(tmp_path / "out" / "potato.toml").provenance["packet_name"] == "potato-sphere"
 
 

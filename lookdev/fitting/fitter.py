@@ -21,7 +21,9 @@ Method
   AND fully covered by the render (coverage >= 0.999, so silhouettes mixed with an
   unknown background do not pull the fit). The space is **sRGB-encoded radiance**
   (IEC 61966-2-1 curve, linear toe, extended above 1): roughly perceptually even and,
-  unlike log, bounded in slope near black. Each channel difference ``d`` goes through a
+  unlike log, bounded in slope near black. ``residual="lab"`` uses CIE L*a*b* with
+  CIEDE2000's chroma weight instead (``residual.lab_encode``; measured, not the default:
+  README "Fit quality"). Each channel difference ``d`` goes through a
   sqrt-Cauchy transform ``d * sqrt(log1p(u) / u), u = (d / c)^2, c = 0.04`` so the squared
   residual is the Cauchy loss ``c^2 log(1 + (d/c)^2)``: highlights, edges and noise cannot
   dominate. Each photo is weighted by ``1 / sqrt(3 K)`` (K its pixels) so every photo
@@ -92,12 +94,12 @@ import numpy as np
 
 from ..geometry.raster import to_device as dev   # host arrays to the device without an XLA program each
 from ..io.errors import LookdevError
-from ..io.images import resize_area, srgb_encode
+from ..io.images import resize_area
 from ..io.preset import INF, PARAMS, SPECS, Preset, check_bound_slots, load_preset, with_values
 from ..io.units import factor as unit_factor
 from .outputs import (FORMAT, FitResult, _mean, _mean_de, _status, _progress_line, _valid_name, _value_out, fit_status,
                       print_summary, write_outputs)
-from .residual import CAUCHY, SCALE, TRACES, _Args, _PhotoData, feeds_blur
+from .residual import CAUCHY, RESIDUAL_DEFAULT, SCALE, SPACES, TRACES, _Args, _PhotoData, encode, feeds_blur
 from .solve import SOLVERS, STOP_RTOL, STOP_WINDOW, _run_level, final_outputs
 from .uncertainty import _uncertainty, why_unconstrained
 from .unknowns import (DEFAULT_KEYS, DEFAULT_LOBES, LOBES, PRODUCT_KEY, PRODUCT_KEYS, Z_EXP, Unknown,
@@ -213,7 +215,7 @@ def build_levels_later(pk, scene, photos, presets, settings, scale, keys=()) -> 
 
 
 def _make_args(levels: list[PhotoLevel], base: dict, vars_: list, n_exp: int, lo, hi, is_log, z_ref,
-               splits=()) -> _Args:
+               splits=(), space: str = RESIDUAL_DEFAULT) -> _Args:
     fits = [pl for pl in levels if pl.photo.role == "fit"]
     data = []
     for pl in fits:
@@ -222,7 +224,7 @@ def _make_args(levels: list[PhotoLevel], base: dict, vars_: list, n_exp: int, lo
             raise LookdevError("no pixel of this fit photo is both inside its mask and covered by the food",
                                file=pl.photo.file, key=f"{pl.photo.key}.mask")
         # encoded by XLA like the renders it is compared with (numpy's pow differs in the last bit)
-        tgt = np.asarray(srgb_encode(dev(pl.target_lin.reshape(-1, 3)[idx], np.float32), clip=False), np.float32)
+        tgt = np.asarray(encode(dev(pl.target_lin.reshape(-1, 3)[idx], np.float32), space), np.float32)
         w = SCALE / math.sqrt(3.0 * len(idx) * len(fits))
         data.append(_PhotoData(pl.static, dev(idx), dev(tgt), dev(w, np.float32), pl.exp_index))
     all_slots = levels[0].static.slot_names
@@ -249,7 +251,7 @@ def _make_args(levels: list[PhotoLevel], base: dict, vars_: list, n_exp: int, lo
                  groups=tuple(tuple(i for i, g in enumerate(grp) if g == k) for k in (0, 1)),
                  split=tuple((zi, all_slots.index(vars_[zi].slot) * 3 + vars_[zi].comp, vars_[zi].key.split(".")[0])
                              for zi, *_ in splits),
-                 split_k=dev(np.asarray([[kp, kq] for *_, kp, kq in splits], np.float32).reshape(-1, 2)))
+                 split_k=dev(np.asarray([[kp, kq] for *_, kp, kq in splits], np.float32).reshape(-1, 2)), space=space)
 
 
 def _as_preset(p) -> Preset:
@@ -533,7 +535,8 @@ class Solved:
 
 
 def solve_levels(plan: FitPlan, unk: Unknowns, levels0: list[PhotoLevel], solver: str, max_steps: int, quality,
-                 con=None, stop_rtol: float = STOP_RTOL, pending: Pending | None = None) -> Solved:
+                 con=None, stop_rtol: float = STOP_RTOL, pending: Pending | None = None,
+                 residual: str = RESIDUAL_DEFAULT) -> Solved:
     """One solve per level, each from the previous level's solution; statics of later levels are
     built like ``lookdev render`` builds them for the current values (scatter grid margin).
     ``pending``: level 0's photos still being built (a one-level fit's holdouts); they join the
@@ -558,7 +561,8 @@ def solve_levels(plan: FitPlan, unk: Unknowns, levels0: list[PhotoLevel], solver
                 levels = build_levels(pk, plan.scene, pk.photos if last else plan.fit_photos, cur_presets,
                                       level_settings(quality, last), scale, None, unk.exp_index, plan.keys)
         static_s += time.perf_counter() - tt
-        args = _make_args(levels, cur_params, unk.vars, n_exp, unk.lo, unk.hi, unk.is_log, z_start, unk.splits)
+        args = _make_args(levels, cur_params, unk.vars, n_exp, unk.lo, unk.hi, unk.is_log, z_start, unk.splits,
+                          residual)
         label = f"{scale:g}x"
         later = pending if li == 0 and pending is not None else None
         order = [ph.name for ph in pk.photos]
@@ -691,7 +695,7 @@ def _seen_extensions(ext: dict, unseen: list[str]) -> dict:
 def fit_report(plan: FitPlan, unk: Unknowns, sol: Solved, unc: dict, rows: list[dict], params: dict, stderr: dict,
                slot_unc: dict, flagged: list[str], *, solver: str, max_steps: int, resolution: float, quality,
                date: str, seconds: float, timings: dict, why: dict | None = None, max_delta_e: float | None = None,
-               max_holdout_delta_e: float | None = None) -> dict:
+               max_holdout_delta_e: float | None = None, residual: str = RESIDUAL_DEFAULT) -> dict:
     """The content of fit.json (format ``lookdev-fit/1``): ``status`` / ``exit_status`` /
     ``reason`` by :func:`~lookdev.fitting.outputs.fit_status`, ``why_unconstrained``
     ('slot/key' -> reason, also per slot) and ``products`` (per slot, the fitted scatter colour
@@ -711,7 +715,7 @@ def fit_report(plan: FitPlan, unk: Unknowns, sol: Solved, unc: dict, rows: list[
         "results_per_level": [r_.result for r_ in runs],
         "loss": {"start": sol.losses[0] if sol.losses else None,
                  "final": min((x for x in runs[-1].losses if math.isfinite(x)), default=None)},
-        "residual": {"space": "sRGB-encoded linear Rec.709", "robust": f"sqrt-Cauchy, c = {CAUCHY}",
+        "residual": {"name": residual, "space": SPACES[residual], "robust": f"sqrt-Cauchy, c = {CAUCHY}",
                      "mask": "photo mask AND render coverage >= 0.999", "metric_mask": "photo mask"},
         "slots": {s: {"params": params[s], "stderr": stderr[s], "unconstrained": slot_unc[s],
                       "why_unconstrained": why.get(s, {}), "fitted": s not in unk.unseen, "preset": f"{s}.toml",
@@ -771,7 +775,7 @@ def fit(packet, start: Preset | str | Path, bind: dict[str, Preset | str | Path]
         console=None, stop_rtol: float = STOP_RTOL, max_delta_e: float | None = None,
         max_holdout_delta_e: float | None = None, lobes: int | None = None,
         bounce: bool | None = None, depth_tint: bool | None = None, depth_reach: str = "bounded",
-        cache=None, _summary: bool = True) -> FitResult:
+        residual: str = RESIDUAL_DEFAULT, cache=None, _summary: bool = True) -> FitResult:
     """Fit the packet's material slots to its ``fit`` photos, starting from ``start`` (every slot)
     or ``bind[slot]``. Writes SLOT.toml, fit.json, PNGs and loss.png into ``out`` when given.
 
@@ -788,7 +792,8 @@ def fit(packet, start: Preset | str | Path, bind: dict[str, Preset | str | Path]
     issue-13 extensions fitted (:func:`plan_fit`; None: the default rule); fit.json ``extensions``
     says which were used. ``depth_reach``: "bounded" | "free", the fitted tint's reach
     (:func:`plan_fit`), or "auto": both, and the one :func:`choose_reach` picks from the fit
-    photos is kept (a second fit). ``cache``: a ``tools.rendering.RenderCache`` whose scene the
+    photos is kept (a second fit). ``residual``: the residual's colour space (``residual.SPACES``:
+    "srgb", the default, or "lab"). ``cache``: a ``tools.rendering.RenderCache`` whose scene the
     fit uses (None: a new one; an auto fit shares one between its fits). ``_summary``: print the
     summary at the end (False for the two fits inside an auto fit, which prints the kept one's).
     """
@@ -797,7 +802,9 @@ def fit(packet, start: Preset | str | Path, bind: dict[str, Preset | str | Path]
                                dict(bind=bind, params=params, solver=solver, max_steps=max_steps, resolution=resolution,
                                     quality=quality, coarse=coarse, stop_rtol=stop_rtol, max_delta_e=max_delta_e,
                                     max_holdout_delta_e=max_holdout_delta_e, lobes=lobes, bounce=bounce,
-                                    depth_tint=depth_tint, cache=cache))
+                                    depth_tint=depth_tint, residual=residual, cache=cache))
+    if residual not in SPACES:
+        raise LookdevError(f"unknown residual space {residual!r} ({' | '.join(SPACES)})", key="--residual")
     t_start = time.perf_counter()
     plan = plan_fit(packet, start, bind, params, solver, max_steps, resolution, out, coarse, cache, lobes=lobes,
                     bounce=bounce, depth_tint=depth_tint, depth_reach=depth_reach)
@@ -837,7 +844,7 @@ def fit(packet, start: Preset | str | Path, bind: dict[str, Preset | str | Path]
 
     if not (stop_rtol >= 0):
         raise LookdevError("--stop-rtol must be >= 0", key="--stop-rtol")
-    sol = solve_levels(plan, unk, levels0, solver, max_steps, quality, con, stop_rtol, pending)
+    sol = solve_levels(plan, unk, levels0, solver, max_steps, quality, con, stop_rtol, pending, residual)
     timings = {"static": static_s + sol.static_seconds}
     if pending is not None:
         timings["static_holdouts_beside_solve"] = sol.background_static_seconds
@@ -866,7 +873,7 @@ def fit(packet, start: Preset | str | Path, bind: dict[str, Preset | str | Path]
     report = fit_report(plan, unk, sol, unc, rows, out_params, out_stderr, slot_unc, flagged, solver=solver,
                         max_steps=max_steps, resolution=resolution, quality=quality, date=date,
                         seconds=time.perf_counter() - t_start, timings=timings, why=why, max_delta_e=max_delta_e,
-                        max_holdout_delta_e=max_holdout_delta_e)
+                        max_holdout_delta_e=max_holdout_delta_e, residual=residual)
     report["stopping"] = {"window": STOP_WINDOW, "loss_rtol": float(stop_rtol)}
     res = FitResult(presets, out_params, out_stderr, flagged, unc["degenerate"], result, report["converged"],
                     report["steps"], report["seconds"], sol.losses, sol.level_of_step, rows, report["compiles"], report,

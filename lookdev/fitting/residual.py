@@ -1,10 +1,12 @@
-"""The fit's residual (pure JAX): robust differences of sRGB-encoded renders and photos.
+"""The fit's residual (pure JAX): robust differences of perceptually encoded renders and photos.
 
 Over all ``fit`` photos jointly, at every pixel inside the photo's mask AND fully covered by
 the render. The render compared is the premultiplied ``shade`` composited over the photo's
 background (``shading.background``: the dome's radiance), as the camera saw it; at fully
 covered pixels that adds exactly 0, and the before / after images (``_images``) are the same
-composite, so the fit's ΔE over the whole mask compares like with like at edge pixels. Each channel difference ``d`` goes through a sqrt-Cauchy transform so the squared
+composite, so the fit's ΔE over the whole mask compares like with like at edge pixels. Both
+are encoded into the residual's colour space (``SPACES``: by default ``srgb``, the sRGB curve;
+``lab``, CIE L*a*b* with CIEDE2000's chroma weight, :func:`lab_encode`). Each channel difference ``d`` goes through a sqrt-Cauchy transform so the squared
 residual is the Cauchy loss ``c^2 log(1 + (d/c)^2)``, c = 0.04; each photo is weighted by
 ``1 / sqrt(3 K)`` (K its pixels). A custom JVP materialises the Jacobian in two groups (the
 variables that feed a blur, and the rest), and a weak prior ``3e-3 (z - z_start)`` pins the
@@ -22,10 +24,63 @@ import numpy as np
 
 from ..io.images import srgb_encode
 from ..shading.background import composite
+from ..tools.metrics import M_BT709_TO_XYZ
 from .unknowns import Z_EXP, from_z, split_product
 
 
-CAUCHY = 0.04       # robust scale, sRGB units (~10 8-bit levels)
+CAUCHY = 0.04       # robust scale: ~10 8-bit levels in "srgb", ~4 CIEDE2000 units in "lab"
+
+
+# The residual's colour space (fit(residual=...), fit.json "residual"). "srgb" stays the default,
+# by measurement on the nine reference packets (README "Fit quality", *The residual's colour
+# space*): "lab" lowers the fit photos' error on eight of them, but four holdouts get worse, two
+# by ~0.8-0.9 (opaque-validation, chicken-slab), so it is the TD's choice (`--residual lab`).
+SPACES = {
+    "lab": "CIE L*a*b* (D65) / 100, chroma C* -> ln(1 + 0.045 C*) / 0.045 (CIEDE2000's S_C)",
+    "srgb": "sRGB-encoded linear Rec.709",
+}
+RESIDUAL_DEFAULT = "srgb"
+
+# CIE 15:2004 (8.2.1): f(t) = t^(1/3) above (6/29)^3, else a line that meets it there
+_LAB_T0 = (6 / 29) ** 3
+# linear Rec.709 -> XYZ / XYZ_white: the rows of the BT.709 matrix divided by D65's XYZ, which is
+# the matrix applied to RGB (1, 1, 1) (SMPTE RP 177's normalisation), so white gives f = 1 exactly
+_M_LAB = (M_BT709_TO_XYZ / (M_BT709_TO_XYZ @ np.ones(3))[:, None]).astype(np.float32)
+_S_C = 4.5   # CIEDE2000's S_C = 1 + 0.045 C*, with C* in units of 100 (Sharma, Wu & Dalal 2005, eq. 15)
+
+
+def lab_encode(v):
+    """(..., 3) float32 linear Rec.709 (JAX) -> (..., 3) float32 (L*, a*', b*') / 100, NaN-safe.
+
+    CIE L*a*b* (D65 white, RGB (1, 1, 1) -> L* = 100; negatives count as 0, values above 1
+    follow the cube root), the definition ``tools.metrics.linear_to_lab`` scores with, divided
+    by 100. Then the chroma C* = |(a*, b*)| is mapped to ``ln(1 + 0.045 C*) / 0.045`` along its
+    hue: the integral of CIEDE2000's chroma weight ``1 / S_C``, ``S_C = 1 + 0.045 C*`` (Sharma,
+    Wu & Dalal 2005), so a chroma step of a saturated colour counts as CIEDE2000 counts it, not
+    as ΔE*ab does (ketchup's red at C* ~ 60 weighs 1/3.7 as much). Hue steps shrink with the
+    same factor, close to CIEDE2000's ``S_H = 1 + 0.015 C* T``. Euclidean distances here are then
+    about ΔE00 / 100 (``tests/test_residual_space.py``); lightness is ΔL* (S_L ~ 1 near L* 50).
+    """
+    t = jnp.maximum(v, 0.0) @ jnp.asarray(_M_LAB.T)
+    # the max keeps cbrt's derivative finite where the other branch is taken
+    f = jnp.where(t > _LAB_T0, jnp.cbrt(jnp.maximum(t, _LAB_T0)), (841 / 108) * t + 16 / 116)
+    L = 1.16 * f[..., 1] - 0.16
+    a = 5.0 * (f[..., 0] - f[..., 1])
+    b = 2.0 * (f[..., 1] - f[..., 2])
+    u = _S_C * jnp.sqrt(a * a + b * b + 1e-12)   # the 1e-12: a finite derivative at grey
+    k = jnp.where(u < 1e-4, 1.0 - 0.5 * u, jnp.log1p(u) / jnp.maximum(u, 1e-4))
+    return jnp.stack([L, a * k, b * k], axis=-1).astype(jnp.float32)
+
+
+def encode(v, space: str):
+    """(..., 3) linear Rec.709 (JAX) -> the residual's colour space ``space`` (``SPACES``), float32."""
+    if space == "lab":
+        return lab_encode(v)
+    if space == "srgb":
+        return srgb_encode(v, clip=False)
+    from ..io.errors import LookdevError
+
+    raise LookdevError(f"unknown residual space {space!r} ({' | '.join(SPACES)})", key="--residual")
 
 
 # Keys whose tangents pass through a scatter / softening blur (see _data_residual): the blur
@@ -72,7 +127,7 @@ def robust(d, c: float = CAUCHY):
 class _PhotoData(eqx.Module):
     static: Any               # shading.StaticPhoto
     idx: jax.Array            # (K,) i32 flat pixel index of residual pixels
-    target: jax.Array         # (K,3) f32 sRGB-encoded photo
+    target: jax.Array         # (K,3) f32 photo in the residual's space (_Args.space)
     weight: jax.Array         # () f32, SCALE / sqrt(3K * n_photos)
     exp_index: int = eqx.field(static=True)   # index into z of this photo's exposure, -1 none
 
@@ -99,6 +154,7 @@ class _Args(eqx.Module):
     # and their (n, 2) split_product coefficients (k_pre, k_post); empty when no product is fitted
     split: tuple = eqx.field(static=True, default=())
     split_k: Any = None
+    space: str = eqx.field(static=True, default=RESIDUAL_DEFAULT)   # SPACES
 
 
 def _take(zs, a: _Args, zpos):
@@ -150,12 +206,12 @@ def _split(z, a: _Args) -> tuple:
 
 
 def _data(zs, a: _Args):
-    """(m,) data residual over the fit photos (robust, sRGB, weighted); ``zs`` z by group."""
+    """(m,) data residual over the fit photos (robust, in ``a.space``, weighted); ``zs`` z by group."""
     params = _params(zs, a)
     rs = []
     for ph, img in zip(a.photos, _renders(params, [ph.static for ph in a.photos])):
         pred = img.reshape(-1, 3)[ph.idx] * _exposure(zs, a, ph.exp_index)
-        d = srgb_encode(pred, clip=False) - ph.target
+        d = encode(pred, a.space) - ph.target
         rs.append((robust(d) * ph.weight).reshape(-1))
     return jnp.concatenate(rs)
 
