@@ -161,5 +161,17 @@ def test_heat_map_and_colour_bar():
     assert rgb.shape == (2, 2, 3) and rgb.dtype == np.float32
     assert rgb[0, 0].sum() < 0.1 and rgb[0, 1].sum() > 2.0  # magma: black at 0, pale yellow at the top
     assert np.allclose(rgb[1, 0], 0.35) and np.allclose(rgb[1, 1], rgb[0, 1])  # grey outside, clipped above
-    png = metrics.colour_bar_png()
-    assert png[:8] == b"\x89PNG\r\n\x1a\n"
+    # the same pixels as matplotlib's own colour map lookup (the table is a copy of its data)
+    from matplotlib import colormaps
+
+    x = np.concatenate([np.linspace(0.0, metrics.HEAT_MAX, 2001), [np.nextafter(metrics.HEAT_MAX, 0), 1e9, -1.0]])
+    want = colormaps["magma"](np.clip(x / metrics.HEAT_MAX, 0.0, 1.0))[..., :3].astype(np.float32)
+    np.testing.assert_array_equal(metrics.heat_map_rgb(x[None]), want[None])
+    svg = metrics.colour_bar_svg().decode("utf-8")
+    import xml.etree.ElementTree as ET
+
+    root = ET.fromstring(svg)   # well-formed
+    texts = [t.text for t in root.iter("{http://www.w3.org/2000/svg}text")]
+    assert texts == ["0", "2", "4", "6", "8", "≥10", "ΔE2000"]
+    stops = list(root.iter("{http://www.w3.org/2000/svg}stop"))
+    assert len(stops) == 33 and stops[0].get("offset") == "0.00000" and stops[-1].get("offset") == "1.00000"

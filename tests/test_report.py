@@ -146,7 +146,7 @@ def test_report_json_schema_and_verdicts(batch):
         (back,) = import_mtlx(batch["out"] / pr["export"])
         assert dumps(back) == dumps(load_preset(pr["file"]))
         assert f'href="{pr["export"]}"' in (batch["out"] / "index.html").read_text()
-    assert (batch["out"] / "index.html").is_file() and (batch["out"] / "colorbar.png").is_file()
+    assert (batch["out"] / "index.html").is_file() and (batch["out"] / "colorbar.svg").is_file()
 
 
 def test_exit_codes(batch, tmp_path):

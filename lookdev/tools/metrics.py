@@ -183,36 +183,39 @@ def compare(reference: np.ndarray, image: np.ndarray, mask: np.ndarray | None = 
         ssim=float(smap[sel].mean()), mask_pixels=n, delta_e_map=heat)
 
 
+def _magma(x: np.ndarray) -> np.ndarray:
+    """x in [0, 1] (float64) -> (..., 3) 'magma' RGB: entry floor(256 x), 255 at 1 (matplotlib's
+    ``Colormap.__call__`` rule for floats, so heat maps are the same as matplotlib draws them)."""
+    from ._magma import MAGMA_DATA
+
+    return np.asarray(MAGMA_DATA, np.float64)[np.minimum((np.asarray(x, np.float64) * 256).astype(np.int64), 255)]
+
+
 def heat_map_rgb(delta_e_map: np.ndarray, vmax: float = HEAT_MAX) -> np.ndarray:
     """(H, W) ΔE (NaN outside the mask) -> (H, W, 3) float32 display RGB in [0, 1] ('magma', grey outside)."""
-    from matplotlib import colormaps
-
     d = np.asarray(delta_e_map, np.float64)
-    rgb = colormaps["magma"](np.clip(np.nan_to_num(d, nan=0.0) / vmax, 0.0, 1.0))[..., :3]
+    rgb = _magma(np.clip(np.nan_to_num(d, nan=0.0) / vmax, 0.0, 1.0))
     rgb[~np.isfinite(d)] = (0.35, 0.35, 0.35)
     return rgb.astype(np.float32)
 
 
-def colour_bar_png(vmax: float = HEAT_MAX) -> bytes:
-    """PNG bytes of the heat-map colour bar (matplotlib), labelled in CIEDE2000 units."""
-    import io
-
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    from matplotlib import cm, colors
-
-    fig, ax = plt.subplots(figsize=(0.9, 2.6), dpi=100)
-    fig.subplots_adjust(left=0.08, right=0.35, top=0.95, bottom=0.05)
-    sm = cm.ScalarMappable(norm=colors.Normalize(0.0, vmax), cmap="magma")
-    cb = fig.colorbar(sm, cax=ax)
-    cb.set_label("ΔE2000", fontsize=8)
-    cb.ax.tick_params(labelsize=7)
+def colour_bar_svg(vmax: float = HEAT_MAX) -> bytes:
+    """SVG bytes of the heat-map colour bar (90 x 260 px, 0 at the bottom, ``≥ vmax`` at the top),
+    labelled in CIEDE2000 units: the magma gradient (33 stops) and six ticks. Text and numbers
+    only, so the report needs no plotting library for it."""
+    x0, y0, w, h = 8, 13, 24, 234
+    stops = "".join(
+        f'<stop offset="{i / 32:.5f}" stop-color="rgb({r * 100:.3f}%,{g * 100:.3f}%,{b * 100:.3f}%)"/>'
+        for i, (r, g, b) in enumerate(_magma(np.linspace(0.0, 1.0, 33))))
     ticks = list(np.linspace(0.0, vmax, 6))
-    cb.set_ticks(ticks)
-    cb.set_ticklabels([f"{t:g}" for t in ticks[:-1]] + [f"≥{vmax:g}"])
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png")
-    plt.close(fig)
-    return buf.getvalue()
+    labels = [f"{t:g}" for t in ticks[:-1]] + [f"≥{vmax:g}"]
+    marks = "".join(
+        f'<line x1="{x0 + w}" x2="{x0 + w + 4}" y1="{y0 + h * (1 - t / vmax):.2f}" y2="{y0 + h * (1 - t / vmax):.2f}" '
+        f'stroke="black"/><text x="{x0 + w + 6}" y="{y0 + h * (1 - t / vmax) + 3:.2f}">{lab}</text>'
+        for t, lab in zip(ticks, labels))
+    svg = (f'<svg xmlns="http://www.w3.org/2000/svg" width="90" height="260" viewBox="0 0 90 260" '
+           f'font-family="sans-serif" font-size="9">'
+           f'<defs><linearGradient id="magma" x1="0" y1="1" x2="0" y2="0">{stops}</linearGradient></defs>'
+           f'<rect x="{x0}" y="{y0}" width="{w}" height="{h}" fill="url(#magma)" stroke="black" stroke-width="0.8"/>'
+           f'{marks}<text transform="translate(80 {y0 + h / 2}) rotate(-90)" text-anchor="middle">ΔE2000</text></svg>')
+    return svg.encode("utf-8")

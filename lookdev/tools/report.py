@@ -35,7 +35,7 @@ import numpy as np
 from ..io.atomic import atomic_write_bytes, atomic_write_text
 from ..io.errors import LookdevError, LookdevWarning
 from ..io.preset import binds_for, parse_binds
-from .metrics import HEAT_MAX, METRICS_VERSION, colour_bar_png, compare, heat_map_rgb
+from .metrics import HEAT_MAX, METRICS_VERSION, colour_bar_svg, compare, heat_map_rgb
 
 REPORT_FORMAT = "lookdev-report/1"
 IMAGE_KINDS = ("reference", "render", "delta_e")
@@ -518,7 +518,7 @@ def run_report(packets: list[Path], presets_dir: Path | None, output: Path, *, b
         (output / ".cache").mkdir(exist_ok=True)
     except OSError as e:
         raise LookdevError(f"cannot create the report folder: {e.strerror}", file=output) from None
-    atomic_write_bytes(output / "colorbar.png", colour_bar_png())
+    atomic_write_bytes(output / "colorbar.svg", colour_bar_svg())
 
     results: list[dict | None] = [None] * len(paths)
     plans = [plan_packet(p, presets_dir, binds, quality, scale) for p in paths]
@@ -578,7 +578,7 @@ def run_report(packets: list[Path], presets_dir: Path | None, output: Path, *, b
         "settings": {**render_settings(quality, scale), "max_delta_e": max_delta_e,
                      "max_holdout_delta_e": max_holdout_delta_e, "presets_dir": str(presets_dir) if presets_dir else None,
                      "pass_rule": "delta_e2000_mean <= threshold of the photo's role (fit: max_delta_e, holdout: max_holdout_delta_e)",
-                     "metrics": METRIC_NOTES, "colorbar": "colorbar.png"},
+                     "metrics": METRIC_NOTES, "colorbar": "colorbar.svg"},
         "summary": summary,
         "packets": results,
         "presets": preset_entries,

@@ -200,7 +200,7 @@ def render_index(report: dict) -> str:
         *_summary_rows(report), "</tbody></table>",
     ]
     for pi, pk in enumerate(report["packets"]):
-        body.append(_packet_section(pi, pk, st.get("colorbar", "colorbar.png")))
+        body.append(_packet_section(pi, pk, st.get("colorbar", "colorbar.svg")))
     if report.get("presets"):
         body.append("<h2>Presets</h2>")
         body += [_preset_section(k, pr) for k, pr in enumerate(report["presets"])]
