@@ -189,13 +189,18 @@ def test_coarse_to_fine_levels(sphere):
     assert _close(res.params["food"]["diffuse.color"], truth().values["diffuse.color"], 0.02), res.params
 
 
-def test_cli_end_to_end(sphere, tmp_path):
+def _cli_diffuse_fit(sphere, tmp_path, *extra):
+    """``lookdev fit`` of the sphere's diffuse keys from DIFFUSE_START: (exit status, fit.json, out)."""
     start = tmp_path / "start.toml"
     P.save_preset(P.with_values(truth(), DIFFUSE_START, name="start"), start)
     out = tmp_path / "out"
     rc = main(["fit", str(sphere), "--preset", str(start), "-o", str(out), "--params", "diffuse", "--max-steps", "20",
-               "--export", "mtlx"])
-    doc = json.loads((out / "fit.json").read_text())
+               *extra])
+    return rc, json.loads((out / "fit.json").read_text()), out
+
+
+def test_cli_end_to_end(sphere, tmp_path):
+    rc, doc, out = _cli_diffuse_fit(sphere, tmp_path, "--export", "mtlx")
     # the photos are renders of truth() and only diffuse.color is off: the fit converges (7 steps), exit 0
     assert rc == 0, (rc, doc["result"], doc["steps"], doc["loss"])
     assert doc["converged"] is True and (doc["status"], doc["exit_status"]) == ("converged", 0)
@@ -211,12 +216,7 @@ def test_cli_end_to_end(sphere, tmp_path):
 def test_cli_lab_residual_recovers_the_colour(sphere, tmp_path):
     """``--residual lab`` (CIE Lab with CIEDE2000's chroma weight) fits the same truth: the
     diffuse colour within 1 %, and fit.json says which space the residual was in."""
-    start = tmp_path / "start.toml"
-    P.save_preset(P.with_values(truth(), DIFFUSE_START, name="start"), start)
-    out = tmp_path / "out"
-    rc = main(["fit", str(sphere), "--preset", str(start), "-o", str(out), "--params", "diffuse", "--max-steps", "20",
-               "--residual", "lab"])
-    doc = json.loads((out / "fit.json").read_text())
+    rc, doc, _ = _cli_diffuse_fit(sphere, tmp_path, "--residual", "lab")
     assert rc == 0, (rc, doc["result"], doc["steps"], doc["loss"])
     assert doc["residual"]["name"] == "lab" and "CIEDE2000" in doc["residual"]["space"]
     assert _close(doc["slots"]["food"]["params"]["diffuse.color"], truth().values["diffuse.color"], 0.01), doc["slots"]
