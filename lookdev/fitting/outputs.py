@@ -131,7 +131,9 @@ def write_outputs(res: FitResult, out: str | Path, inputs: tuple[Path, ...] = ()
     for name, ims in res.images.items():
         for kind in ("reference", "before", "after"):
             write_png(out / f"{name}.{kind}.png", ims[kind])
-    loss_curve(res.losses, res.levels, out / "loss.png", level_names, title=f"{res.report['packet_name']}: {res.result}")
+    space = {"lab": "CIE Lab"}.get((res.report.get("residual") or {}).get("name"), "sRGB")
+    loss_curve(res.losses, res.levels, out / "loss.png", level_names, title=f"{res.report['packet_name']}: {res.result}",
+               space=space)
     atomic_write_text(out / "fit.json", json.dumps(_finite(res.report), indent=2, allow_nan=False, default=_json_default) + "\n")
     return out
 

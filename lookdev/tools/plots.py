@@ -14,12 +14,13 @@ from ..io.atomic import atomic_path
 
 
 def loss_curve(losses: Sequence[float], levels: Sequence[int], path: str | Path, level_names: Sequence[str] = (),
-               title: str = "") -> Path:
+               title: str = "", space: str = "sRGB") -> Path:
     """Write ``path`` (PNG): loss per step (log scale), coloured by level.
 
     ``losses`` (N,) floats, one per solver step (the loss at the accepted point);
     ``levels`` (N,) ints, the coarse-to-fine level of each step (0 = coarsest);
-    ``level_names`` optional labels per level (e.g. '0.5x'). Non-finite losses are skipped.
+    ``level_names`` optional labels per level (e.g. '0.5x'); ``space`` the residual's colour space
+    (the y label). Non-finite losses are skipped.
     """
     import matplotlib
 
@@ -38,7 +39,7 @@ def loss_curve(losses: Sequence[float], levels: Sequence[int], path: str | Path,
         ax.plot(steps[sel], loss[sel], marker="o", markersize=2.5, linewidth=1.2, label=label)
     ax.set_yscale("log")
     ax.set_xlabel("solver step")
-    ax.set_ylabel("loss (robust, sRGB)")
+    ax.set_ylabel(f"loss (robust, {space})")
     ax.grid(True, which="both", alpha=0.3)
     if len(lev):
         ax.legend(fontsize=8)
