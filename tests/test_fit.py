@@ -364,6 +364,24 @@ def test_why_unconstrained_reasons():
         assert set(why.get(slot, {})) == {v.key for i, v in enumerate(vs) if v.slot == slot and unc["flagged"][i]}
 
 
+def test_why_unconstrained_names_the_residual_space():
+    """A weak column (sensitivity under its threshold, nothing else applies) is flagged with the
+    sensitivity in the residual's units: sRGB by default, Lab/100 for ``--residual lab``."""
+    from lookdev.fitting.uncertainty import _uncertainty, why_unconstrained
+    from lookdev.fitting.unknowns import Unknown
+
+    rng = np.random.default_rng(1)
+    vs = [Unknown("a", "diffuse.color", 0, 0.0, 1.0, False), Unknown("a", "diffuse.softening", -1, 0.0, 1.0, False)]
+    J = rng.normal(size=(200, 2)) * np.array([1.0, 1e-5])
+    z = np.zeros(2)
+    unc = _uncertainty(J, rng.normal(size=200) * 1e-3, z, vs, np.zeros(2), np.ones(2), np.zeros(2, bool))
+    for unit in ("sRGB", "Lab/100"):
+        why = why_unconstrained(vs, unc, z, lambda s, k: 0.5, {"a": {}}, unit=unit)
+        assert set(why["a"]) == {"diffuse.softening"}, why
+        assert why["a"]["diffuse.softening"].startswith("the photos barely move it"), why
+        assert f"{unit} RMS per unit" in why["a"]["diffuse.softening"], why
+
+
 def test_holdouts_built_beside_the_solve_match_a_serial_fit(sphere, monkeypatch):
     """With the threads on (the default), a one-level fit builds its holdout statics on a thread
     while the solve runs and renders the before images beside it (fitter.build_levels_later,

@@ -571,7 +571,7 @@ def solve_levels(plan: FitPlan, unk: Unknowns, levels0: list[PhotoLevel], solver
                       + ([(ph.name, f, unk.exp_index.get(ph.name, -1)) for ph, f in zip(later.photos, later.statics)]
                          if later is not None else []), key=lambda t: order.index(t[0]))
         final = (dev(z_start), tuple(b[1] for b in both), tuple(b[2] for b in both)) if last else None
-        run = _run_level(solver, z, args, max_steps, _progress_line(con, label) if con is not None else None, final,
+        run = _run_level(solver, z, args, max_steps, _progress_line(con, label, residual) if con is not None else None, final,
                          stop_rtol)
         if later is not None:
             for pl in later.levels.result():
@@ -869,7 +869,8 @@ def fit(packet, start: Preset | str | Path, bind: dict[str, Preset | str | Path]
             a_, pre_, post_ = PRODUCT_KEYS[key]
             return at[a_][si] * at[pre_][si] * at[post_][si]
         return at[key][si]
-    why = why_unconstrained(unk.vars, unc, sol.z, value, _seen_by_fit_photos(plan, sol.levels))
+    why = why_unconstrained(unk.vars, unc, sol.z, value, _seen_by_fit_photos(plan, sol.levels),
+                            unit={"srgb": "sRGB", "lab": "Lab/100"}[residual])
     report = fit_report(plan, unk, sol, unc, rows, out_params, out_stderr, slot_unc, flagged, solver=solver,
                         max_steps=max_steps, resolution=resolution, quality=quality, date=date,
                         seconds=time.perf_counter() - t_start, timings=timings, why=why, max_delta_e=max_delta_e,

@@ -174,17 +174,21 @@ class _status:
             self.cm.__exit__(*exc)
 
 
-def _progress_line(con, label):
-    """A callback printing 'step N loss L rms E' live (terminal) or every 10 steps (log)."""
+def _progress_line(con, label, space: str = "srgb"):
+    """A callback printing 'step N loss L rms E' live (terminal) or every 10 steps (log); the rms in
+    the residual's ``space`` (residual.RMS_UNITS)."""
+    from .residual import RMS_UNITS
+
+    per, unit = RMS_UNITS[space]
     t0 = time.perf_counter()
     best = [math.inf]
 
     def cb(n, acc, this):
         if math.isfinite(this):
             best[0] = min(best[0], this)
-        rms = math.sqrt(2.0 * best[0]) / SCALE * 255 if math.isfinite(best[0]) else float("nan")
+        rms = math.sqrt(2.0 * best[0]) / SCALE * per if math.isfinite(best[0]) else float("nan")
         line = (f"  [{label}] step {n:3d}  loss {best[0]:.5g}  this step {this:.5g}  "
-                f"rms error {rms:.2f}/255 sRGB  {time.perf_counter() - t0:.1f} s")
+                f"rms error {rms:.2f}{unit}  {time.perf_counter() - t0:.1f} s")
         if con.is_terminal:
             con.print(line, end="\r", highlight=False)
         elif n == 1 or n % 10 == 0:

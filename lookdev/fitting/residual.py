@@ -40,6 +40,8 @@ SPACES = {
     "srgb": "sRGB-encoded linear Rec.709",
 }
 RESIDUAL_DEFAULT = "srgb"
+# how a residual RMS reads in each space (progress lines, fit.json reasons): (scale, unit)
+RMS_UNITS = {"srgb": (255.0, "/255 sRGB"), "lab": (100.0, " CIE Lab units")}
 
 # CIE 15:2004 (8.2.1): f(t) = t^(1/3) above (6/29)^3, else a line that meets it there
 _LAB_T0 = (6 / 29) ** 3

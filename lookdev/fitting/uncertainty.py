@@ -75,7 +75,7 @@ SCALED_BY = {"gummi.falloff": "gummi.amount", "specular.roughness": "specular.st
              "scatter3.distance": "scatter3.color"}
 
 
-def why_unconstrained(vars_: list[Unknown], unc: dict, z: np.ndarray, value, seen: dict) -> dict:
+def why_unconstrained(vars_: list[Unknown], unc: dict, z: np.ndarray, value, seen: dict, unit: str = "sRGB") -> dict:
     """slot -> {key: reason} for every flagged key (one sentence each, for fit.json).
 
     vars_, unc: the fit's unknowns and :func:`_uncertainty`'s result; z (n,) their solution;
@@ -83,7 +83,8 @@ def why_unconstrained(vars_: list[Unknown], unc: dict, z: np.ndarray, value, see
     as (3,)); seen[slot]: {"point_light", "gummi_light", "backlit"} booleans of the fit photos.
     Reasons, first that applies: the value sits at a bound of its range; the term that scales
     it is ~0; no fit photo has the light that shows it; a degenerate direction (named partners);
-    else the photos barely move it (sensitivity / standard error against the thresholds)."""
+    else the photos barely move it (sensitivity / standard error against the thresholds; ``unit``
+    names the residual's space for the sensitivity)."""
     from .unknowns import PRODUCT_KEYS
 
     by_label = {v.label: i for i, v in enumerate(vars_)}
@@ -138,7 +139,7 @@ def why_unconstrained(vars_: list[Unknown], unc: dict, z: np.ndarray, value, see
                    "(a near-zero singular direction of the Jacobian)")
         else:
             why = (f"the photos barely move it: sensitivity {float(unc['sensitivity'][i]):.2g} (threshold {SENS_MIN:g} "
-                   f"sRGB RMS per unit), standard error {float(unc['stderr_natural'][i]):.2g} (threshold {STDERR_MAX:g})")
+                   f"{unit} RMS per unit), standard error {float(unc['stderr_natural'][i]):.2g} (threshold {STDERR_MAX:g})")
         out.setdefault(v.slot, {})[v.key] = why
     return out
 
