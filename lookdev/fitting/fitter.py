@@ -99,7 +99,8 @@ from ..io.preset import INF, PARAMS, SPECS, Preset, check_bound_slots, load_pres
 from ..io.units import factor as unit_factor
 from .outputs import (FORMAT, FitResult, _mean, _mean_de, _status, _progress_line, _valid_name, _value_out, fit_status,
                       print_summary, write_outputs)
-from .residual import CAUCHY, RESIDUAL_DEFAULT, SCALE, SPACES, TRACES, _Args, _PhotoData, encode, feeds_blur
+from .residual import (CAUCHY, RESIDUAL_DEFAULT, SCALE, SPACES, TRACES, UNITS, _Args, _PhotoData, check_space, encode,
+                       feeds_blur)
 from .solve import SOLVERS, STOP_RTOL, STOP_WINDOW, _run_level, final_outputs
 from .uncertainty import _uncertainty, why_unconstrained
 from .unknowns import (DEFAULT_KEYS, DEFAULT_LOBES, LOBES, PRODUCT_KEY, PRODUCT_KEYS, Z_EXP, Unknown,
@@ -803,8 +804,7 @@ def fit(packet, start: Preset | str | Path, bind: dict[str, Preset | str | Path]
                                     quality=quality, coarse=coarse, stop_rtol=stop_rtol, max_delta_e=max_delta_e,
                                     max_holdout_delta_e=max_holdout_delta_e, lobes=lobes, bounce=bounce,
                                     depth_tint=depth_tint, residual=residual, cache=cache))
-    if residual not in SPACES:
-        raise LookdevError(f"unknown residual space {residual!r} ({' | '.join(SPACES)})", key="--residual")
+    check_space(residual)
     t_start = time.perf_counter()
     plan = plan_fit(packet, start, bind, params, solver, max_steps, resolution, out, coarse, cache, lobes=lobes,
                     bounce=bounce, depth_tint=depth_tint, depth_reach=depth_reach)
@@ -870,7 +870,7 @@ def fit(packet, start: Preset | str | Path, bind: dict[str, Preset | str | Path]
             return at[a_][si] * at[pre_][si] * at[post_][si]
         return at[key][si]
     why = why_unconstrained(unk.vars, unc, sol.z, value, _seen_by_fit_photos(plan, sol.levels),
-                            unit={"srgb": "sRGB", "lab": "Lab/100"}[residual])
+                            unit=UNITS[residual].sensitivity)
     report = fit_report(plan, unk, sol, unc, rows, out_params, out_stderr, slot_unc, flagged, solver=solver,
                         max_steps=max_steps, resolution=resolution, quality=quality, date=date,
                         seconds=time.perf_counter() - t_start, timings=timings, why=why, max_delta_e=max_delta_e,

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from ..io.preset import Preset, save_preset
-from .residual import SCALE
+from .residual import RESIDUAL_DEFAULT, SCALE, UNITS
 
 
 FORMAT = "lookdev-fit/1"
@@ -131,7 +131,7 @@ def write_outputs(res: FitResult, out: str | Path, inputs: tuple[Path, ...] = ()
     for name, ims in res.images.items():
         for kind in ("reference", "before", "after"):
             write_png(out / f"{name}.{kind}.png", ims[kind])
-    space = {"lab": "CIE Lab"}.get((res.report.get("residual") or {}).get("name"), "sRGB")
+    space = UNITS[(res.report.get("residual") or {}).get("name", RESIDUAL_DEFAULT)].label
     loss_curve(res.losses, res.levels, out / "loss.png", level_names, title=f"{res.report['packet_name']}: {res.result}",
                space=space)
     atomic_write_text(out / "fit.json", json.dumps(_finite(res.report), indent=2, allow_nan=False, default=_json_default) + "\n")
@@ -176,10 +176,8 @@ class _status:
 
 def _progress_line(con, label, space: str = "srgb"):
     """A callback printing 'step N loss L rms E' live (terminal) or every 10 steps (log); the rms in
-    the residual's ``space`` (residual.RMS_UNITS)."""
-    from .residual import RMS_UNITS
-
-    per, unit = RMS_UNITS[space]
+    the residual's ``space`` (residual.UNITS)."""
+    per, unit = UNITS[space].rms_scale, UNITS[space].rms_unit
     t0 = time.perf_counter()
     best = [math.inf]
 

@@ -15,7 +15,7 @@ directions the photos cannot see.
 from __future__ import annotations
 
 from functools import partial
-from typing import Any
+from typing import Any, NamedTuple
 
 import equinox as eqx
 import jax
@@ -40,8 +40,28 @@ SPACES = {
     "srgb": "sRGB-encoded linear Rec.709",
 }
 RESIDUAL_DEFAULT = "srgb"
-# how a residual RMS reads in each space (progress lines, fit.json reasons): (scale, unit)
-RMS_UNITS = {"srgb": (255.0, "/255 sRGB"), "lab": (100.0, " CIE Lab units")}
+
+
+class SpaceUnits(NamedTuple):
+    """How a residual in one of ``SPACES`` reads to a user."""
+
+    label: str          # its name on loss.png's loss axis
+    rms_scale: float    # a residual RMS times this, in ``rms_unit``, in the progress lines
+    rms_unit: str
+    sensitivity: str    # the unit of fit.json's sensitivity reasons (uncertainty.why_unconstrained)
+
+
+UNITS = {"srgb": SpaceUnits("sRGB", 255.0, "/255 sRGB", "sRGB"),
+         "lab": SpaceUnits("CIE Lab", 100.0, " CIE Lab units", "Lab/100")}
+
+
+def check_space(space: str) -> str:
+    """``space`` if it is one of ``SPACES``, else the one-line error naming ``--residual``."""
+    if space not in SPACES:
+        from ..io.errors import LookdevError
+
+        raise LookdevError(f"unknown residual space {space!r} ({' | '.join(SPACES)})", key="--residual")
+    return space
 
 # CIE 15:2004 (8.2.1): f(t) = t^(1/3) above (6/29)^3, else a line that meets it there
 _LAB_T0 = (6 / 29) ** 3
@@ -76,13 +96,7 @@ def lab_encode(v):
 
 def encode(v, space: str):
     """(..., 3) linear Rec.709 (JAX) -> the residual's colour space ``space`` (``SPACES``), float32."""
-    if space == "lab":
-        return lab_encode(v)
-    if space == "srgb":
-        return srgb_encode(v, clip=False)
-    from ..io.errors import LookdevError
-
-    raise LookdevError(f"unknown residual space {space!r} ({' | '.join(SPACES)})", key="--residual")
+    return lab_encode(v) if check_space(space) == "lab" else srgb_encode(v, clip=False)
 
 
 # Keys whose tangents pass through a scatter / softening blur (see _data_residual): the blur
