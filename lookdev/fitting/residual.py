@@ -63,12 +63,13 @@ def check_space(space: str) -> str:
         raise LookdevError(f"unknown residual space {space!r} ({' | '.join(SPACES)})", key="--residual")
     return space
 
+
 # CIE 15:2004 (8.2.1): f(t) = t^(1/3) above (6/29)^3, else a line that meets it there
 _LAB_T0 = (6 / 29) ** 3
 # linear Rec.709 -> XYZ / XYZ_white: the rows of the BT.709 matrix divided by D65's XYZ, which is
 # the matrix applied to RGB (1, 1, 1) (SMPTE RP 177's normalisation), so white gives f = 1 exactly
 _M_LAB = (M_BT709_TO_XYZ / (M_BT709_TO_XYZ @ np.ones(3))[:, None]).astype(np.float32)
-_S_C = 4.5   # CIEDE2000's S_C = 1 + 0.045 C*, with C* in units of 100 (Sharma, Wu & Dalal 2005, eq. 15)
+_S_C = 4.5   # CIEDE2000's S_C = 1 + 0.045 C*, with C* in units of 100 (Sharma, Wu & Dalal 2005)
 
 
 def lab_encode(v):
