@@ -24,7 +24,7 @@ import numpy as np
 
 from ..io.images import srgb_encode
 from ..shading.background import composite
-from ..tools.metrics import M_BT709_TO_XYZ
+from ..tools.metrics import M_BT709_TO_XYZ, WHITE_XYZ_D65, f_CIE1976, lab_from_f
 from .unknowns import Z_EXP, from_z, split_product
 
 
@@ -64,11 +64,8 @@ def check_space(space: str) -> str:
     return space
 
 
-# CIE 15:2004 (8.2.1): f(t) = t^(1/3) above (6/29)^3, else a line that meets it there
-_LAB_T0 = (6 / 29) ** 3
-# linear Rec.709 -> XYZ / XYZ_white: the rows of the BT.709 matrix divided by D65's XYZ, which is
-# the matrix applied to RGB (1, 1, 1) (SMPTE RP 177's normalisation), so white gives f = 1 exactly
-_M_LAB = (M_BT709_TO_XYZ / (M_BT709_TO_XYZ @ np.ones(3))[:, None]).astype(np.float32)
+# linear Rec.709 -> XYZ / XYZ_white, as tools.metrics.linear_to_lab divides it
+_M_LAB = (M_BT709_TO_XYZ / WHITE_XYZ_D65[:, None]).astype(np.float32)
 _S_C = 4.5   # CIEDE2000's S_C = 1 + 0.045 C*, with C* in units of 100 (Sharma, Wu & Dalal 2005)
 
 
@@ -84,12 +81,8 @@ def lab_encode(v):
     same factor, close to CIEDE2000's ``S_H = 1 + 0.015 C* T``. Euclidean distances here are then
     about ΔE00 / 100 (``tests/test_residual_space.py``); lightness is ΔL* (S_L ~ 1 near L* 50).
     """
-    t = jnp.maximum(v, 0.0) @ jnp.asarray(_M_LAB.T)
-    # the max keeps cbrt's derivative finite where the other branch is taken
-    f = jnp.where(t > _LAB_T0, jnp.cbrt(jnp.maximum(t, _LAB_T0)), (841 / 108) * t + 16 / 116)
-    L = 1.16 * f[..., 1] - 0.16
-    a = 5.0 * (f[..., 0] - f[..., 1])
-    b = 2.0 * (f[..., 1] - f[..., 2])
+    lab = lab_from_f(f_CIE1976(jnp.maximum(v, 0.0) @ jnp.asarray(_M_LAB.T), jnp), jnp) / 100.0
+    L, a, b = lab[..., 0], lab[..., 1], lab[..., 2]
     u = _S_C * jnp.sqrt(a * a + b * b + 1e-12)   # the 1e-12: a finite derivative at grey
     k = jnp.where(u < 1e-4, 1.0 - 0.5 * u, jnp.log1p(u) / jnp.maximum(u, 1e-4))
     return jnp.stack([L, a * k, b * k], axis=-1).astype(jnp.float32)

@@ -59,19 +59,26 @@ def normalised_primary_matrix_SMPTE_RP177(primaries: np.ndarray, white: np.ndarr
 
 
 M_BT709_TO_XYZ = normalised_primary_matrix_SMPTE_RP177(BT709_PRIMARIES, D65)
-_WHITE_XYZ = _xy_to_XYZ(D65)
+WHITE_XYZ_D65 = _xy_to_XYZ(D65)
+LAB_T0 = (24 / 116) ** 3   # CIE 15:2004, 8.2.1: the cube root above (6/29)^3, a line below
 
 
-def _f_CIE1976(t: np.ndarray) -> np.ndarray:
-    """The CIE 1976 L*a*b* intermediate function of t = X / X_n (CIE 15:2004, 8.2.1)."""
-    return np.where(t > (24 / 116) ** 3, np.abs(t) ** (1 / 3), (841 / 108) * t + 16 / 116)
+def f_CIE1976(t, xp=np):
+    """The CIE 1976 L*a*b* intermediate function of t = X / X_n (CIE 15:2004, 8.2.1), numpy or
+    JAX (``xp``). The max leaves numpy's values as they are and keeps JAX's derivative of the
+    cube root finite where the line is taken (the fit's ``residual.lab_encode``)."""
+    return xp.where(t > LAB_T0, xp.abs(xp.maximum(t, LAB_T0)) ** (1 / 3), (841 / 108) * t + 16 / 116)
+
+
+def lab_from_f(f, xp=np):
+    """(..., 3) f(X/Xn), f(Y/Yn), f(Z/Zn) -> (..., 3) CIE L*, a*, b* (CIE 15:2004, 8.2.1)."""
+    return xp.stack([116 * f[..., 1] - 16, 500 * (f[..., 0] - f[..., 1]), 200 * (f[..., 1] - f[..., 2])], axis=-1)
 
 
 def linear_to_lab(rgb: np.ndarray) -> np.ndarray:
     """(..., 3) linear Rec.709 -> (..., 3) float64 CIE Lab (D65, RGB white 1.0 -> L* 100)."""
     rgb = np.maximum(np.asarray(rgb, dtype=np.float64), 0.0)
-    f = _f_CIE1976(np.einsum("ij,...j->...i", M_BT709_TO_XYZ, rgb) / _WHITE_XYZ)
-    return np.stack([116 * f[..., 1] - 16, 500 * (f[..., 0] - f[..., 1]), 200 * (f[..., 1] - f[..., 2])], axis=-1)
+    return lab_from_f(f_CIE1976(np.einsum("ij,...j->...i", M_BT709_TO_XYZ, rgb) / WHITE_XYZ_D65))
 
 
 def delta_E_CIE2000(lab_1: np.ndarray, lab_2: np.ndarray) -> np.ndarray:
