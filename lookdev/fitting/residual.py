@@ -122,7 +122,7 @@ SCALE = 30.0   # residual scale: keeps J^T J >> the solver's initial damping (1)
 
 # Incremented only while jax traces (= compiles). Process-wide on purpose: the compiled
 # programs are shared by every fit in the process, and this counts how often they are built.
-TRACES = {"solve": 0, "jacobian": 0, "images": 0}
+TRACES = {"solve": 0, "jacobian": 0, "images": 0, "residual": 0}
 
 
 def robust(d, c: float = CAUCHY):
@@ -312,6 +312,7 @@ class _Same:
 def _data_and_jacobian(same, z, dyn):
     """(r (m,), J (m, N)): the data residual and its Jacobian, built by groups (a jit of its own:
     its trace is cached, see _Same)."""
+    TRACES["residual"] += 1
     a = eqx.combine(dyn, same.v)
     zs = _split(z, a)
     r, cols = None, None
@@ -332,10 +333,28 @@ def _data_and_jacobian(same, z, dyn):
     return r, cols
 
 
+def _data_and_jacobian_of(static, z, dyn):
+    """:func:`_data_and_jacobian`, from the exported-program cache when it is on
+    (``compile_cache.exported``): its trace through the shade graph is most of a warm fit's
+    per-process cost (issue 14), and the stored program is the same trace."""
+    from ..compile_cache import exported
+
+    leaves, treedef = jax.tree_util.tree_flatten(dyn)
+
+    def flat(z, *xs):
+        return _data_and_jacobian(_Same(static), z, jax.tree_util.tree_unflatten(treedef, xs))
+
+    call = exported("fit-residual-jacobian", flat, (static, treedef), (z, *leaves))
+    if call is None:
+        return _data_and_jacobian(_Same(static), z, dyn)
+    r, cols = call(z, *leaves)
+    return r, cols
+
+
 @_data_cj.defjvp
 def _data_cj_jvp(hold, primals, tangents):
     z, dyn = primals
-    r, cols = _data_and_jacobian(_Same(hold.v), z, dyn)
+    r, cols = _data_and_jacobian_of(hold.v, z, dyn)
     return r, cols @ tangents[0]
 
 

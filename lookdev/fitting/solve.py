@@ -278,6 +278,11 @@ def _run_level(solver_name: str, z0: np.ndarray, args: _Args, max_steps: int,
     rest = _Hold(rest)
     # init leaves some scalars weakly typed, the step returns them strong: one type, one compile
     state = jax.tree_util.tree_map(lambda x: jax.lax.convert_element_type(x, x.dtype), state)
+    # a step through an exported program (compile_cache.exported) returns arrays committed to
+    # its device: the first step's inputs are committed there too, or the second compiles again
+    dflt = jax.config.jax_default_device   # a Device, a platform name or None
+    device = dflt if isinstance(dflt, jax.Device) else jax.devices(dflt if isinstance(dflt, str) else None)[0]
+    z, state = jax.device_put((z, state), device)
     steps, result, best = 0, optx.RESULTS.nonlinear_max_steps_reached, math.inf
     # (iterate, state arrays) of a state whose f_info (the linearised residual, J inside) is at
     # the best point so far: optimistix's BestSoFar keeps the step's INPUT iterate as best_y, and

@@ -1,0 +1,165 @@
+"""The exported-program cache (compile_cache.exported): the fit's residual and Jacobian are
+traced once per machine, not once per process. Its key must name everything the trace depends
+on, be the same in another process, and a program read back must compute what the traced one
+does; the fit through it must match the fit without it."""
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from lookdev import compile_cache as cc
+from lookdev.shading.scatter import GridLayout
+
+
+class _Mod(eqx.Module):
+    w: jax.Array
+    tag: tuple = eqx.field(static=True)
+
+
+def _static(tag=(1, "a")):
+    dyn, static = eqx.partition(_Mod(jnp.ones(3), tag), eqx.is_array)
+    return static
+
+
+ARGS = (jax.ShapeDtypeStruct((4,), jnp.float32), jax.ShapeDtypeStruct((2, 3), jnp.int32))
+
+
+def test_program_key_names_every_part():
+    base = cc.program_key("p", _static(), ARGS)
+    assert cc.program_key("p", _static(), ARGS) == base
+    others = [
+        cc.program_key("q", _static(), ARGS),                                  # the program
+        cc.program_key("p", _static((1, "b")), ARGS),                          # a static field
+        cc.program_key("p", _static((1.0, "a")), ARGS),                        # 1.0 is not 1
+        cc.program_key("p", (_static(), GridLayout((0.0, 0.0, 0.0), 1.0, (8, 8, 8))), ARGS),
+        cc.program_key("p", (_static(), GridLayout((0.0, 0.0, 0.0), 1.0, (8, 8, 9))), ARGS),
+        cc.program_key("p", _static(), (jax.ShapeDtypeStruct((5,), jnp.float32), ARGS[1])),        # a shape
+        cc.program_key("p", _static(), (jax.ShapeDtypeStruct((4,), jnp.float16), ARGS[1])),        # a dtype
+        cc.program_key("p", _static(), (jax.ShapeDtypeStruct((4,), jnp.float32, weak_type=True), ARGS[1])),
+        cc.program_key("p", (_static(), np.arange(3)), ARGS),                  # numpy values by content
+        cc.program_key("p", (_static(), np.arange(3) + 1), ARGS),
+    ]
+    assert len({base, *others}) == len(others) + 1
+
+
+@pytest.mark.parametrize("bad", [lambda x: x, object()])
+def test_program_key_refuses_what_it_cannot_write_down(bad):
+    with pytest.raises(cc.Uncacheable):
+        cc.program_key("p", (_static(), bad), ARGS)
+    assert cc.exported("p", lambda x: x, bad, (jnp.ones(2),), folder=".") is None
+
+
+KEY_CHILD = """
+import jax, jax.numpy as jnp
+from lookdev import compile_cache as cc
+static = ({"b": frozenset({"x", "y", "z"}), "a": ("s", 2)}, jax.tree_util.tree_structure({"k": 1, "j": (2, None)}))
+print(cc.program_key("p", static, (jax.ShapeDtypeStruct((4,), jnp.float32),)))
+"""
+
+
+def test_program_key_is_the_same_in_another_process():
+    keys = set()
+    for seed in ("1", "2"):   # string and frozenset hashing differ between these processes
+        env = dict(os.environ, JAX_PLATFORMS="cpu", PYTHONHASHSEED=seed)
+        r = subprocess.run([sys.executable, "-c", KEY_CHILD], capture_output=True, text=True, env=env, timeout=300)
+        assert r.returncode == 0, r.stderr[-2000:]
+        keys.add(r.stdout.split()[-1])
+    assert len(keys) == 1
+
+
+def test_a_program_read_back_computes_what_the_traced_one_does(tmp_path):
+    calls = []
+
+    def fn(x, y):
+        calls.append(1)   # Python runs only when fn is traced
+        return jnp.cumsum(jnp.sin(x) * y[0].astype(jnp.float32).sum()), x @ jnp.ones((4, 2))
+
+    x, y = jnp.linspace(0.0, 1.0, 4), jnp.arange(6, dtype=jnp.int32).reshape(2, 3)
+    want = jax.jit(fn)(x, y)
+    assert len(calls) == 1
+    cc._LOADED.clear()
+    jax.clear_caches()   # JAX's own trace cache would answer the export's trace
+    got = cc.exported("t", fn, ("v1",), (x, y), folder=tmp_path)(x, y)
+    assert len(calls) == 2 and len(list(tmp_path.glob("t-*.jaxexport"))) == 1
+    cc._LOADED.clear()   # as a new process would: nothing in memory, the file on disk
+    jax.clear_caches()
+    again = cc.exported("t", fn, ("v1",), (x, y), folder=tmp_path)(x, y)
+    assert len(calls) == 2   # read back, not traced
+    for a, b, c in zip(want, got, again):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+        np.testing.assert_array_equal(np.asarray(b), np.asarray(c))
+    # a torn file is exported again, not trusted
+    f = next(tmp_path.glob("t-*.jaxexport"))
+    f.write_bytes(f.read_bytes()[:100])
+    cc._LOADED.clear()
+    jax.clear_caches()
+    torn = cc.exported("t", fn, ("v1",), (x, y), folder=tmp_path)(x, y)
+    assert len(calls) == 3
+    np.testing.assert_array_equal(np.asarray(torn[0]), np.asarray(want[0]))
+    # a different static is another program
+    cc.exported("t", fn, ("v2",), (x, y), folder=tmp_path)
+    assert len(list(tmp_path.glob("t-*.jaxexport"))) == 2
+    # off: no program, the caller traces
+    assert cc.exported("t", fn, ("v1",), (x, y), folder=None) is None
+
+
+@pytest.fixture(scope="module")
+def small_sphere(tmp_path_factory):
+    from test_fit import ball, make_packet, truth
+
+    from lookdev.extras import synth
+
+    # 28 px: a size no other test fits, so the first fit here exports its own program
+    return make_packet(tmp_path_factory.mktemp("exported-sphere"), {"food": truth()},
+                       [synth.SynthObject("ball", ball(), "food")], size=28)
+
+
+def _fit(packet):
+    from test_fit import FIT_KEYS, perturbed, truth
+
+    from lookdev.fitting.fitter import TRACES, fit
+
+    before = TRACES["residual"]
+    res = fit(packet, perturbed(truth(), FIT_KEYS), params=",".join(FIT_KEYS), max_steps=12, quality="draft",
+              progress=False)
+    return res, TRACES["residual"] - before
+
+
+def _same(a, b):
+    assert a.steps == b.steps and a.losses == b.losses
+    for slot in a.params:
+        for k in a.params[slot]:
+            np.testing.assert_array_equal(np.asarray(a.params[slot][k]), np.asarray(b.params[slot][k]), err_msg=k)
+    for name in a.images:
+        np.testing.assert_array_equal(a.images[name]["after"], b.images[name]["after"], err_msg=name)
+
+
+def test_a_fit_in_a_new_process_reads_its_residual_instead_of_tracing_it(small_sphere, tmp_path):
+    old = jax.config.jax_compilation_cache_dir
+    tmp_path.chmod(0o700)
+    try:
+        jax.config.update("jax_compilation_cache_dir", str(tmp_path))
+        cc._LOADED.clear()
+        jax.clear_caches()
+        first, traced = _fit(small_sphere)
+        assert traced == 1 and len(list((tmp_path / cc.EXPORTED).glob("fit-residual-jacobian-*"))) == 1
+        cc._LOADED.clear()   # a new process: JAX's trace caches and the loaded programs empty
+        jax.clear_caches()
+        second, traced = _fit(small_sphere)
+        assert traced == 0
+        _same(first, second)
+        jax.config.update("jax_compilation_cache_dir", None)   # the cache off: traced as before
+        assert cc.exported_dir() is None
+        jax.clear_caches()
+        plain, traced = _fit(small_sphere)
+        assert traced == 1
+        _same(first, plain)
+    finally:
+        jax.config.update("jax_compilation_cache_dir", old)
