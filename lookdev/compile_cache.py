@@ -226,8 +226,11 @@ _LOADED: dict = {}   # key -> jax.export.Exported: one object per program and pr
 _LOCK = threading.RLock()   # re-entrant: a traced program may hold an exported one
 
 
+_AUTO = object()   # exported()'s default folder: exported_dir()
+
+
 def exported(name: str, fn: Callable[..., Any], static, args: tuple,
-             folder: Path | None | str = "auto") -> Callable[..., Any] | None:
+             folder: Path | str | None | object = _AUTO) -> Callable[..., Any] | None:
     """``fn`` (a function of the arrays ``args`` only) as a ``jax.export.Exported``'s ``call``: read
     from :func:`exported_dir` when an earlier process wrote it, else traced and exported now and
     written there (atomically) for the next. None when the cache is off or ``static`` cannot be
@@ -238,7 +241,7 @@ def exported(name: str, fn: Callable[..., Any], static, args: tuple,
     Calling the result traces one call of the stored StableHLO instead of ``fn``'s Python, and
     the program XLA compiles from it is the same whether it was loaded or made in this process.
     """
-    folder = exported_dir() if isinstance(folder, str) and folder == "auto" else folder
+    folder = exported_dir() if folder is _AUTO else folder
     if folder is None:
         return None
     try:

@@ -347,8 +347,7 @@ def _data_and_jacobian_of(static, z, dyn):
     call = exported("fit-residual-jacobian", flat, (static, treedef), (z, *leaves))
     if call is None:
         return _data_and_jacobian(_Same(static), z, dyn)
-    r, cols = call(z, *leaves)
-    return r, cols
+    return tuple(call(z, *leaves))
 
 
 @_data_cj.defjvp
