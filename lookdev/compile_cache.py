@@ -271,6 +271,6 @@ def _load_or_export(path: Path, fn, args):
     exp = export.export(jax.jit(fn))(*avals)
     try:
         atomic_write_bytes(path, exp.serialize())
-    except OSError:
-        pass   # a read-only cache: this process still uses what it exported
+    except (OSError, ImportError):
+        pass   # a read-only cache, or no flatbuffers to serialize with: this process still uses it
     return exp
