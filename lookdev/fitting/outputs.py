@@ -174,7 +174,7 @@ class _status:
             self.cm.__exit__(*exc)
 
 
-def _progress_line(con, label, space: str = "srgb"):
+def _progress_line(con, label, space: str = RESIDUAL_DEFAULT):
     """A callback printing 'step N loss L rms E' live (terminal) or every 10 steps (log); the rms in
     the residual's ``space`` (residual.UNITS)."""
     per, unit = UNITS[space].rms_scale, UNITS[space].rms_unit
