@@ -4,6 +4,7 @@
                              [--resolution 1.0] [--out /tmp/lookdev-fit-bench] [--params KEYS]
                              [--stop-rtol 1e-3] [--stop-window 5] [--json ROWS.json]
                              [--depth-reach bounded|free|auto] [--residual srgb|lab]
+                             [--residual-ss 1|2|3|quality]
 
 Each packet is fitted in its own subprocess (so peak memory is per packet, ru_maxrss) from
 ONE generic start preset for every food slot (a non-food slot, the board in truth.json, is
@@ -41,7 +42,7 @@ def _params(spec: str | None):
 
 def _one(packet: str, preset: str, max_steps: int, resolution: float, out: str, params: str | None = None,
          lobes=None, bounce=None, depth_tint=None, stop_rtol=None, stop_window=None, depth_reach="bounded",
-         residual="srgb") -> None:
+         residual="srgb", residual_ss="1") -> None:
     import resource
 
     sys.path.insert(0, str(ROOT))
@@ -56,7 +57,7 @@ def _one(packet: str, preset: str, max_steps: int, resolution: float, out: str, 
 
     res = fit(packet, preset, bind=board_binds(packet), params=_params(params), max_steps=max_steps, resolution=resolution, out=out,
               progress=False, lobes=lobes, bounce=bounce, depth_tint=depth_tint, depth_reach=depth_reach,
-              residual=residual, **stop)
+              residual=residual, residual_ss=None if residual_ss == "quality" else int(residual_ss), **stop)
     new = ("scatter2.", "scatter3.", "bounce.", "depth_tint.")   # the issue-13 extensions' keys, with standard errors
     fitp = [p for p in res.photos if p["role"] == "fit"]
     hold = [p for p in res.photos if p["role"] == "holdout"]
@@ -97,12 +98,14 @@ def main() -> int:
     ap.add_argument("--stop-window", type=int, default=None, help="steps in the early stop's window "
                     "(default: solve.STOP_WINDOW)")
     ap.add_argument("--json", default=None, help="also write the rows (loss histories included) to this file")
+    ap.add_argument("--residual-ss", choices=("1", "2", "3", "quality"), default="1",
+                    help="lookdev fit --residual-ss: the residual's supersamples per axis (default 1)")
     ap.add_argument("--one", help=argparse.SUPPRESS)
     a = ap.parse_args()
     if a.one:
         _one(a.one, a.preset, a.max_steps, a.resolution, a.out, a.params, a.lobes,
              {"auto": None, "on": True, "off": False}[a.bounce], {"auto": None, "on": True, "off": False}[a.depth_tint],
-             a.stop_rtol, a.stop_window, a.depth_reach, a.residual)
+             a.stop_rtol, a.stop_window, a.depth_reach, a.residual, a.residual_ss)
         return 0
     packets = a.packets or sorted(str(p.parent) for p in (ROOT / "references").glob("*/packet.toml"))
     rows = []
@@ -111,7 +114,7 @@ def main() -> int:
         out = str(Path(a.out) / Path(pk).name)
         cmd = [sys.executable, __file__, "--one", pk, "--preset", a.preset, "--max-steps", str(a.max_steps),
                "--resolution", str(a.resolution), "--out", out, "--bounce", a.bounce, "--depth-tint", a.depth_tint,
-               "--depth-reach", a.depth_reach, "--residual", a.residual] + \
+               "--depth-reach", a.depth_reach, "--residual", a.residual, "--residual-ss", a.residual_ss] + \
             (["--lobes", str(a.lobes)] if a.lobes else []) + (["--params", a.params] if a.params else []) + \
             (["--stop-rtol", repr(a.stop_rtol)] if a.stop_rtol is not None else []) + \
             (["--stop-window", str(a.stop_window)] if a.stop_window is not None else [])

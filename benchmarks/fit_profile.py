@@ -1,6 +1,7 @@
 """Where a fit's time goes: one in-process ``fit`` with JAX's compile log, summed per program.
 
 Usage: .venv/bin/python benchmarks/fit_profile.py [PACKET] [--cache DIR|off] [--stop-rtol X] [--save F.npz]
+       [--residual-ss N|quality]
 
 Prints wall and CPU seconds, the load average, the fit's own timings, the photos' mean
 CIEDE2000 after, and per jitted program the seconds JAX logged for lowering and for XLA
@@ -30,6 +31,7 @@ def main(argv=None) -> int:
     ap.add_argument("--cache", default="off", help="compile cache folder (off: none)")
     ap.add_argument("--stop-rtol", type=float, default=None)
     ap.add_argument("--save", default=None)
+    ap.add_argument("--residual-ss", default=None, help="fit()'s residual_ss: an integer, or 'quality'")
     a = ap.parse_args(argv)
     import jax
     import numpy as np
@@ -61,6 +63,8 @@ def main(argv=None) -> int:
         lg.setLevel(logging.DEBUG)
         lg.propagate = False
     kw = {} if a.stop_rtol is None else {"stop_rtol": a.stop_rtol}
+    if a.residual_ss is not None:
+        kw["residual_ss"] = None if a.residual_ss == "quality" else int(a.residual_ss)
     t, c = time.perf_counter(), time.process_time()
     res = fit(a.packet, a.preset, bind=board_binds(a.packet), progress=False, **kw)
     wall, cpu = time.perf_counter() - t, time.process_time() - c

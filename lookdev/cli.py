@@ -112,7 +112,8 @@ def cmd_fit(a) -> int:
               max_delta_e=a.max_delta_e, max_holdout_delta_e=a.max_holdout_delta_e, lobes=a.lobes,
               bounce=_AUTO[a.bounce],
               depth_tint=_AUTO[a.depth_tint], depth_reach=a.depth_reach, residual=a.residual,
-              **({} if a.stop_rtol is None else {"stop_rtol": a.stop_rtol}))
+              **({} if a.stop_rtol is None else {"stop_rtol": a.stop_rtol}),
+              **({} if a.residual_ss is None else {"residual_ss": None if a.residual_ss == "quality" else int(a.residual_ss)}))
     if a.export:
         from .interchange.files import export_beside
 
@@ -315,6 +316,10 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--residual", choices=("srgb", "lab"), default="srgb",
                    help="the residual's colour space: srgb = sRGB-encoded radiance (default); lab = CIE L*a*b* with "
                         "CIEDE2000's chroma weight: closer fit photos, but some holdouts worse (README Fit quality)")
+    f.add_argument("--residual-ss", choices=("1", "2", "3", "quality"), default=None,
+                   help="supersamples per axis of the fit photos' residual: 1 (default: each residual pixel shaded "
+                        "once, a quarter of draft's work per step) or as --quality has them; the before / after "
+                        "images and their errors always use --quality's (README Fit quality)")
     f.set_defaults(fn=cmd_fit)
 
     ex = sub.add_parser("export", help="presets to MaterialX (.mtlx) or USD (.usda)",

@@ -80,7 +80,10 @@ def main_fit(sphere, tmp_path_factory):
     start = perturbed(truth(), FIT_KEYS)
     out = tmp_path_factory.mktemp("fit-out")
     before = TRACES["solve"]
-    res = fit(sphere, start, params=",".join(FIT_KEYS), max_steps=60, out=out, quality=Q, progress=False)
+    # residual_ss=None: the residual at draft's 2x2, as the truth was rendered, so a perfect fit
+    # exists (the default one-sample residual's bias: test_one_sample_residual_bias_shrinks_with_resolution)
+    res = fit(sphere, start, params=",".join(FIT_KEYS), max_steps=60, out=out, quality=Q, progress=False,
+              residual_ss=None)
     return res, out, TRACES["solve"] - before
 
 
@@ -152,7 +155,8 @@ def test_recovery_two_materials(tmp_path):
                      [synth.SynthObject("ball", ball(), "food"), synth.SynthObject("bead", ball(5.0, (12, -5, 6)), "bead")],
                      size=24)
     keys = ("diffuse.color", "scatter.distance")
-    res = fit(pk, perturbed(truth(), keys), params=",".join(keys), max_steps=40, quality=Q, progress=False)
+    res = fit(pk, perturbed(truth(), keys), params=",".join(keys), max_steps=40, quality=Q, progress=False,
+              residual_ss=None)   # the truth's own sampling: a perfect fit exists
     # every fitted value of both slots, the scatter distance of each included, must stay constrained
     must = [f"{slot}/{k}" for slot in ("food", "bead") for k in keys]
     assert not set(must) & set(res.unconstrained), res.unconstrained
@@ -175,7 +179,8 @@ DIFFUSE_START = {"diffuse.color": (0.4, 0.5, 0.3)}
 @pytest.mark.parametrize("solver", SOLVERS)
 def test_solvers_tiny(sphere, solver):
     start = P.with_values(truth(), DIFFUSE_START)
-    res = fit(sphere, start, params="diffuse", solver=solver, max_steps=20, quality=Q, progress=False)
+    res = fit(sphere, start, params="diffuse", solver=solver, max_steps=20, quality=Q, progress=False,
+              residual_ss=None)   # the truth's own sampling: a perfect fit exists
     assert _close(res.params["food"]["diffuse.color"], truth().values["diffuse.color"], 0.01), res.params
     assert res.report["solver"] == solver
 
@@ -216,7 +221,7 @@ def test_cli_end_to_end(sphere, tmp_path):
 def test_cli_lab_residual_recovers_the_colour(sphere, tmp_path):
     """``--residual lab`` (CIE Lab with CIEDE2000's chroma weight) fits the same truth: the
     diffuse colour within 1 %, and fit.json says which space the residual was in."""
-    rc, doc, _ = _cli_diffuse_fit(sphere, tmp_path, "--residual", "lab")
+    rc, doc, _ = _cli_diffuse_fit(sphere, tmp_path, "--residual", "lab", "--residual-ss", "quality")
     assert rc == 0, (rc, doc["result"], doc["steps"], doc["loss"])
     assert doc["residual"]["name"] == "lab" and "CIEDE2000" in doc["residual"]["space"]
     assert _close(doc["slots"]["food"]["params"]["diffuse.color"], truth().values["diffuse.color"], 0.01), doc["slots"]
@@ -329,7 +334,8 @@ def test_reference_packet_fits_from_the_generic_preset(tmp_path):
     assert all(isinstance(r, str) and len(r) > 10 for r in doc["why_unconstrained"].values())
     assert doc["exit_status"] == 0 and doc["status"] in ("converged", "stopped at the step limit")
     assert doc["residual"] == {"name": "srgb", "space": "sRGB-encoded linear Rec.709", "robust": "sqrt-Cauchy, c = 0.04",
-                               "mask": "photo mask AND render coverage >= 0.999", "metric_mask": "photo mask"}
+                               "mask": "photo mask AND render coverage >= 0.999", "metric_mask": "photo mask",
+                               "supersampling": 1, "images_supersampling": 2}
     assert P.load_preset(tmp_path / "out" / "potato.toml").provenance["packet_name"] == "potato-sphere"
 
 
@@ -439,3 +445,69 @@ def test_render_after_a_fit_runs_the_program_the_fit_rendered_with(sphere):
         logger.setLevel(level)
     assert np.all(np.isfinite(img)) and img.max() > 0
     assert not [m for m in log.msgs if m.startswith("Compiling jit(shade)")], [m[:80] for m in log.msgs]
+
+
+def _coverages(sphere, name, presets):
+    """(photo mask, coverage at one sample per pixel, coverage at draft's 2x2) of photo ``name``."""
+    from lookdev.fitting.fitter import residual_settings
+    from lookdev.io.packet import load_packet, load_photo_and_mask
+    from lookdev.shading import RenderSettings
+
+    pk = load_packet(sphere)
+    _, mask = load_photo_and_mask(pk, next(ph for ph in pk.photos if ph.name == name))
+    one = render(sphere, name, presets, quality=residual_settings(RenderSettings.named(Q), 1)).coverage
+    return mask, one, render(sphere, name, presets, quality=Q).coverage
+
+
+@pytest.mark.parametrize("residual_ss", [1, None])
+def test_residual_supersampling_and_the_images_quality(sphere, residual_ss):
+    """The residual shades each fit-photo pixel once by default (fitter.RESIDUAL_SS; None: the
+    quality's 2x2); its pixels are those fully covered at draft's 2x2 either way (one sample
+    alone calls more rim pixels covered, where the photo mixes food and background), and at one
+    sample too. The before / after images, and so fit.json's errors, stay at the quality's
+    supersampling: the after image of every photo is ``lookdev render --quality draft`` of the
+    written presets, not the one-sample render."""
+    from lookdev.fitting.fitter import COVERED, RESIDUAL_SS, residual_settings
+    from lookdev.shading import RenderSettings
+
+    assert RESIDUAL_SS == 1
+    start = P.with_values(truth(), DIFFUSE_START)
+    res = fit(sphere, start, params="diffuse", max_steps=4, quality=Q, progress=False, residual_ss=residual_ss)
+    ss = 1 if residual_ss == 1 else 2
+    assert res.report["residual"]["supersampling"] == ss and res.report["residual"]["images_supersampling"] == 2
+    for row in res.photos:
+        name = row["name"]
+        after = res.images[name]["after"]
+        draft = render(sphere, name, res.presets, quality=Q).picture()
+        np.testing.assert_allclose(after, draft, rtol=2e-5, atol=2e-6, err_msg=name)
+        one = render(sphere, name, res.presets, quality=residual_settings(RenderSettings.named(Q), 1)).picture()
+        assert np.abs(after - one).max() > 1e-2, name   # the one-sample render differs at the rim
+        if row["role"] == "fit":
+            mask, c1, c2 = _coverages(sphere, name, res.presets)
+            in2 = (mask >= COVERED) & (c2 >= COVERED)
+            assert ((mask >= COVERED) & (c1 >= COVERED)).sum() > in2.sum()   # the rule matters here
+            want = in2 & (c1 >= COVERED) if ss == 1 else in2
+            assert row["pixels_fit"] == int(want.sum()) > 0, row
+
+
+def test_cli_residual_ss_quality(sphere, tmp_path):
+    """``lookdev fit --residual-ss quality`` fits the residual at draft's 2x2 (fit.json says so)."""
+    rc, doc, _ = _cli_diffuse_fit(sphere, tmp_path, "--residual-ss", "quality", "--max-steps", "3")
+    assert rc == 0 and doc["residual"]["supersampling"] == 2 and doc["residual"]["images_supersampling"] == 2
+
+
+def test_one_sample_residual_bias_shrinks_with_resolution(tmp_path):
+    """The default residual shades a pixel's centre where the truth photo averages draft's 2x2
+    supersamples: a sampling bias, not a model error. Measured on this sphere (diffuse keys from
+    DIFFUSE_START; worst channel of diffuse.color): 1.46 % at 32 px, 0.60 % at 64 px, 0.27 % at
+    128 px, and 0.001 % with ``residual_ss=None`` at every size. It must halve as the resolution
+    doubles and stay under 1 % at 64 px."""
+    start = P.with_values(truth(), DIFFUSE_START)
+    want = np.asarray(truth().values["diffuse.color"])
+    err = {}
+    for size in (32, 64):
+        pk = make_packet(tmp_path / f"s{size}", {"food": truth()}, [synth.SynthObject("ball", ball(), "food")], size=size)
+        res = fit(pk, start, params="diffuse", max_steps=20, quality=Q, progress=False)
+        assert res.report["residual"]["supersampling"] == 1
+        err[size] = float(np.max(np.abs(np.asarray(res.params["food"]["diffuse.color"]) / want - 1)))
+    assert err[64] < 0.01 and err[64] < 0.6 * err[32], err

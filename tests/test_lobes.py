@@ -259,7 +259,8 @@ def test_two_lobe_recovery_and_fit_json(tmp_path):
     synth.write_packet(folder, "two-lobes", obj, photos)
     start = P.with_values(truth2(), {"scatter.distance": 1.4, "scatter2.distance": 4.5, "scatter2.amount": 0.4})
     keys = "scatter.distance,scatter2.distance,scatter2.amount"
-    res = fit(folder, start, params=keys, max_steps=30, out=tmp_path / "out", quality="draft", progress=False)
+    res = fit(folder, start, params=keys, max_steps=30, out=tmp_path / "out", quality="draft", progress=False,
+              residual_ss=None)   # the truth's own sampling (draft's 2x2): a perfect fit exists
     got = res.params["food"]
     assert got["scatter.distance"] == pytest.approx(1.0, rel=0.05), got
     assert got["scatter2.distance"] == pytest.approx(6.0, rel=0.05), got

@@ -142,35 +142,72 @@ def backlit(photo, centre) -> bool:
 @dataclasses.dataclass
 class PhotoLevel:
     photo: Any
-    static: Any
+    static: Any                # what the residual shades (a fit photo's at RESIDUAL_SS)
     target_lin: np.ndarray     # (h, w, 3) photo at this level, exposure applied
     mask_fit: np.ndarray       # (h, w) bool residual pixels
     mask_metric: np.ndarray    # (h, w) bool the photo mask (>= 0.5 after resampling)
     exp_index: int
+    # the before / after images' static at the level's quality, where it is not ``static`` (a fit
+    # photo whose residual samples fewer points); a Future while it is built beside the solve
+    image_static: Any = None
+
+    @property
+    def images_static(self):
+        return self.static if self.image_static is None else self.image_static
 
 
 BUILD_THREADS = 2   # photos' static data built side by side (numpy and XLA release the GIL)
+# Supersamples per axis of the fit photos' residual (None: the quality's, 2 at draft). One sample
+# per pixel: the residual's pixels are fully covered, where the 2x2 samples of draft add nothing
+# but smoothing of the shading, and every step's Jacobian lanes are a quarter of the work. The
+# before / after images and fit.json's errors stay at the quality's supersampling. Measured on
+# the nine reference packets (README "Fit quality", *The residual's supersampling*).
+RESIDUAL_SS = 1
 HOLDOUTS_BESIDE_SOLVE = True   # a one-level fit builds its holdouts' statics on a thread while it solves (False: after it; measured at solve.BEFORE_ON_THREAD)
 
 
-def build_levels(pk, scene, photos, presets, settings, scale, max_distance, exp_index, keys=()) -> list[PhotoLevel]:
+def residual_settings(settings, residual_ss: int | None):
+    """``settings`` with the residual's supersampling (``residual_ss`` per axis; None: as they are)."""
+    if residual_ss is None or int(residual_ss) == settings.ss:
+        return settings
+    if int(residual_ss) < 1:
+        raise LookdevError(f"the residual's supersampling must be >= 1, got {residual_ss!r}", key="residual_ss")
+    return dataclasses.replace(settings, ss=int(residual_ss))
+
+
+def build_levels(pk, scene, photos, presets, settings, scale, max_distance, exp_index, keys=(),
+                 residual_ss: int | None = None, images: bool = True) -> list[PhotoLevel]:
     """Static data, the photo and its masks at one level, for each of ``photos`` (two threads):
-    the optional terms and scatter lobes the presets use, and those fitting ``keys`` can switch on."""
+    the optional terms and scatter lobes the presets use, and those fitting ``keys`` can switch on.
+    A fit photo's residual static is built at ``residual_ss`` supersamples (None: ``settings``'),
+    and, when that differs and ``images``, its images' static at ``settings`` too (``images``
+    False: the caller builds those, ``PhotoLevel.image_static`` stays None)."""
     from .. import shading
     from ..io.packet import load_photo_and_mask
 
     terms = shading.used_terms(presets) | shading.terms_of_keys(keys)
     lobes = max(shading.used_lobes(presets), shading.lobes_of_keys(keys))
+    fit_settings = residual_settings(settings, residual_ss)
+
+    def static(ph, st_):
+        return shading.build_static(pk, scene, ph, presets, st_, scale, max_distance=max_distance, terms=terms,
+                                    lobes=lobes)
 
     def one(ph):
-        st = shading.build_static(pk, scene, ph, presets, settings, scale, max_distance=max_distance, terms=terms,
-                                  lobes=lobes)
+        own = fit_settings if ph.role == "fit" else settings
+        st = static(ph, own)
         shape = (st.height, st.width)
         photo, mask = load_photo_and_mask(pk, ph)   # a RAW file is developed once
         img = resize_area(photo, shape)
         m = resize_area(mask.astype(np.float32), shape)
         cov = shading.coverage(st)
-        return PhotoLevel(ph, st, img, (m >= COVERED) & (cov >= COVERED), m >= 0.5, exp_index.get(ph.name, -1))
+        extra = static(ph, settings) if images and own is not settings else None
+        if own is not settings:
+            # "fully covered" at the images' supersampling too: one sample per pixel calls a rim
+            # pixel covered when its centre is, while the photo there mixes food and background
+            cov = np.minimum(cov, shading.coverage(extra) if extra is not None else
+                             shading.camera_coverage(scene, ph, scale, settings.ss))
+        return PhotoLevel(ph, st, img, (m >= COVERED) & (cov >= COVERED), m >= 0.5, exp_index.get(ph.name, -1), extra)
 
     if len(photos) < 2 or BUILD_THREADS < 2:
         return [one(ph) for ph in photos]
@@ -537,7 +574,7 @@ class Solved:
 
 def solve_levels(plan: FitPlan, unk: Unknowns, levels0: list[PhotoLevel], solver: str, max_steps: int, quality,
                  con=None, stop_rtol: float = STOP_RTOL, pending: Pending | None = None,
-                 residual: str = RESIDUAL_DEFAULT) -> Solved:
+                 residual: str = RESIDUAL_DEFAULT, residual_ss: int | None = None) -> Solved:
     """One solve per level, each from the previous level's solution; statics of later levels are
     built like ``lookdev render`` builds them for the current values (scatter grid margin).
     ``pending``: level 0's photos still being built (a one-level fit's holdouts); they join the
@@ -560,7 +597,8 @@ def solve_levels(plan: FitPlan, unk: Unknowns, levels0: list[PhotoLevel], solver
         else:
             with _status(con, f"level {li}: building static data at {scale:g}x"):
                 levels = build_levels(pk, plan.scene, pk.photos if last else plan.fit_photos, cur_presets,
-                                      level_settings(quality, last), scale, None, unk.exp_index, plan.keys)
+                                      level_settings(quality, last), scale, None, unk.exp_index, plan.keys,
+                                      residual_ss, images=last)
         static_s += time.perf_counter() - tt
         args = _make_args(levels, cur_params, unk.vars, n_exp, unk.lo, unk.hi, unk.is_log, z_start, unk.splits,
                           residual)
@@ -568,16 +606,24 @@ def solve_levels(plan: FitPlan, unk: Unknowns, levels0: list[PhotoLevel], solver
         later = pending if li == 0 and pending is not None else None
         order = [ph.name for ph in pk.photos]
         # the final images in the packet's photo order; the holdouts' from their statics once built
-        both = sorted([(pl.photo.name, pl.static, pl.exp_index) for pl in levels]
-                      + ([(ph.name, f, unk.exp_index.get(ph.name, -1)) for ph, f in zip(later.photos, later.statics)]
-                         if later is not None else []), key=lambda t: order.index(t[0]))
+        # (a fit photo's images static may come from ``later`` too: built beside the solve)
+        img_later = {ph.name: f for ph, f in zip(later.photos, later.statics)} if later is not None else {}
+        both = sorted([(pl.photo.name, img_later.get(pl.photo.name, pl.images_static), pl.exp_index) for pl in levels]
+                      + ([(ph.name, f, unk.exp_index.get(ph.name, -1)) for ph, f in zip(later.photos, later.statics)
+                          if ph.role != "fit"] if later is not None else []), key=lambda t: order.index(t[0]))
         final = (dev(z_start), tuple(b[1] for b in both), tuple(b[2] for b in both)) if last else None
         run = _run_level(solver, z, args, max_steps, _progress_line(con, label, residual) if con is not None else None, final,
                          stop_rtol)
         if later is not None:
-            for pl in later.levels.result():
+            built = later.levels.result()
+            by_name = {pl.photo.name: pl for pl in levels}
+            for pl in built:
+                if pl.photo.role == "fit":   # only its images static was built there
+                    by_name[pl.photo.name].image_static = pl.static
+            built = [pl for pl in built if pl.photo.role != "fit"]
+            for pl in built:
                 pl.exp_index = unk.exp_index.get(pl.photo.name, -1)
-            levels = sorted(levels + later.levels.result(), key=lambda pl: order.index(pl.photo.name))
+            levels = sorted(levels + built, key=lambda pl: order.index(pl.photo.name))
             later_s = later.seconds[0]
         if con is not None:
             con.print(f"  level {label}: {run.steps} steps, {run.result}, loss {run.losses[-1] if run.losses else float('nan'):.4g}, "
@@ -591,7 +637,7 @@ def solve_levels(plan: FitPlan, unk: Unknowns, levels0: list[PhotoLevel], solver
 
 def final_images(sol: Solved, z_start: np.ndarray):
     """(J, r) in per-pixel mean units and the before / after renders of every final-level photo."""
-    statics = tuple(pl.static for pl in sol.levels)
+    statics = tuple(pl.images_static for pl in sol.levels)
     eidx = tuple(pl.exp_index for pl in sol.levels)
     if sol.runs[-1].final is not None:   # computed inside the final solve
         J, r, img_before, img_after = sol.runs[-1].final
@@ -717,7 +763,10 @@ def fit_report(plan: FitPlan, unk: Unknowns, sol: Solved, unc: dict, rows: list[
         "loss": {"start": sol.losses[0] if sol.losses else None,
                  "final": min((x for x in runs[-1].losses if math.isfinite(x)), default=None)},
         "residual": {"name": residual, "space": SPACES[residual], "robust": f"sqrt-Cauchy, c = {CAUCHY}",
-                     "mask": "photo mask AND render coverage >= 0.999", "metric_mask": "photo mask"},
+                     "mask": "photo mask AND render coverage >= 0.999", "metric_mask": "photo mask",
+                     # supersamples per axis the residual shaded (the fit photos' statics), and the images'
+                     "supersampling": max((pl.static.ss for pl in sol.levels if pl.photo.role == "fit"), default=None),
+                     "images_supersampling": max((pl.images_static.ss for pl in sol.levels), default=None)},
         "slots": {s: {"params": params[s], "stderr": stderr[s], "unconstrained": slot_unc[s],
                       "why_unconstrained": why.get(s, {}), "fitted": s not in unk.unseen, "preset": f"{s}.toml",
                       **({"products": _products_entry(unk, s)} if _products_entry(unk, s) else {})} for s in slots},
@@ -776,7 +825,8 @@ def fit(packet, start: Preset | str | Path, bind: dict[str, Preset | str | Path]
         console=None, stop_rtol: float = STOP_RTOL, max_delta_e: float | None = None,
         max_holdout_delta_e: float | None = None, lobes: int | None = None,
         bounce: bool | None = None, depth_tint: bool | None = None, depth_reach: str = "bounded",
-        residual: str = RESIDUAL_DEFAULT, cache=None, _summary: bool = True) -> FitResult:
+        residual: str = RESIDUAL_DEFAULT, residual_ss: int | None = RESIDUAL_SS, cache=None,
+        _summary: bool = True) -> FitResult:
     """Fit the packet's material slots to its ``fit`` photos, starting from ``start`` (every slot)
     or ``bind[slot]``. Writes SLOT.toml, fit.json, PNGs and loss.png into ``out`` when given.
 
@@ -794,7 +844,8 @@ def fit(packet, start: Preset | str | Path, bind: dict[str, Preset | str | Path]
     says which were used. ``depth_reach``: "bounded" | "free", the fitted tint's reach
     (:func:`plan_fit`), or "auto": both, and the one :func:`choose_reach` picks from the fit
     photos is kept (a second fit). ``residual``: the residual's colour space (``residual.SPACES``:
-    "srgb", the default, or "lab"). ``cache``: a ``tools.rendering.RenderCache`` whose scene the
+    "srgb", the default, or "lab"). ``residual_ss``: supersamples per axis of the fit photos'
+    residual (:data:`RESIDUAL_SS`; None: the quality's; the images are always at the quality's). ``cache``: a ``tools.rendering.RenderCache`` whose scene the
     fit uses (None: a new one; an auto fit shares one between its fits). ``_summary``: print the
     summary at the end (False for the two fits inside an auto fit, which prints the kept one's).
     """
@@ -803,7 +854,8 @@ def fit(packet, start: Preset | str | Path, bind: dict[str, Preset | str | Path]
                                dict(bind=bind, params=params, solver=solver, max_steps=max_steps, resolution=resolution,
                                     quality=quality, coarse=coarse, stop_rtol=stop_rtol, max_delta_e=max_delta_e,
                                     max_holdout_delta_e=max_holdout_delta_e, lobes=lobes, bounce=bounce,
-                                    depth_tint=depth_tint, residual=residual, cache=cache))
+                                    depth_tint=depth_tint, residual=residual, residual_ss=residual_ss,
+                                    cache=cache))
     check_space(residual)
     t_start = time.perf_counter()
     plan = plan_fit(packet, start, bind, params, solver, max_steps, resolution, out, coarse, cache, lobes=lobes,
@@ -827,13 +879,21 @@ def fit(packet, start: Preset | str | Path, bind: dict[str, Preset | str | Path]
     presets0 = {s: plan.work[s].converted(pk.units) for s in plan.slots}
     # a one-level fit's holdouts are built on a thread while the solve starts (it reads only
     # the fit photos); their statics are the same either way
-    later = [ph for ph in photos0 if ph.role != "fit"] if one and BUILD_THREADS > 1 and HOLDOUTS_BESIDE_SOLVE else []
+    beside = one and BUILD_THREADS > 1 and HOLDOUTS_BESIDE_SOLVE
+    later = [ph for ph in photos0 if ph.role != "fit"] if beside else []
     if len(later) == len(photos0):
         later = []
+    settings0 = level_settings(quality, one)
+    # the fit photos' images at the quality's supersampling (their residual's may be fewer): beside
+    # the solve too, which needs only the residual's
+    images_later = beside and residual_settings(settings0, residual_ss) is not settings0
     with _status(con, f"level 0: building static data at {plan.scales[0]:g}x"):
         levels0 = build_levels(pk, plan.scene, [ph for ph in photos0 if ph not in later], presets0,
-                               level_settings(quality, one), plan.scales[0], None, {}, plan.keys)
-    pending = build_levels_later(pk, plan.scene, later, presets0, level_settings(quality, one), plan.scales[0],
+                               settings0, plan.scales[0], None, {}, plan.keys, residual_ss,
+                               images=one and not images_later)   # only the final level renders images
+    if images_later:
+        later += [ph for ph in photos0 if ph.role == "fit"]
+    pending = build_levels_later(pk, plan.scene, later, presets0, settings0, plan.scales[0],
                                  plan.keys) if later else None
     static_s = time.perf_counter() - tt
     unk = make_unknowns(plan, visible_slots(levels0))
@@ -844,7 +904,7 @@ def fit(packet, start: Preset | str | Path, bind: dict[str, Preset | str | Path]
 
     if not (stop_rtol >= 0):
         raise LookdevError("--stop-rtol must be >= 0", key="--stop-rtol")
-    sol = solve_levels(plan, unk, levels0, solver, max_steps, quality, con, stop_rtol, pending, residual)
+    sol = solve_levels(plan, unk, levels0, solver, max_steps, quality, con, stop_rtol, pending, residual, residual_ss)
     timings = {"static": static_s + sol.static_seconds}
     if pending is not None:
         timings["static_holdouts_beside_solve"] = sol.background_static_seconds

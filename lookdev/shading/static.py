@@ -848,6 +848,16 @@ def bounce_light(packet, scene: Scene, photo, lights: list, obj_slot: np.ndarray
     return _bounce.prepare(scene, lights, obj_slot, n_slots, st.lights)
 
 
+def camera_coverage(scene: Scene, photo, scale: float, ss: int) -> np.ndarray:
+    """(H, W) float32 covered supersamples / ss^2 of ``photo``'s camera at ``scale`` (H, W as
+    :func:`build_static` sizes them): :func:`coverage` of a static built at ``ss``, from the raster
+    alone (the fit judges "fully covered" at the images' supersampling when its residual samples
+    fewer points)."""
+    H = max(1, int(round(photo.height * scale)))
+    W = max(1, int(round(photo.width * scale)))
+    return _camera_raster(scene, photo.camera, H, W, int(ss))["coverage"]
+
+
 def coverage(st: StaticPhoto) -> np.ndarray:
     """(H, W) float32 antialiased fraction of each pixel covered by any geometry the camera sees
     (food and open meshes such as boards alike): covered supersamples / ss^2."""
