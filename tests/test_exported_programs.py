@@ -163,3 +163,51 @@ def test_a_fit_in_a_new_process_reads_its_residual_instead_of_tracing_it(small_s
         _same(first, plain)
     finally:
         jax.config.update("jax_compilation_cache_dir", old)
+
+
+def test_a_raster_read_back_is_the_traced_raster(tmp_path, monkeypatch):
+    """``rasterize``'s one-kernel program (raster._raster_one) goes through the exported-program
+    cache: a process that finds it on disk runs it without tracing the tile classes' Python
+    (raster._cover), and its triangle ids, barycentrics and depths are those of the raster with
+    the cache off, bit for bit (a near-plane-clipped mesh included: the extra triangles' slots)."""
+    import trimesh
+
+    from lookdev.geometry import camera as C, raster as R
+
+    m = trimesh.creation.icosphere(3, radius=1.0)
+    V, F = np.asarray(m.vertices, np.float32), np.asarray(m.faces, np.int32)
+    cases = []
+    for eye in ((0.0, 0.3, 4.0), (0.0, 0.0, 0.9)):   # the second view has vertices behind the near plane
+        view, proj = C.camera_matrices(eye, (0, 0, 0), (0, 1, 0), 40.0, 72, 88, 0.5, 10.0)
+        cases.append(C.to_clip(V, view, proj))
+    covers = []
+    real_cover = R._cover
+
+    def counted(*a, **k):
+        covers.append(1)
+        return real_cover(*a, **k)
+
+    monkeypatch.setattr(R, "_cover", counted)
+    old = jax.config.jax_compilation_cache_dir
+    tmp_path.chmod(0o700)
+    try:
+        jax.config.update("jax_compilation_cache_dir", None)   # off: the plain jitted program
+        cc._LOADED.clear()
+        jax.clear_caches()
+        want = [R.rasterize(c, F, (72, 88)) for c in cases]
+        assert covers
+        jax.config.update("jax_compilation_cache_dir", str(tmp_path))
+        for new_process in (False, True):
+            cc._LOADED.clear()
+            jax.clear_caches()
+            covers.clear()
+            got = [R.rasterize(c, F, (72, 88)) for c in cases]
+            assert bool(covers) is not new_process, len(covers)   # traced to export it, then read back
+            assert list(tmp_path.glob(f"{cc.EXPORTED}/raster-one-*.jaxexport"))
+            for a, b in zip(want, got):
+                for x, y in zip(a, b):
+                    np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+            assert int((np.asarray(got[0].tri_id) >= 0).sum()) > 500
+    finally:
+        jax.config.update("jax_compilation_cache_dir", old)
+        cc._LOADED.clear()

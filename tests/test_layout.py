@@ -43,12 +43,14 @@ def test_no_import_cycle():
     g = _import_graph()
     assert len(g) > 30
     assert list(nx.simple_cycles(g)) == []
-    # the layering: io imports nothing above it, geometry nothing from shading / fitting / tools
+    # the layering: io imports nothing above it, geometry nothing from shading / fitting / tools;
+    # compile_cache (the machine's program caches) uses only io, so any layer may use it
+    assert all(b.startswith("lookdev.io") for b in g.successors("lookdev.compile_cache"))
     for a, b in g.edges:
         if a.startswith("lookdev.io."):
             assert b.startswith("lookdev.io"), (a, b)
         if a.startswith("lookdev.geometry."):
-            assert b.split(".")[1] in ("io", "geometry"), (a, b)
+            assert b.split(".")[1] in ("io", "geometry", "compile_cache"), (a, b)
 
 
 def test_public_names_resolve_and_shadow_no_module():

@@ -412,6 +412,24 @@ def _raster_one(table, meta, items, orig, floor, depth_eps, clip, faces, *, size
     return _finish(clip, faces, kbuf, H, W, with_bary)
 
 
+def _raster_one_stored(args, sizes, H, W, with_bary) -> Raster:
+    """:func:`_raster_one` from the exported-program cache when it is on (compile_cache.exported):
+    its trace and lowering (four tile classes of :func:`_cover`) cost a warm process ~0.3 s per
+    program, and a fit rasterises at four to five shapes (issue 14). Call under jax.enable_x64."""
+    from ..compile_cache import exported
+
+    leaves, treedef = jax.tree_util.tree_flatten(args)
+
+    def flat(*xs):
+        return tuple(_raster_one(*jax.tree_util.tree_unflatten(treedef, xs), sizes=sizes, H=H, W=W,
+                                 with_bary=with_bary))
+
+    call = exported("raster-one", flat, (treedef, sizes, H, W, with_bary), tuple(leaves))
+    if call is None:
+        return _raster_one(*args, sizes=sizes, H=H, W=W, with_bary=with_bary)
+    return Raster(*call(*leaves))
+
+
 @partial(jax.jit, static_argnames=("k", "H", "W"), donate_argnames=("kbuf",))
 def _pass1(table, meta, items, orig, floor, depth_eps, kbuf, *, k, H, W):
     """One window of work items of tile class k into the key buffer (the windowed path)."""
@@ -530,8 +548,8 @@ def _raster(clip, faces, resolution, depth_floor, cull, depth_eps, with_bary):
         if len(set(classes)) == len(classes):  # at most one window per class: one kernel
             pieces = {c: (i, j, n) for c, i, j, n in work}
             pieces = [pieces.get(c, (0, 0, 512)) for c in range(len(_TILES))]
-            return _raster_one(table, meta, padded(pieces), orig_j, floor, eps, clip_j, faces_j,
-                               sizes=tuple(n for *_, n in pieces), H=H, W=W, with_bary=with_bary)
+            return _raster_one_stored((table, meta, padded(pieces), orig_j, floor, eps, clip_j, faces_j),
+                                      tuple(n for *_, n in pieces), H, W, with_bary)
         kbuf = to_device(np.full((H + _PAD, W + _PAD), _EMPTY_KEY, np.int64))
         for c, i, j, n in work:
             kbuf = _pass1(table, meta, padded([(i, j, n)]), orig_j, floor, eps, kbuf, k=_TILES[c], H=H, W=W)
