@@ -4,7 +4,7 @@ Usage: .venv/bin/python benchmarks/fit_profile.py [PACKET] [--cache DIR|off] [--
        [--residual-ss N|quality]
 
 Prints wall and CPU seconds, the load average, the fit's own timings, the photos' mean
-CIEDE2000 after, and per jitted program the seconds JAX logged for lowering and for XLA
+CIEDE2000 after, and per jitted program the seconds JAX logged for tracing, for lowering and for XLA
 compilation (a persistent-cache hit logs its load time there instead). Run it twice with one
 ``--cache`` folder for cold, then warm. ``--save``: the after images, fitted values and
 standard errors, to compare two versions (``np.array_equal``).
@@ -44,7 +44,8 @@ def main(argv=None) -> int:
     enable(a.cache)
     jax.config.update("jax_log_compiles", True)
     secs, count = collections.defaultdict(float), collections.Counter()
-    pats = ((re.compile(r"Finished jaxpr to MLIR module conversion (\S+) in ([\d.e-]+) sec"), "lower"),
+    pats = ((re.compile(r"Finished tracing (\S+) for jit in ([\d.e-]+) sec"), "trace"),
+            (re.compile(r"Finished jaxpr to MLIR module conversion (\S+) in ([\d.e-]+) sec"), "lower"),
             (re.compile(r"Finished XLA compilation of (\S+) in ([\d.e-]+) sec"), "compile"))
 
     class Log(logging.Handler):
@@ -72,7 +73,7 @@ def main(argv=None) -> int:
           f"load average {os.getloadavg()[0]:.1f}")
     print("timings", json.dumps({k: round(v, 2) for k, v in res.report["timings"].items()}))
     print("ΔE after", ", ".join(f"{p['name']} ({p['role']}) {p['delta_e2000_mean_after']:.4f}" for p in res.photos))
-    for kind in ("lower", "compile"):
+    for kind in ("trace", "lower", "compile"):
         items = sorted(((v, k[1], count[k]) for k, v in secs.items() if k[0] == kind), reverse=True)
         print(f"{kind} {sum(v for v, *_ in items):.1f} s:", "; ".join(f"{n} x{c} {v:.1f}" for v, n, c in items[:10]))
     if a.save:

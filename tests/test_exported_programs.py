@@ -211,3 +211,52 @@ def test_a_raster_read_back_is_the_traced_raster(tmp_path, monkeypatch):
     finally:
         jax.config.update("jax_compilation_cache_dir", old)
         cc._LOADED.clear()
+
+
+def test_a_shadow_lookup_read_back_is_the_traced_lookup(tmp_path, monkeypatch):
+    """The PCF shadow kernel (shadows._pcf_visibility) goes through the exported-program cache: a
+    process that finds it on disk runs it without tracing it, and the visibilities of an
+    orthographic and a perspective map are those of the kernel with the cache off, bit for bit."""
+    import trimesh
+
+    from lookdev.geometry import shadows as S
+
+    m = trimesh.creation.icosphere(2, radius=3.0)
+    V = np.asarray(m.vertices, np.float64) + [0.0, 8.0, 0.0]
+    board = np.array([[-30, 0, -30], [30, 0, -30], [30, 0, 30], [-30, 0, 30]], np.float64)
+    verts = np.concatenate([V, board])
+    faces = np.concatenate([np.asarray(m.faces), len(V) + np.array([[0, 2, 1], [0, 3, 2]])]).astype(np.int64)
+    bounds = np.stack([verts.min(0), verts.max(0)])
+    maps = [S.directional_shadow((0.3, -1.0, 0.2), verts, faces, bounds, 128),
+            S.point_shadow((2.0, 15.0, 1.0), verts, faces, bounds, 128)]
+    rng = np.random.default_rng(3)
+    p = np.concatenate([rng.uniform(-12, 12, (700, 1)), np.zeros((700, 1)), rng.uniform(-12, 12, (700, 1))], 1)
+    n = np.tile([0.0, 1.0, 0.0], (700, 1))
+    traces = []
+    real = S._pcf_visibility
+
+    def counted(*a, **k):
+        traces.append(1)   # a Python call of the jitted kernel: a trace, or a call with the cache off
+        return real(*a, **k)
+
+    monkeypatch.setattr(S, "_pcf_visibility", counted)
+    old = jax.config.jax_compilation_cache_dir
+    tmp_path.chmod(0o700)
+    try:
+        jax.config.update("jax_compilation_cache_dir", None)
+        cc._LOADED.clear()
+        want = S.visibility_batch([(mp, np.arange(700)) for mp in maps], p, n)
+        assert traces and all(0.0 < float(w.mean()) < 1.0 for w in want)   # each map shadows some points
+        jax.config.update("jax_compilation_cache_dir", str(tmp_path))
+        for new_process in (False, True):
+            cc._LOADED.clear()
+            jax.clear_caches()
+            traces.clear()
+            got = S.visibility_batch([(mp, np.arange(700)) for mp in maps], p, n)
+            assert bool(traces) is not new_process, len(traces)   # traced to export it, then read back
+            assert len(list(tmp_path.glob(f"{cc.EXPORTED}/pcf-visibility-*.jaxexport"))) == 2   # ortho, persp
+            for a, b in zip(want, got):
+                np.testing.assert_array_equal(a, b)
+    finally:
+        jax.config.update("jax_compilation_cache_dir", old)
+        cc._LOADED.clear()

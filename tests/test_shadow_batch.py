@@ -55,8 +55,8 @@ def test_batch_equals_one_map_at_a_time_and_keeps_the_umbra(monkeypatch):
     # the sample maps of one light are one kernel shape: one group, 8 maps x 3000 points in calls
     # of one chunk shape (the last padded: one compiled kernel per map stack)
     calls = []
-    real = shadows._pcf_visibility
-    monkeypatch.setattr(shadows, "_pcf_visibility", lambda *a, **k: calls.append(a[3].shape) or real(*a, **k))
+    real = shadows._pcf_stored   # each kernel call, traced or read from the exported-program cache
+    monkeypatch.setattr(shadows, "_pcf_stored", lambda args, *a: calls.append(args[3].shape) or real(args, *a))
     shadows.visibility_batch([(m, np.arange(len(p))) for m in dome], p, n, pcf=2)
     assert calls == [(shadows._VIS_CHUNK,)] * 2, calls
     # a small stack pads to a power of two instead (2 maps x 1000 points -> 2048)

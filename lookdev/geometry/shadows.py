@@ -308,7 +308,7 @@ def visibility_batch(tests, points: np.ndarray, normals: np.ndarray, pcf: int = 
             size = max(_VIS_MIN, 1 << (k - 1).bit_length()) if small else _VIS_CHUNK
             sl = np.pad(li[a:a + k], (0, size - k))
             sp = np.pad(pi[a:a + k], (0, size - k))
-            vals[a:a + k] = np.asarray(_pcf_visibility(*args, sl, p32[sp], n32[sp], persp=kind == "persp", pcf=pcf))[:k]
+            vals[a:a + k] = np.asarray(_pcf_stored((*args, sl, p32[sp], n32[sp]), kind == "persp", pcf))[:k]
         off = 0
         for leaf, t, pos, _ in items:
             outs[t][pos] = vals[off:off + len(pos)]
@@ -320,6 +320,18 @@ def visibility_one(m, points: np.ndarray, normals: np.ndarray, pcf: int = 3) -> 
     """(N,) f32 PCF visibility of every point through the map ``m`` (see visibility_batch)."""
     n = len(np.asarray(points).reshape(-1, 3))
     return visibility_batch([(m, np.arange(n))], points, normals, pcf)[0]
+
+
+def _pcf_stored(args: tuple, persp: bool, pcf: int):
+    """:func:`_pcf_visibility` of ``args`` from the exported-program cache when it is on
+    (compile_cache.exported): a warm process skips its trace and lowering (~0.3 s per shape; a
+    fit's statics look up two or three shapes, and every render and report its own; issue 14)."""
+    from ..compile_cache import exported
+
+    call = exported("pcf-visibility", lambda *a: _pcf_visibility(*a, persp=persp, pcf=pcf), (persp, pcf), args)
+    if call is None:
+        return _pcf_visibility(*args, persp=persp, pcf=pcf)
+    return call(*args)
 
 
 @functools.partial(jax.jit, static_argnames=("persp", "pcf"))
