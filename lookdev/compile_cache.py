@@ -256,6 +256,24 @@ def exported(name: str, fn: Callable[..., Any], static, args: tuple,
     return exp.call
 
 
+def stored_call(name: str, fn: Callable[..., Any], static, args: tuple):
+    """``fn(*args)`` through :func:`exported` when the cache is on, else ``fn(*args)`` traced as usual.
+
+    ``args``: a tuple of pytrees of arrays (flattened for the stored program, their structure in
+    its key); ``fn``'s result: arrays, or a tuple / list / dict of them (what ``jax.export`` can
+    write down; convert a NamedTuple to a tuple). ``static``: as for :func:`exported`.
+    """
+    import jax
+
+    leaves, treedef = jax.tree_util.tree_flatten(args)
+
+    def flat(*xs):
+        return fn(*jax.tree_util.tree_unflatten(treedef, xs))
+
+    call = exported(name, flat, (static, treedef), tuple(leaves))
+    return fn(*args) if call is None else call(*leaves)
+
+
 def _load_or_export(path: Path, fn, args):
     import jax
     from jax import export

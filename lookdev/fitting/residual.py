@@ -335,19 +335,12 @@ def _data_and_jacobian(same, z, dyn):
 
 def _data_and_jacobian_of(static, z, dyn):
     """:func:`_data_and_jacobian`, from the exported-program cache when it is on
-    (``compile_cache.exported``): its trace through the shade graph is most of a warm fit's
+    (``compile_cache.stored_call``): its trace through the shade graph is most of a warm fit's
     per-process cost (issue 14), and the stored program is the same trace."""
-    from ..compile_cache import exported
+    from ..compile_cache import stored_call
 
-    leaves, treedef = jax.tree_util.tree_flatten(dyn)
-
-    def flat(z, *xs):
-        return _data_and_jacobian(_Same(static), z, jax.tree_util.tree_unflatten(treedef, xs))
-
-    call = exported("fit-residual-jacobian", flat, (static, treedef), (z, *leaves))
-    if call is None:
-        return _data_and_jacobian(_Same(static), z, dyn)
-    return tuple(call(z, *leaves))
+    return tuple(stored_call("fit-residual-jacobian", lambda z, dyn: _data_and_jacobian(_Same(static), z, dyn),
+                             static, (z, dyn)))
 
 
 @_data_cj.defjvp

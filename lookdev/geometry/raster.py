@@ -413,21 +413,13 @@ def _raster_one(table, meta, items, orig, floor, depth_eps, clip, faces, *, size
 
 
 def _raster_one_stored(args, sizes, H, W, with_bary) -> Raster:
-    """:func:`_raster_one` from the exported-program cache when it is on (compile_cache.exported):
+    """:func:`_raster_one` from the exported-program cache when it is on (compile_cache.stored_call):
     its trace and lowering (four tile classes of :func:`_cover`) cost a warm process ~0.3 s per
     program, and a fit rasterises at four to five shapes (issue 14). Call under jax.enable_x64."""
-    from ..compile_cache import exported
+    from ..compile_cache import stored_call
 
-    leaves, treedef = jax.tree_util.tree_flatten(args)
-
-    def flat(*xs):
-        return tuple(_raster_one(*jax.tree_util.tree_unflatten(treedef, xs), sizes=sizes, H=H, W=W,
-                                 with_bary=with_bary))
-
-    call = exported("raster-one", flat, (treedef, sizes, H, W, with_bary), tuple(leaves))
-    if call is None:
-        return _raster_one(*args, sizes=sizes, H=H, W=W, with_bary=with_bary)
-    return Raster(*call(*leaves))
+    return Raster(*stored_call("raster-one", lambda *a: tuple(_raster_one(*a, sizes=sizes, H=H, W=W, with_bary=with_bary)),
+                               (sizes, H, W, with_bary), args))
 
 
 @partial(jax.jit, static_argnames=("k", "H", "W"), donate_argnames=("kbuf",))

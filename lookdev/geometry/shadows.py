@@ -324,14 +324,11 @@ def visibility_one(m, points: np.ndarray, normals: np.ndarray, pcf: int = 3) -> 
 
 def _pcf_stored(args: tuple, persp: bool, pcf: int):
     """:func:`_pcf_visibility` of ``args`` from the exported-program cache when it is on
-    (compile_cache.exported): a warm process skips its trace and lowering (~0.3 s per shape; a
+    (compile_cache.stored_call): a warm process skips its trace and lowering (~0.3 s per shape; a
     fit's statics look up two or three shapes, and every render and report its own; issue 14)."""
-    from ..compile_cache import exported
+    from ..compile_cache import stored_call
 
-    call = exported("pcf-visibility", lambda *a: _pcf_visibility(*a, persp=persp, pcf=pcf), (persp, pcf), args)
-    if call is None:
-        return _pcf_visibility(*args, persp=persp, pcf=pcf)
-    return call(*args)
+    return stored_call("pcf-visibility", lambda *a: _pcf_visibility(*a, persp=persp, pcf=pcf), (persp, pcf), args)
 
 
 @functools.partial(jax.jit, static_argnames=("persp", "pcf"))
