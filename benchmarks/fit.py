@@ -4,7 +4,7 @@
                              [--resolution 1.0] [--out /tmp/lookdev-fit-bench] [--params KEYS]
                              [--stop-rtol 1e-3] [--stop-window 5] [--json ROWS.json]
                              [--depth-reach bounded|free|auto] [--residual srgb|lab]
-                             [--residual-ss 1|2|3|quality]
+                             [--residual-ss 1|2|3|quality] [--prior X]
 
 Each packet is fitted in its own subprocess (so peak memory is per packet, ru_maxrss) from
 ONE generic start preset for every food slot (a non-food slot, the board in truth.json, is
@@ -15,7 +15,8 @@ photos before -> after, and the worst fit and holdout photo. ``--params`` is ``l
 (comma list of keys or sections); a leading ``+`` adds them to the default set, e.g.
 ``--params +depth_tint`` fits the default keys and the ``[depth_tint]`` keys.
 ``--stop-rtol`` is ``lookdev fit``'s (0: every step); ``--stop-window`` replaces solve.STOP_WINDOW
-in the packet's subprocess (a benchmark knob only). After the table, one ``losses`` line per
+in the packet's subprocess (a benchmark knob only), ``--prior`` replaces residual.PRIOR there (the weak
+pull toward the start, in z; a benchmark knob only). After the table, one ``losses`` line per
 packet: the best loss after each step and the level of each step (res.losses / res.levels), so
 a run's history is kept with its table; ``--json`` also writes every row, histories included.
 """
@@ -42,15 +43,17 @@ def _params(spec: str | None):
 
 def _one(packet: str, preset: str, max_steps: int, resolution: float, out: str, params: str | None = None,
          lobes=None, bounce=None, depth_tint=None, stop_rtol=None, stop_window=None, depth_reach="bounded",
-         residual="srgb", residual_ss="1") -> None:
+         residual="srgb", residual_ss="1", prior=None) -> None:
     import resource
 
     sys.path.insert(0, str(ROOT))
-    from lookdev.fitting import fitter, solve
+    from lookdev.fitting import fitter, residual as residual_mod, solve
     from lookdev.fitting.fitter import fit
 
     if stop_window is not None:   # read at each solver's construction; fitter's copy goes into fit.json
         solve.STOP_WINDOW = fitter.STOP_WINDOW = int(stop_window)
+    if prior is not None:   # read when the step is traced (the exported data residual holds no prior)
+        residual_mod.PRIOR = float(prior)
     stop = {} if stop_rtol is None else {"stop_rtol": float(stop_rtol)}
 
     from references import board_binds
@@ -100,12 +103,14 @@ def main() -> int:
     ap.add_argument("--json", default=None, help="also write the rows (loss histories included) to this file")
     ap.add_argument("--residual-ss", choices=("1", "2", "3", "quality"), default="1",
                     help="lookdev fit --residual-ss: the residual's supersamples per axis (default 1)")
+    ap.add_argument("--prior", type=float, default=None, help="the weak prior's weight in z (default "
+                    "residual.PRIOR, 3e-3; a benchmark knob only)")
     ap.add_argument("--one", help=argparse.SUPPRESS)
     a = ap.parse_args()
     if a.one:
         _one(a.one, a.preset, a.max_steps, a.resolution, a.out, a.params, a.lobes,
              {"auto": None, "on": True, "off": False}[a.bounce], {"auto": None, "on": True, "off": False}[a.depth_tint],
-             a.stop_rtol, a.stop_window, a.depth_reach, a.residual, a.residual_ss)
+             a.stop_rtol, a.stop_window, a.depth_reach, a.residual, a.residual_ss, a.prior)
         return 0
     packets = a.packets or sorted(str(p.parent) for p in (ROOT / "references").glob("*/packet.toml"))
     rows = []
@@ -117,7 +122,8 @@ def main() -> int:
                "--depth-reach", a.depth_reach, "--residual", a.residual, "--residual-ss", a.residual_ss] + \
             (["--lobes", str(a.lobes)] if a.lobes else []) + (["--params", a.params] if a.params else []) + \
             (["--stop-rtol", repr(a.stop_rtol)] if a.stop_rtol is not None else []) + \
-            (["--stop-window", str(a.stop_window)] if a.stop_window is not None else [])
+            (["--stop-window", str(a.stop_window)] if a.stop_window is not None else []) + \
+            (["--prior", repr(a.prior)] if a.prior is not None else [])
         p = subprocess.run(cmd, capture_output=True, text=True, env=env)
         line = [x for x in p.stdout.splitlines() if x.startswith("ROW ")]
         if p.returncode != 0 or not line:
