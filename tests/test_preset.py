@@ -93,3 +93,16 @@ def test_input_preset_never_overwritten(tmp_path):
     f = save_preset(default_preset("generic"), tmp_path / "g.toml")
     with pytest.raises(LookdevError, match="refusing to overwrite"):
         save_preset(default_preset("generic"), f, overwrite_inputs=(f,))
+
+
+def test_generic_toml_is_the_default_preset():
+    """materials/generic.toml (the fit's start) and default_preset() are one start written twice:
+    every key equal, scatter.blend at the measured 0.9 (README, "The start's blend")."""
+    from pathlib import Path
+
+    g = load_preset(Path(__file__).resolve().parent.parent / "materials" / "generic.toml")
+    d = default_preset("generic")
+    assert g.sections == d.sections
+    for spec in PARAMS:
+        assert g.values[spec.key] == pytest.approx(d.values[spec.key]), spec.key
+    assert g.values["scatter.blend"] == pytest.approx(0.9)

@@ -425,7 +425,7 @@ def default_preset(name: str = "generic") -> Preset:
         "format": FORMAT, "name": name, "units": "mm",
         "description": "Generic translucent food: mid albedo, medium scatter, soft Gummi, wet card reflection",
         "diffuse": {"color": [0.5, 0.4, 0.3], "softening": 0.3, "softening_distance": 0.5},
-        "scatter": {"distance": 3.0, "pre_tint": [1.0, 0.8, 0.6], "post_tint": [1.0, 0.9, 0.8], "amount": 1.0, "blend": 0.3},
+        "scatter": {"distance": 3.0, "pre_tint": [1.0, 0.8, 0.6], "post_tint": [1.0, 0.9, 0.8], "amount": 1.0, "blend": 0.9},
         "gummi": {"falloff": [0.3, 0.5, 0.8], "amount": 0.5},
         "reflection": {"strength": 1.0, "softness": 0.2, "ior": 1.33},
         "specular": {"strength": 0.05, "roughness": 0.1},
