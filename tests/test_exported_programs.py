@@ -31,6 +31,17 @@ def _static(tag=(1, "a")):
 ARGS = (jax.ShapeDtypeStruct((4,), jnp.float32), jax.ShapeDtypeStruct((2, 3), jnp.int32))
 
 
+@pytest.fixture
+def cache_folder(tmp_path):
+    """``tmp_path`` made private (a folder the exported-program cache accepts); afterwards JAX's
+    compile-cache folder is restored and the loaded programs are forgotten."""
+    old = jax.config.jax_compilation_cache_dir
+    tmp_path.chmod(0o700)
+    yield tmp_path
+    jax.config.update("jax_compilation_cache_dir", old)
+    cc._LOADED.clear()
+
+
 def test_program_key_names_every_part():
     base = cc.program_key("p", _static(), ARGS)
     assert cc.program_key("p", _static(), ARGS) == base
@@ -141,31 +152,26 @@ def _same(a, b):
         np.testing.assert_array_equal(a.images[name]["after"], b.images[name]["after"], err_msg=name)
 
 
-def test_a_fit_in_a_new_process_reads_its_residual_instead_of_tracing_it(small_sphere, tmp_path):
-    old = jax.config.jax_compilation_cache_dir
-    tmp_path.chmod(0o700)
-    try:
-        jax.config.update("jax_compilation_cache_dir", str(tmp_path))
-        cc._LOADED.clear()
-        jax.clear_caches()
-        first, traced = _fit(small_sphere)
-        assert traced == 1 and len(list((tmp_path / cc.EXPORTED).glob("fit-residual-jacobian-*"))) == 1
-        cc._LOADED.clear()   # a new process: JAX's trace caches and the loaded programs empty
-        jax.clear_caches()
-        second, traced = _fit(small_sphere)
-        assert traced == 0
-        _same(first, second)
-        jax.config.update("jax_compilation_cache_dir", None)   # the cache off: traced as before
-        assert cc.exported_dir() is None
-        jax.clear_caches()
-        plain, traced = _fit(small_sphere)
-        assert traced == 1
-        _same(first, plain)
-    finally:
-        jax.config.update("jax_compilation_cache_dir", old)
+def test_a_fit_in_a_new_process_reads_its_residual_instead_of_tracing_it(small_sphere, cache_folder):
+    jax.config.update("jax_compilation_cache_dir", str(cache_folder))
+    cc._LOADED.clear()
+    jax.clear_caches()
+    first, traced = _fit(small_sphere)
+    assert traced == 1 and len(list((cache_folder / cc.EXPORTED).glob("fit-residual-jacobian-*"))) == 1
+    cc._LOADED.clear()   # a new process: JAX's trace caches and the loaded programs empty
+    jax.clear_caches()
+    second, traced = _fit(small_sphere)
+    assert traced == 0
+    _same(first, second)
+    jax.config.update("jax_compilation_cache_dir", None)   # the cache off: traced as before
+    assert cc.exported_dir() is None
+    jax.clear_caches()
+    plain, traced = _fit(small_sphere)
+    assert traced == 1
+    _same(first, plain)
 
 
-def test_a_raster_read_back_is_the_traced_raster(tmp_path, monkeypatch):
+def test_a_raster_read_back_is_the_traced_raster(cache_folder, monkeypatch):
     """``rasterize``'s one-kernel program (raster._raster_one) goes through the exported-program
     cache: a process that finds it on disk runs it without tracing the tile classes' Python
     (raster._cover), and its triangle ids, barycentrics and depths are those of the raster with
@@ -188,32 +194,26 @@ def test_a_raster_read_back_is_the_traced_raster(tmp_path, monkeypatch):
         return real_cover(*a, **k)
 
     monkeypatch.setattr(R, "_cover", counted)
-    old = jax.config.jax_compilation_cache_dir
-    tmp_path.chmod(0o700)
-    try:
-        jax.config.update("jax_compilation_cache_dir", None)   # off: the plain jitted program
+    jax.config.update("jax_compilation_cache_dir", None)   # off: the plain jitted program
+    cc._LOADED.clear()
+    jax.clear_caches()
+    want = [R.rasterize(c, F, (72, 88)) for c in cases]
+    assert covers
+    jax.config.update("jax_compilation_cache_dir", str(cache_folder))
+    for new_process in (False, True):
         cc._LOADED.clear()
         jax.clear_caches()
-        want = [R.rasterize(c, F, (72, 88)) for c in cases]
-        assert covers
-        jax.config.update("jax_compilation_cache_dir", str(tmp_path))
-        for new_process in (False, True):
-            cc._LOADED.clear()
-            jax.clear_caches()
-            covers.clear()
-            got = [R.rasterize(c, F, (72, 88)) for c in cases]
-            assert bool(covers) is not new_process, len(covers)   # traced to export it, then read back
-            assert list(tmp_path.glob(f"{cc.EXPORTED}/raster-one-*.jaxexport"))
-            for a, b in zip(want, got):
-                for x, y in zip(a, b):
-                    np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
-            assert int((np.asarray(got[0].tri_id) >= 0).sum()) > 500
-    finally:
-        jax.config.update("jax_compilation_cache_dir", old)
-        cc._LOADED.clear()
+        covers.clear()
+        got = [R.rasterize(c, F, (72, 88)) for c in cases]
+        assert bool(covers) is not new_process, len(covers)   # traced to export it, then read back
+        assert list(cache_folder.glob(f"{cc.EXPORTED}/raster-one-*.jaxexport"))
+        for a, b in zip(want, got):
+            for x, y in zip(a, b):
+                np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+        assert int((np.asarray(got[0].tri_id) >= 0).sum()) > 500
 
 
-def test_a_shadow_lookup_read_back_is_the_traced_lookup(tmp_path, monkeypatch):
+def test_a_shadow_lookup_read_back_is_the_traced_lookup(cache_folder, monkeypatch):
     """The PCF shadow kernel (shadows._pcf_visibility) goes through the exported-program cache: a
     process that finds it on disk runs it without tracing it, and the visibilities of an
     orthographic and a perspective map are those of the kernel with the cache off, bit for bit."""
@@ -240,23 +240,17 @@ def test_a_shadow_lookup_read_back_is_the_traced_lookup(tmp_path, monkeypatch):
         return real(*a, **k)
 
     monkeypatch.setattr(S, "_pcf_visibility", counted)
-    old = jax.config.jax_compilation_cache_dir
-    tmp_path.chmod(0o700)
-    try:
-        jax.config.update("jax_compilation_cache_dir", None)
+    jax.config.update("jax_compilation_cache_dir", None)
+    cc._LOADED.clear()
+    want = S.visibility_batch([(mp, np.arange(700)) for mp in maps], p, n)
+    assert traces and all(0.0 < float(w.mean()) < 1.0 for w in want)   # each map shadows some points
+    jax.config.update("jax_compilation_cache_dir", str(cache_folder))
+    for new_process in (False, True):
         cc._LOADED.clear()
-        want = S.visibility_batch([(mp, np.arange(700)) for mp in maps], p, n)
-        assert traces and all(0.0 < float(w.mean()) < 1.0 for w in want)   # each map shadows some points
-        jax.config.update("jax_compilation_cache_dir", str(tmp_path))
-        for new_process in (False, True):
-            cc._LOADED.clear()
-            jax.clear_caches()
-            traces.clear()
-            got = S.visibility_batch([(mp, np.arange(700)) for mp in maps], p, n)
-            assert bool(traces) is not new_process, len(traces)   # traced to export it, then read back
-            assert len(list(tmp_path.glob(f"{cc.EXPORTED}/pcf-visibility-*.jaxexport"))) == 2   # ortho, persp
-            for a, b in zip(want, got):
-                np.testing.assert_array_equal(a, b)
-    finally:
-        jax.config.update("jax_compilation_cache_dir", old)
-        cc._LOADED.clear()
+        jax.clear_caches()
+        traces.clear()
+        got = S.visibility_batch([(mp, np.arange(700)) for mp in maps], p, n)
+        assert bool(traces) is not new_process, len(traces)   # traced to export it, then read back
+        assert len(list(cache_folder.glob(f"{cc.EXPORTED}/pcf-visibility-*.jaxexport"))) == 2   # ortho, persp
+        for a, b in zip(want, got):
+            np.testing.assert_array_equal(a, b)
