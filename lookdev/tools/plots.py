@@ -97,7 +97,7 @@ def loss_curve(losses: Sequence[float], levels: Sequence[int], path: str | Path,
         v0, v1 = 10.0 ** y0, 10.0 ** y1
         st = _nice_step(v1 - v0, 5)
         for j in range(math.ceil(v0 / st), math.floor(v1 / st) + 1):
-            v = round(j * st / st) * st
+            v = j * st
             if v > 0:
                 majors.append((math.log10(v), f"{float(f'{v:.6g}'):g}", None))
     for k in range(math.floor(y0), math.ceil(y1) + 1):
