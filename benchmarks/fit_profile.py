@@ -1,7 +1,7 @@
 """Where a fit's time goes: one in-process ``fit`` with JAX's compile log, summed per program.
 
 Usage: .venv/bin/python benchmarks/fit_profile.py [PACKET] [--cache DIR|off] [--stop-rtol X] [--save F.npz]
-       [--residual-ss N|quality]
+       [--residual-ss N|quality] [--timeline]
 
 Prints wall and CPU seconds, the load average, the fit's own timings, the photos' mean
 CIEDE2000 after, and per jitted program the seconds JAX logged for tracing, for lowering and for XLA
@@ -32,6 +32,9 @@ def main(argv=None) -> int:
     ap.add_argument("--stop-rtol", type=float, default=None)
     ap.add_argument("--save", default=None)
     ap.add_argument("--residual-ss", default=None, help="fit()'s residual_ss: an integer, or 'quality'")
+    ap.add_argument("--timeline", action="store_true",
+                    help="also print each trace, lowering and XLA compilation over 0.2 s: start and end (s after "
+                         "the fit began), thread, stage and program")
     a = ap.parse_args(argv)
     import jax
     import numpy as np
@@ -44,6 +47,7 @@ def main(argv=None) -> int:
     enable(a.cache)
     jax.config.update("jax_log_compiles", True)
     secs, count = collections.defaultdict(float), collections.Counter()
+    events = []   # (end time, seconds, thread, "trace|lower|compile program") of each logged stage
     pats = ((re.compile(r"Finished tracing (\S+) for jit in ([\d.e-]+) sec"), "trace"),
             (re.compile(r"Finished jaxpr to MLIR module conversion (\S+) in ([\d.e-]+) sec"), "lower"),
             (re.compile(r"Finished XLA compilation of (\S+) in ([\d.e-]+) sec"), "compile"))
@@ -56,6 +60,7 @@ def main(argv=None) -> int:
                 if g:
                     secs[kind, g.group(1)] += float(g.group(2))
                     count[kind, g.group(1)] += 1
+                    events.append((time.perf_counter(), float(g.group(2)), rec.threadName, f"{kind} {g.group(1)}"))
 
     h = Log(logging.DEBUG)
     for name in ("jax._src.interpreters.pxla", "jax._src.dispatch", "jax._src.compiler"):
@@ -76,6 +81,11 @@ def main(argv=None) -> int:
     for kind in ("trace", "lower", "compile"):
         items = sorted(((v, k[1], count[k]) for k, v in secs.items() if k[0] == kind), reverse=True)
         print(f"{kind} {sum(v for v, *_ in items):.1f} s:", "; ".join(f"{n} x{c} {v:.1f}" for v, n, c in items[:10]))
+    if a.timeline:
+        print("stages over 0.2 s (start-end s after the fit began, thread, stage program):")
+        for end, sec, thread, name in events:
+            if sec > float(os.environ.get("TIMELINE_MIN_S", "0.2")):
+                print(f"  {end - t - sec:6.1f}-{end - t:6.1f}  {thread:24s} {name}")
     if a.save:
         np.savez(a.save, losses=np.asarray(res.losses),
                  **{f"img_{k}": v["after"] for k, v in res.images.items()},
