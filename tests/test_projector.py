@@ -150,8 +150,9 @@ def test_scatter_and_gummi_take_the_projector_with_its_weights(packet_dir):
     pk = load_packet(packet_dir)
     scene = build_scene(pk)
     pre = _presets({"scatter": {"amount": 0.5, "distance": 3.0}, "gummi": {"amount": 0.5, "falloff": [0.2, 0.2, 0.2]}})
-    st1 = build_static(pk, scene, pk.photo("projected"), pre, "preview", scale=0.5)
-    stw = build_static(pk, scene, pk.photo("weighted"), pre, "preview", scale=0.5)
+    # each photo's own lights (shared_layout pads them to the packet's most, with unlit lights)
+    st1 = build_static(pk, scene, pk.photo("projected"), pre, "preview", scale=0.5, shared_layout=False)
+    stw = build_static(pk, scene, pk.photo("weighted"), pre, "preview", scale=0.5, shared_layout=False)
     g1, gw = st1.groups[0], stw.groups[0]
     assert float(np.asarray(g1.e_soft).max()) > 0.1
     np.testing.assert_array_equal(np.asarray(gw.e_soft), np.asarray(g1.e_soft))

@@ -89,6 +89,7 @@ import time
 from pathlib import Path
 from typing import Any, Sequence
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -190,8 +191,10 @@ def build_levels(pk, scene, photos, presets, settings, scale, max_distance, exp_
     fit_settings = residual_settings(settings, residual_ss)
 
     def static(ph, st_):
+        # the images' statics share the packet's card and light layout (one shade program for every photo's
+        # images); a residual-only static keeps its photo's own cards (the step shades fit photos only)
         return shading.build_static(pk, scene, ph, presets, st_, scale, max_distance=max_distance, terms=terms,
-                                    lobes=lobes)
+                                    lobes=lobes, shared_layout=images and st_ is settings)
 
     def one(ph):
         own = fit_settings if ph.role == "fit" else settings
@@ -252,17 +255,26 @@ def build_levels_later(pk, scene, photos, presets, settings, scale, keys=()) -> 
     return Pending(list(photos), levels, tuple(statics), secs)
 
 
+_encode_jit = jax.jit(encode, static_argnums=1)
+
+
 def _make_args(levels: list[PhotoLevel], base: dict, vars_: list, n_exp: int, lo, hi, is_log, z_ref,
                splits=(), space: str = RESIDUAL_DEFAULT) -> _Args:
     fits = [pl for pl in levels if pl.photo.role == "fit"]
-    data = []
+    data, idxs = [], []
     for pl in fits:
         idx = np.flatnonzero(pl.mask_fit.reshape(-1)).astype(np.int32)
         if len(idx) == 0:
             raise LookdevError("no pixel of this fit photo is both inside its mask and covered by the food",
                                file=pl.photo.file, key=f"{pl.photo.key}.mask")
-        # encoded by XLA like the renders it is compared with (numpy's pow differs in the last bit)
-        tgt = np.asarray(encode(dev(pl.target_lin.reshape(-1, 3)[idx], np.float32), space), np.float32)
+        idxs.append(idx)
+    # encoded by XLA like the renders it is compared with (numpy's pow differs in the last bit), all
+    # fit photos in one jitted program: op by op, each photo's pixel count compiled six tiny
+    # programs (~1 s of every empty-cache fit, issue 14)
+    lin = np.concatenate([pl.target_lin.reshape(-1, 3)[idx] for pl, idx in zip(fits, idxs)]).astype(np.float32)
+    tgts = np.split(np.asarray(_encode_jit(dev(lin, np.float32), space), np.float32),
+                    np.cumsum([len(i) for i in idxs])[:-1])
+    for pl, idx, tgt in zip(fits, idxs, tgts):
         w = SCALE / math.sqrt(3.0 * len(idx) * len(fits))
         data.append(_PhotoData(pl.static, dev(idx), dev(tgt), dev(w, np.float32), pl.exp_index))
     all_slots = levels[0].static.slot_names

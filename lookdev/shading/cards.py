@@ -433,13 +433,57 @@ def cards_from_packet(cards, read_image=None):
     return tuple(out)
 
 
-def cards_for_photo(photo):
+def cards_for_photo(photo, image_cards: bool = True):
     """All cards of a photo: those implied by its lights, then its own ``cards`` (their image
     paths are already resolved by the packet loader). A light at the camera position implies
-    no card (the packet loader warns about it)."""
+    no card (the packet loader warns about it). ``image_cards`` False: leave out the cards with
+    an ``image`` (and read no file)."""
     cam = _get(photo, "camera")
     cam_p = None if cam is None else np.asarray(_get(cam, "position"), np.float64)
     lights = [L for L in (_get(photo, "lights", ()) or ())
               if cam_p is None or _get(L, "position") is None
               or np.linalg.norm(np.asarray(_get(L, "position"), np.float64) - cam_p) >= 1e-6]
-    return cards_from_lights(lights) + cards_from_packet(_get(photo, "cards", ()) or ())
+    own = [c for c in (_get(photo, "cards", ()) or ()) if image_cards or _get(c, "image") is None]
+    return cards_from_lights(lights) + cards_from_packet(own)
+
+
+def _slot_of(card: Card) -> tuple:
+    return card.shape, card.pattern
+
+
+def card_layout(photos) -> tuple[tuple, ...]:
+    """The card slots that the images of ``photos`` (a packet's) share: (shape, pattern) of
+    each card without an image, as many of each as the photo with the most of them has, in the
+    order they first appear.
+
+    Why: a card's shape and pattern are static in the shade program, so photos lit differently
+    (potato-sphere's rect key lights and its sphere rim light) would compile one program each;
+    laid out alike by :func:`laid_out` they run one (issue #14: ~2 CPU s saved per program with
+    an empty compile cache)."""
+    count: dict[tuple, int] = {}
+    for ph in photos:
+        own: dict[tuple, int] = {}
+        for c in cards_for_photo(ph, image_cards=False):
+            own[_slot_of(c)] = own.get(_slot_of(c), 0) + 1
+        for k, n in own.items():
+            count[k] = max(count.get(k, 0), n)
+    return tuple(k for k, n in count.items() for _ in range(n))
+
+
+def dark_card(shape: str, pattern=None) -> Card:
+    """A placeholder card of ``shape`` and ``pattern`` with radiance 0: every card term is
+    linear in the radiance and its geometry is finite, so it adds exactly 0."""
+    size = (1.5 * np.pi, 1.5 * np.pi) if shape == "dome" else (1.0, 1.0)
+    return make_card(shape, size=size, radiance=(0.0, 0.0, 0.0), pattern=pattern)
+
+
+def laid_out(cards, layout) -> tuple[Card, ...]:
+    """``cards`` (a photo's) in the slots of ``layout`` (:func:`card_layout`): each slot takes the
+    next of the photo's cards of its (shape, pattern), a :func:`dark_card` where the photo has
+    none left; then, in their own order, the cards no slot took (those with an image)."""
+    left = list(cards)
+    out = []
+    for shape, pattern in layout:
+        i = next((j for j, c in enumerate(left) if c.image is None and _slot_of(c) == (shape, pattern)), None)
+        out.append(dark_card(shape, pattern) if i is None else left.pop(i))
+    return tuple(out) + tuple(left)

@@ -148,10 +148,12 @@ def gbuffer(scene: Scene, camera, H: int, W: int, ss: int = 1):
     return g
 
 
-def _camera_raster(scene: Scene, camera, H: int, W: int, ss: int) -> dict:
+def _camera_raster(scene: Scene, camera, H: int, W: int, ss: int, shift: tuple[float, float] = (0.0, 0.0)) -> dict:
     """The camera's raster at (H*ss, W*ss) with what ``_samples_at`` needs: tri (Hs*Ws,) i32
     (-1 empty), bary (Hs*Ws,2), depth (Hs*Ws,) NDC z, the merged mesh, the camera position,
-    the projection (4,4) and coverage (H,W) f32 = covered supersamples / ss^2."""
+    the projection (4,4) and coverage (H,W) f32 = covered supersamples / ss^2. ``shift`` (dx, dy):
+    sample each pixel that many pixels right of and below its centre (the image plane moves; the
+    returned ``proj`` is the camera's own)."""
     V, F, face_obj = merged(scene)
     N = np.concatenate([o.normals for o in scene.objects]).astype(np.float32)
     centre, radius = scene.bounding_sphere()
@@ -162,6 +164,12 @@ def _camera_raster(scene: Scene, camera, H: int, W: int, ss: int) -> dict:
     Hs, Ws = H * ss, W * ss
     view, proj = _camera.camera_matrices(camera.position, camera.look_at, camera.up, camera.fov_y_deg, Hs, Ws, near, far)
     clip = _camera.to_clip(V, view, proj)
+    if shift != (0.0, 0.0):
+        # the picture moves by (-dx, -dy) pixels, so each pixel centre samples what lay at
+        # (+dx, +dy) from it: sx = (x/w + 1) Ws/2 and sy = (1 - y/w) Hs/2 (row 0 at the top)
+        clip = clip.copy()
+        clip[:, 0] -= np.float32(2.0 * shift[0] / Ws) * clip[:, 3]
+        clip[:, 1] += np.float32(2.0 * shift[1] / Hs) * clip[:, 3]
     r = _raster.rasterize(clip, F, (Hs, Ws))   # host arrays: rasterize bins them in numpy
     tri = np.asarray(r.tri_id).reshape(-1)
     cov = (tri >= 0).reshape(H, ss, W, ss).sum(axis=(1, 3)) / float(ss * ss)   # covered supersamples per pixel
@@ -370,11 +378,42 @@ def direct_light(lights: list, pos, nrm, geo, scene: Scene, st: RenderSettings) 
 SPECULAR_KINDS = ("point", "distant", "rect", "sphere", "projector")
 
 
+def photo_lights(photo) -> list:
+    """The lights that shade ``photo``: its lights, then its projectors ([[photos.projectors]] are
+    extra lights: diffuse, specular, Gummi and scatter take them with their own weights)."""
+    return list(photo.lights) + list(getattr(photo, "projectors", ()))
+
+
+def _specular_index(lights: list) -> list[int]:
+    return [i for i, L in enumerate(lights) if L.kind in SPECULAR_KINDS]
+
+
+def _gummi_lights(lights: list) -> list:
+    return [L for L in lights if L.kind != "dome" and L.gummi > 0]
+
+
+def light_layout(photos) -> tuple[int, int]:
+    """(S, G): the most specular lights and the most Gummi lights any of ``photos`` has; every
+    photo's ``spec_*`` and ``gummi_*`` arrays are padded to these with unlit lights (irradiance 0,
+    which adds exactly 0) so that a packet's photos share one shade program (cards.card_layout says
+    why)."""
+    ls = [photo_lights(ph) for ph in photos]
+    return (max((len(_specular_index(L)) for L in ls), default=0),
+            max((len(_gummi_lights(L)) for L in ls), default=0))
+
+
+def _pad_lights(a: np.ndarray, n: int) -> np.ndarray:
+    """(P, k, ...) -> (P, max(k, n), ...), zeros after the k real lights."""
+    if a.shape[1] >= n:
+        return a
+    return np.concatenate([a, np.zeros((a.shape[0], n - a.shape[1]) + a.shape[2:], a.dtype)], axis=1)
+
+
 def specular_lights(lights: list, e_light: list[np.ndarray], pos) -> tuple[np.ndarray, np.ndarray]:
     """(spec_l (P,S,3) unit directions to the S point-like lights' centres, spec_e (P,S,3) their
     shadowed irradiance) for cards.specular."""
     P = len(pos)
-    idx = [i for i, L in enumerate(lights) if L.kind in SPECULAR_KINDS]
+    idx = _specular_index(lights)
     spec_l = np.zeros((P, len(idx), 3), np.float32)
     spec_e = np.zeros((P, len(idx), 3), np.float32)
     for j, i in enumerate(idx):
@@ -393,7 +432,7 @@ def gummi_fields(lights: list, pos, nrm, scene: Scene, st: RenderSettings) -> tu
     (gummi.gummi_light), gummi_t (P,G) thickness travelled inside closed objects from it
     (gummi.thickness_map_for_light, thickness_at with the seed's mapBlur))."""
     P = len(pos)
-    gl = [L for L in lights if L.kind != "dome" and L.gummi > 0]
+    gl = _gummi_lights(lights)
     gummi_e = np.zeros((P, len(gl), 3), np.float32)
     gummi_t = np.zeros((P, len(gl)), np.float32)
     if not P or not any(o.closed for o in scene.objects):
@@ -676,7 +715,8 @@ def adaptive_on(st: RenderSettings, terms) -> bool:
 
 def build_static(packet, scene: Scene, photo, presets: dict[str, Preset], settings: RenderSettings | str = "final",
                  scale: float = 1.0, max_distance: dict[str, float] | None = None,
-                 terms: frozenset[str] | None = None, lobes: int | None = None) -> StaticPhoto:
+                 terms: frozenset[str] | None = None, lobes: int | None = None,
+                 shared_layout: bool = True) -> StaticPhoto:
     """Everything about ``photo`` that material parameters do not change (see StaticPhoto).
 
     ``presets`` maps slot -> Preset (non-fitted settings such as texture scales and primvar
@@ -685,6 +725,10 @@ def build_static(packet, scene: Scene, photo, presets: dict[str, Preset], settin
     optional terms to build (default :func:`used_terms` of the presets; a fit adds the terms
     its keys can switch on); the others get empty static data and shade to exactly 0.
     ``lobes``: scatter lobes to shade, 1 to 3 (default :func:`used_lobes` of the presets).
+    ``shared_layout``: the photo's cards and lights laid out like every photo of ``packet``
+    (cards.card_layout, :func:`light_layout`: dark cards and unlit lights where this photo has
+    fewer), so the packet's photos run one shade program; False: the photo's own only (a fit's
+    residual statics: the step shades the fit photos only).
     """
     st = RenderSettings.named(settings)
     units = packet.units if packet is not None else scene.units
@@ -709,9 +753,7 @@ def build_static(packet, scene: Scene, photo, presets: dict[str, Preset], settin
     pobjs = list(packet.objects) if packet is not None else [None] * len(scene.objects)
 
     nrm = dimpled(g, g["nrm"], slot, slots, pre)
-    # projectors ([[photos.projectors]]) are extra lights: diffuse, specular, Gummi and scatter
-    # take them with their own scatter / gummi weights; none are there, the list is photo.lights
-    lights = list(photo.lights) + list(getattr(photo, "projectors", ()))
+    lights = photo_lights(photo)
     e_light = direct_light(lights, g["pos"], nrm, g["geo"], scene, st)
     if adaptive and lights and len(rest):
         # second pass of adaptive supersampling: every supersample where the light changes fast
@@ -737,6 +779,15 @@ def build_static(packet, scene: Scene, photo, presets: dict[str, Preset], settin
     gummi_e, gummi_t = gummi_fields(lights if "gummi" in terms else [], pos, nrm, scene, st)
     _warn_open_translucent(scene, slots, pre)
     cards = _cards.cards_for_photo(photo) if "cards" in terms else []
+    if shared_layout and packet is not None and len(packet.photos) > 1:
+        if "cards" in terms:
+            cards = _cards.laid_out(cards, _cards.card_layout(packet.photos))
+        if "specular" in terms or "gummi" in terms:
+            n_spec, n_gummi = light_layout(packet.photos)
+            if "specular" in terms:
+                spec_l, spec_e = _pad_lights(spec_l, n_spec), _pad_lights(spec_e, n_spec)
+            if "gummi" in terms:
+                gummi_e, gummi_t = _pad_lights(gummi_e, n_gummi), _pad_lights(gummi_t, n_gummi)
     crumb, march = crumb_fields(scene, g, pobjs, pre, slot, slots, st) if CRUMB in terms else (None, None)
     bounce = bounce_light(packet, scene, photo, lights, obj_slot, len(slots), st) if "bounce" in terms else None
     pad = pad_points(len(pos), H * W)   # every per-point array is padded to this (see pad_points)
@@ -852,10 +903,20 @@ def camera_coverage(scene: Scene, photo, scale: float, ss: int) -> np.ndarray:
     """(H, W) float32 covered supersamples / ss^2 of ``photo``'s camera at ``scale`` (H, W as
     :func:`build_static` sizes them): :func:`coverage` of a static built at ``ss``, from the raster
     alone (the fit judges "fully covered" at the images' supersampling when its residual samples
-    fewer points)."""
+    fewer points).
+
+    Rasterized at (H, W), once per supersample with the image plane shifted by the supersample's
+    offset from the pixel centre, instead of once at (H*ss, W*ss): the raster program at (H, W) is
+    the one the residual's static compiled already, where a raster at (H*ss, W*ss) would compile
+    one of its own on the fit's critical path (~1.5 s with an empty compile cache, issue 14). The
+    sample points are the same; a sample exactly on a triangle edge may go to the other side.
+    """
     H = max(1, int(round(photo.height * scale)))
     W = max(1, int(round(photo.width * scale)))
-    return _camera_raster(scene, photo.camera, H, W, int(ss))["coverage"]
+    ss = int(ss)
+    offs = [(a + 0.5) / ss - 0.5 for a in range(ss)]
+    covered = sum(_camera_raster(scene, photo.camera, H, W, 1, (dx, dy))["coverage"] for dy in offs for dx in offs)
+    return (covered / float(ss * ss)).astype(np.float32)
 
 
 def coverage(st: StaticPhoto) -> np.ndarray:
