@@ -4,7 +4,7 @@ specular and Gummi light arrays padded to the packet's most (static.light_layout
 so photos lit differently run one shade program, and the pictures do not change.
 
 Why it matters (issue #14): potato-sphere's rim-left holdout (a sphere light) compiled a second
-image program beside its rect-lit photos, ~2 CPU s with an empty compile cache; seven of the
+image program beside its rect-lit photos, ~2 CPU s with an empty compile cache; each of the
 nine reference packets had two to four image programs.
 """
 from __future__ import annotations
@@ -41,14 +41,15 @@ ROUGH = dataclasses.replace(POTATO, values={**POTATO.values, "reflection.roughne
 
 @pytest.fixture(scope="module")
 def packet(tmp_path_factory):
-    """One ball from one camera under three lightings: rect key + dome (cards rect, dome; one
-    specular and one Gummi light), sphere key + dome (sphere, dome), and rect + sun + dome (two
-    specular and two Gummi lights)."""
+    """One ball from one camera under four lightings: rect key + dome (cards rect, dome; one
+    specular and one Gummi light), sphere key + dome (sphere, dome), rect + sun + dome (two
+    specular and two Gummi lights), and the rect key alone (no card but the rect's, no sky behind)."""
     folder = tmp_path_factory.mktemp("layout")
     ball = trimesh.creation.icosphere(subdivisions=3, radius=10.0)
     photos = [synth.SynthPhoto("rect", CAM, [RECT, DOME], size=(40, 40)),
               synth.SynthPhoto("sphere", CAM, [SPHERE, DOME], size=(40, 40)),
-              synth.SynthPhoto("two", CAM, [RECT, SUN, DOME], size=(40, 40))]
+              synth.SynthPhoto("two", CAM, [RECT, SUN, DOME], size=(40, 40)),
+              synth.SynthPhoto("no-dome", CAM, [RECT], size=(40, 40))]
     synth.write_packet(folder, "layout", [synth.SynthObject("ball", ball, "food")], photos)
     pk = load_packet(folder)
     return pk, build_scene(pk)
@@ -72,6 +73,8 @@ def statics(packet):
 def test_the_layout_is_every_photos_cards_in_the_order_they_first_appear(packet):
     pk, _ = packet
     assert C.card_layout(pk.photos) == (("rect", None), ("dome", None), ("sphere", None))
+    assert [c.shape for c in C.laid_out(C.cards_for_photo(pk.photo("no-dome")), C.card_layout(pk.photos))] == \
+        ["rect", "dome", "sphere"]
     own = C.cards_for_photo(pk.photo("sphere"))
     out = C.laid_out(own, C.card_layout(pk.photos))
     assert [c.shape for c in out] == ["rect", "dome", "sphere"]
@@ -109,19 +112,24 @@ def test_lights_are_padded_with_unlit_lights(statics):
 
 @pytest.mark.parametrize("preset", [POTATO, ROUGH], ids=["mirror-cards", "rough-cards"])
 def test_the_packets_photos_share_one_shade_program_and_the_same_pictures(packet, statics, preset):
+    """Through ``shading.shade_jit``, what render, report and the fit's images call: it also leaves
+    the photo's ``behind`` out of its arguments (``shade`` never reads it; "no-dome" has none)."""
+    from lookdev.shading import model
+
     pk, _ = packet
     shared, own = statics(preset, True), statics(preset, False)
-    shade = jax.jit(lambda p, s: shading.shade(p, s))   # a program cache of this test's own
+    assert shared["no-dome"].behind is None and shared["rect"].behind is not None
+    jax.clear_caches()   # a count of this test's programs only
     for name, st in shared.items():
         params = shading.preset_params({"food": preset}, st, pk.units)
-        img = np.asarray(shade(params, st))
+        img = np.asarray(shading.shade_jit(params, st))
         ref = np.asarray(shading.shade(params, own[name]))
         assert np.all(np.isfinite(img)) and img.max() > 0.05
-        # the same picture: the extra slots add exactly 0; what differs is XLA's rounding where
-        # the array shapes change (highlights, where GGX's peak amplifies it)
+        # the same picture: the extra slots add exactly 0; what differs is XLA's rounding (jit
+        # against op by op, and where the array shapes change: highlights, where GGX's peak amplifies it)
         np.testing.assert_allclose(img, ref, rtol=1e-4, atol=1e-6)
-    assert shade._cache_size() == 1
+    assert model._shade_jit._cached._cache_size() == 1
     # each photo's own cards and lights: one program each (what the layout saves)
     for name, st in own.items():
-        jax.block_until_ready(shade(shading.preset_params({"food": preset}, st, pk.units), st))
-    assert shade._cache_size() == 4
+        jax.block_until_ready(shading.shade_jit(shading.preset_params({"food": preset}, st, pk.units), st))
+    assert model._shade_jit._cached._cache_size() == 1 + len(own)

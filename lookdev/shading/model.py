@@ -31,6 +31,8 @@ sections 3-4, lighting chapter sections 3-4), each term one call of its module's
 """
 from __future__ import annotations
 
+import dataclasses
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -207,7 +209,14 @@ def shade(params: dict[str, jax.Array], st: StaticPhoto) -> jax.Array:
     return resolve(shade_points(params, st), st)
 
 
-shade_jit = eqx.filter_jit(shade)
+_shade_jit = eqx.filter_jit(shade)
+
+
+def shade_jit(params: dict[str, jax.Array], st: StaticPhoto) -> jax.Array:
+    """:func:`shade`, jitted. The photo's ``behind`` (composited outside ``shade``, which never
+    reads it) is left out of the program's arguments, so photos with and without a dome run one
+    program (issue 14)."""
+    return _shade_jit(params, st if st.behind is None else dataclasses.replace(st, behind=None))
 
 
 def preset_params(presets: dict[str, Preset], st: StaticPhoto, units: str) -> dict[str, jax.Array]:
