@@ -33,8 +33,8 @@ def main(argv=None) -> int:
     ap.add_argument("--save", default=None)
     ap.add_argument("--residual-ss", default=None, help="fit()'s residual_ss: an integer, or 'quality'")
     ap.add_argument("--timeline", action="store_true",
-                    help="also print each trace, lowering and XLA compilation over 0.2 s: start and end (s after "
-                         "the fit began), thread, stage and program")
+                    help="also print each trace, lowering and XLA compilation over 0.2 s (env TIMELINE_MIN_S): "
+                         "start and end (s after the fit began), thread, stage and program")
     a = ap.parse_args(argv)
     import jax
     import numpy as np
@@ -82,9 +82,10 @@ def main(argv=None) -> int:
         items = sorted(((v, k[1], count[k]) for k, v in secs.items() if k[0] == kind), reverse=True)
         print(f"{kind} {sum(v for v, *_ in items):.1f} s:", "; ".join(f"{n} x{c} {v:.1f}" for v, n, c in items[:10]))
     if a.timeline:
-        print("stages over 0.2 s (start-end s after the fit began, thread, stage program):")
+        least = float(os.environ.get("TIMELINE_MIN_S", "0.2"))
+        print(f"stages over {least:g} s (start-end s after the fit began, thread, stage program):")
         for end, sec, thread, name in events:
-            if sec > float(os.environ.get("TIMELINE_MIN_S", "0.2")):
+            if sec > least:
                 print(f"  {end - t - sec:6.1f}-{end - t:6.1f}  {thread:24s} {name}")
     if a.save:
         np.savez(a.save, losses=np.asarray(res.losses),
