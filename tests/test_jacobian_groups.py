@@ -118,3 +118,18 @@ def test_the_solver_init_gets_the_residual_shape_without_tracing_it(problem):
     unk, args, z, plan = problem
     assert S._structs(S._residual, z, args) == jax.eval_shape(R._residual, z, args)
     assert S._structs(S._loss_fn, z, args) == jax.eval_shape(S._loss_fn, z, args)
+
+
+def test_the_jacobian_program_holds_the_shade_graph_once(problem, monkeypatch):
+    # one linearize of the residual and a vmap of its linear map per group (issue 14): the primal
+    # shade graph is traced once, not once per group (which is what a jacfwd per group costs)
+    unk, args, z, plan = problem
+    assert len(args.groups) == 2 and all(args.groups)
+    calls = []
+    data = R._data
+    monkeypatch.setattr(R, "_data", lambda zs, a: calls.append(1) or data(zs, a))
+    import equinox as eqx
+
+    dyn, static = eqx.partition(args, eqx.is_array)
+    jax.make_jaxpr(lambda q, d: R._data_and_jacobian.__wrapped__(R._Same(static), q, d))(z, dyn)
+    assert len(calls) == 1

@@ -46,6 +46,34 @@ def test_recursion_unit_gain_and_exact_variance(sigma):
     assert abs(np.sum(y * k * k) - sigma ** 2) < 2e-3 * sigma ** 2 + 1e-5
 
 
+@pytest.mark.parametrize("sigma", [0.3, 1.0, 3.0, 8.0, 20.0, 40.0])
+def test_closed_form_taps_are_the_recursion_in_float64(sigma):
+    # kernel_taps (partial fractions, float32) against the forward + backward recursion run by
+    # scipy's lfilter in float64 on a long line, with the same poles (also in float64). Long blurs
+    # (sigma 20, 40 voxels: poles near 1) are where a float32 recursion loses its taps.
+    import math
+
+    var = sigma ** 2
+    hi, lo = max(var, S._MIN_FILTER_VAR), min(var, S._MIN_FILTER_VAR)
+    var_f = hi * (1 + (lo / hi) ** 8) ** 0.125
+    log_q = float(S._solve_log_q(jnp.float32(var_f)))
+    poly = np.real(np.poly(np.exp(-S._LOG_POLES.astype(np.complex128) * math.exp(-log_q))))
+    L = 2000
+    x = np.zeros(2 * L + 1)
+    x[L] = 1
+    y = lfilter([poly.sum()], poly, lfilter([poly.sum()], poly, x)[::-1])[::-1]
+    y = x + (var / var_f) * (y - x)
+    taps = np.asarray(S.kernel_taps(200, jnp.float32(var)), np.float64)
+    np.testing.assert_allclose(taps, y[L:L + 200], rtol=0, atol=2e-7)
+    assert abs(taps[0] + 2 * taps[1:].sum() - (1.0 if sigma < 40 else y[L - 199:L + 200].sum())) < 1e-4
+
+
+def test_closed_form_taps_gradients():
+    for var in (9.0, 900.0):
+        check_grads(lambda v: S.kernel_taps(64, v), (jnp.float32(var),), order=1, modes=["fwd", "rev"],
+                    eps=var * 1e-2, rtol=2e-2, atol=1e-6)
+
+
 @pytest.mark.parametrize("sigma", [2.0, 4.0])
 def test_impulse_matches_gaussian(sigma):
     n = 33

@@ -101,7 +101,7 @@ from ..io.units import factor as unit_factor
 from .outputs import (FORMAT, FitResult, _mean, _mean_de, _status, _progress_line, _valid_name, _value_out, fit_status,
                       print_summary, write_outputs)
 from .residual import (CAUCHY, RESIDUAL_DEFAULT, SCALE, SPACES, TRACES, UNITS, _Args, _PhotoData, check_space, encode,
-                       feeds_blur)
+                       feeds_blur, stack_statics)
 from .solve import SOLVERS, STOP_RTOL, STOP_WINDOW, _run_level, final_outputs
 from .uncertainty import _uncertainty, why_unconstrained
 from .unknowns import (DEFAULT_KEYS, DEFAULT_LOBES, LOBES, PRODUCT_KEY, PRODUCT_KEYS, Z_EXP, Unknown,
@@ -294,6 +294,7 @@ def _make_args(levels: list[PhotoLevel], base: dict, vars_: list, n_exp: int, lo
     for g in grp:
         loc.append((g, counts[g]))
         counts[g] += 1
+    stacked = stack_statics(statics)
     return _Args(base={k: dev(v, np.float32) for k, v in base.items()},
                  lo=dev(lo, np.float32), hi=dev(hi, np.float32), is_log=dev(is_log),
                  z_ref=dev(z_ref, np.float32), photos=tuple(data),
@@ -301,7 +302,8 @@ def _make_args(levels: list[PhotoLevel], base: dict, vars_: list, n_exp: int, lo
                  groups=tuple(tuple(i for i, g in enumerate(grp) if g == k) for k in (0, 1)),
                  split=tuple((zi, all_slots.index(vars_[zi].slot) * 3 + vars_[zi].comp, vars_[zi].key.split(".")[0])
                              for zi, *_ in splits),
-                 split_k=dev(np.asarray([[kp, kq] for *_, kp, kq in splits], np.float32).reshape(-1, 2)), space=space)
+                 split_k=dev(np.asarray([[kp, kq] for *_, kp, kq in splits], np.float32).reshape(-1, 2)), space=space,
+                 stack_index=tuple(i for i, _ in stacked), stacks=tuple(st for _, st in stacked))
 
 
 def _as_preset(p) -> Preset:

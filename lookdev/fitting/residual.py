@@ -9,7 +9,7 @@ are encoded into the residual's colour space (``SPACES``: by default ``srgb``, t
 ``lab``, CIE L*a*b* with CIEDE2000's chroma weight, :func:`lab_encode`). Each channel difference ``d`` goes through a sqrt-Cauchy transform so the squared
 residual is the Cauchy loss ``c^2 log(1 + (d/c)^2)``, c = 0.04; each photo is weighted by
 ``1 / sqrt(3 K)`` (K its pixels). A custom JVP materialises the Jacobian in two groups (the
-variables that feed a blur, and the rest), and a weak prior ``3e-3 (z - z_start)`` pins the
+variables that feed a blur, and the rest; one linearisation, one ``vmap`` of it per group), and a weak prior ``3e-3 (z - z_start)`` pins the
 directions the photos cannot see.
 """
 from __future__ import annotations
@@ -165,41 +165,75 @@ class _Args(eqx.Module):
     split: tuple = eqx.field(static=True, default=())
     split_k: Any = None
     space: str = eqx.field(static=True, default=RESIDUAL_DEFAULT)   # SPACES
+    # the photos' statics of one structure, stacked once (stack_statics): their photo indices, and
+    # the stacked statics (the step shades those, the photos' own statics stay for everything else)
+    stack_index: tuple = eqx.field(static=True, default=())
+    stacks: tuple = ()
 
 
-def _take(zs, a: _Args, zpos):
-    """z at the positions ``zpos`` from the variable groups ``zs`` (one array per group). A key
-    whose positions lie in one group indexes only that group, so the other groups' tangents stay
-    symbolic zeros (what makes the custom JVP's per-group Jacobians cheap)."""
+def _values(zs, a: _Args) -> tuple:
+    """Each group's parameter values, ``from_z`` of its z in one vectorised map per group (the
+    exposures, z positions >= ``len(a.lo)``, come last in every group and are left out). One map
+    per group instead of one per key keeps the step's program small: the per-key maps and
+    scatters were a third of the shade graph's operations (issue 14)."""
+    n = a.lo.shape[0]
+    out = []
+    for g, idx in enumerate(a.groups):
+        sel = np.array([p for p in idx if p < n], np.int32)
+        if len(sel) == 0:
+            out.append(None)
+            continue
+        zg = zs[g] if len(sel) == len(idx) else zs[g][:len(sel)]
+        out.append(from_z(zg, a.lo[sel], a.hi[sel], a.is_log[sel], jnp))
+    return tuple(out)
+
+
+def _take(vals, a: _Args, zpos):
+    """The values at the z positions ``zpos`` from the groups' values ``vals`` (:func:`_values`).
+    A key whose positions lie in one group reads only that group, so the tangents of the others
+    stay out of it (what makes the custom JVP's per-group Jacobians cheap)."""
     gs = [a.loc[p][0] for p in zpos]
     if all(g == gs[0] for g in gs):
-        return zs[gs[0]][np.array([a.loc[p][1] for p in zpos])]
+        return vals[gs[0]][np.array([a.loc[p][1] for p in zpos])]
     parts, order = [], []
     for g in dict.fromkeys(gs):
         sel = [i for i, gi in enumerate(gs) if gi == g]
-        parts.append(zs[g][np.array([a.loc[zpos[i]][1] for i in sel])])
+        parts.append(vals[g][np.array([a.loc[zpos[i]][1] for i in sel])])
         order += sel
     return jnp.concatenate(parts)[np.argsort(np.array(order))]
+
+
+def _sources(base, flat) -> np.ndarray:
+    """(base.size,) int: for each flat entry of ``base``, its index in ``flat``, or -1 (kept)."""
+    src = np.full(int(np.prod(base.shape)), -1, np.int64)
+    src[np.asarray(flat, np.int64)] = np.arange(len(flat))
+    return src
+
+
+def _placed(base, src, got):
+    """``base`` with the entries where ``src >= 0`` taken from ``got`` (base.size,): a select
+    (fused into what reads it) rather than a scatter."""
+    new = got if np.all(src >= 0) else jnp.where(src >= 0, got, base.reshape(-1))
+    return new.reshape(base.shape)
 
 
 def _params(zs, a: _Args) -> dict:
     """Stacked shading parameters (key -> (S,) | (S,3)) from the variable groups ``zs``."""
     out = dict(a.base)
+    vals = _values(zs, a)
     for key, zpos, flat in a.keys:
-        zz = _take(zs, a, zpos)
-        sel = np.array(zpos)
-        lo, hi = a.lo[sel], a.hi[sel]
-        vals = from_z(zz, lo, hi, a.is_log[sel], jnp)
-        out[key] = out[key].reshape(-1).at[np.array(flat)].set(vals).reshape(out[key].shape)
+        src = _sources(out[key], flat)
+        # every entry's z position (kept entries read the first; the select drops them): one gather
+        out[key] = _placed(out[key], src, _take(vals, a, [zpos[j] for j in np.maximum(src, 0)]))
     # SEC.color -> SEC.pre_tint, SEC.post_tint per lobe (unknowns.split_product)
     for sec in dict.fromkeys(x[2] for x in a.split):
         rows = np.array([i for i, x in enumerate(a.split) if x[2] == sec])
-        zpos = np.array([a.split[i][0] for i in rows])
-        flat = np.array([a.split[i][1] for i in rows])
-        c = from_z(_take(zs, a, [int(p) for p in zpos]), a.lo[zpos], a.hi[zpos], a.is_log[zpos], jnp)
-        pre, post = split_product(c, a.split_k[rows, 0], a.split_k[rows, 1], jnp)
-        for key, vals in ((f"{sec}.pre_tint", pre), (f"{sec}.post_tint", post)):
-            out[key] = out[key].reshape(-1).at[flat].set(vals).reshape(out[key].shape)
+        zpos = [int(a.split[i][0]) for i in rows]
+        flat = [int(a.split[i][1]) for i in rows]
+        pre, post = split_product(_take(vals, a, zpos), a.split_k[rows, 0], a.split_k[rows, 1], jnp)
+        for key, v in ((f"{sec}.pre_tint", pre), (f"{sec}.post_tint", post)):
+            src = _sources(out[key], flat)
+            out[key] = _placed(out[key], src, v[np.maximum(src, 0)])
     return out
 
 
@@ -219,7 +253,7 @@ def _data(zs, a: _Args):
     """(m,) data residual over the fit photos (robust, in ``a.space``, weighted); ``zs`` z by group."""
     params = _params(zs, a)
     rs = []
-    for ph, img in zip(a.photos, _renders(params, [ph.static for ph in a.photos])):
+    for ph, img in zip(a.photos, _renders(params, [ph.static for ph in a.photos], tuple(zip(a.stack_index, a.stacks)))):
         pred = img.reshape(-1, 3)[ph.idx] * _exposure(zs, a, ph.exp_index)
         d = encode(pred, a.space) - ph.target
         rs.append((robust(d) * ph.weight).reshape(-1))
@@ -233,31 +267,42 @@ def _structure(st) -> tuple:
     return treedef, tuple((np.shape(x), str(x.dtype)) for x in leaves)
 
 
-def _renders(params: dict, statics: list) -> list:
+def stack_statics(statics: list) -> tuple:
+    """((photo indices, their statics stacked leaf by leaf), ...) for each structure
+    (:func:`_structure`) that two or more of ``statics`` share, in first-appearance order.
+    ``fitter._make_args`` stacks the fit photos' statics once, so the step program reads them
+    stacked instead of stacking ~50 arrays in every step."""
+    groups: dict = {}
+    for i, st in enumerate(statics):
+        groups.setdefault(_structure(st), []).append(i)
+    def stack(*xs):   # on the host, when not traced: jnp.stack would compile a program per leaf shape
+        if any(isinstance(x, jax.core.Tracer) for x in xs):
+            return jnp.stack(xs)
+        return jax.device_put(np.stack([np.asarray(x) for x in xs]))
+
+    return tuple((tuple(idx), jax.tree_util.tree_map(stack, *[statics[i] for i in idx]))
+                 for idx in groups.values() if len(idx) > 1)
+
+
+def _renders(params: dict, statics: list, stacked: tuple | None = None) -> list:
     """Each static's (H, W, 3) render over what the camera sees behind it (edge pixels mix both,
     like the photo). Statics of one structure (the photos of a packet mostly are: their shaded
     points are padded to one size bucket, ``shading.static.pad_points``) are stacked and shaded by
     one ``jax.vmap``, so the fit's step program holds one copy of the shade graph for them instead
     of one per photo (half the step's XLA compile for two fit photos). Each photo's maths is the
-    same either way."""
+    same either way. ``stacked``: :func:`stack_statics` of ``statics``, when already made (None:
+    stacked here)."""
     from .. import shading
 
     def one(st):
         return composite(shading.shade(params, st), st.behind)
 
-    groups: dict = {}
-    for i, st in enumerate(statics):
-        groups.setdefault(_structure(st), []).append(i)
     out: list = [None] * len(statics)
-    for idx in groups.values():
-        if len(idx) == 1:
-            out[idx[0]] = one(statics[idx[0]])
-            continue
-        stacked = jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *[statics[i] for i in idx])
-        imgs = jax.vmap(one)(stacked)
+    for idx, st in (stack_statics(statics) if stacked is None else stacked):
+        imgs = jax.vmap(one)(st)
         for j, i in enumerate(idx):
             out[i] = imgs[j]
-    return out
+    return [one(st) if img is None else img for st, img in zip(statics, out)]
 
 
 class _Hold:
@@ -311,25 +356,28 @@ class _Same:
 @partial(jax.jit, static_argnums=0)
 def _data_and_jacobian(same, z, dyn):
     """(r (m,), J (m, N)): the data residual and its Jacobian, built by groups (a jit of its own:
-    its trace is cached, see _Same)."""
+    its trace is cached, see _Same).
+
+    One ``jax.linearize`` of the residual over the groups, then per group the linear map
+    ``vmap``-ed over that group's basis tangents, the other groups' tangents zero. Zero tangents
+    enter unbatched, so what depends only on them (the blurs, for every group but the first) is
+    evaluated once, not per tangent. Against a ``jacfwd`` per group, the shade graph's primal is
+    in the program once instead of once per group: on potato-sphere's step 1.7 s less XLA
+    compile and 55 ms less per step (issue 14), J equal to float rounding."""
     TRACES["residual"] += 1
     a = eqx.combine(dyn, same.v)
     zs = _split(z, a)
-    r, cols = None, None
+    if not any(a.groups):   # no unknowns
+        r = _data(zs, a)
+        return r, jnp.zeros((r.shape[0], 0), r.dtype)
+    r, lin = jax.linearize(lambda *q: _data(q, a), *zs)
+    cols = jnp.zeros((r.shape[0], z.shape[0]), r.dtype)
     for g, idx in enumerate(a.groups):
         if idx:
-            def with_g(q, g=g):
-                out = _data(zs[:g] + (q,) + zs[g + 1:], a)
-                return out, out
-            # the residual itself comes out of the first group's forward pass (has_aux): tracing the
-            # shade graph once more for it cost ~0.5 s of every fit's init (issue 14)
-            jg, rg = jax.jacfwd(with_g, has_aux=True)(zs[g])
-            if r is None:
-                r, cols = rg, jnp.zeros((rg.shape[0], z.shape[0]), rg.dtype)
+            def along(t, g=g):
+                return lin(*[t if i == g else jnp.zeros_like(q) for i, q in enumerate(zs)])
+            jg = jax.vmap(along, out_axes=1)(jnp.eye(len(idx), dtype=r.dtype))
             cols = cols.at[:, np.array(idx, np.int32)].set(jg)
-    if r is None:   # no unknowns
-        r = _data(zs, a)
-        cols = jnp.zeros((r.shape[0], 0), r.dtype)
     return r, cols
 
 
@@ -382,9 +430,19 @@ def _images(z, a: _Args, statics: tuple, exp_index: tuple[int, ...]):
     return tuple(out)
 
 
-@eqx.filter_jit
 def _image_inputs(z, a: _Args, exp_index: tuple):
     """(stacked shading parameters, (P,) exposure gains) at z for photos with ``exp_index``."""
+    fitted, gains = _fitted_inputs(z, a, exp_index)
+    return {**a.base, **fitted}, gains
+
+
+@eqx.filter_jit
+def _fitted_inputs(z, a: _Args, exp_index: tuple):
+    """The parameters that z sets (the others are ``a.base``'s) and the exposure gains: a program
+    that returned every parameter copied the unfitted ones out (one kernel each, ~1 s of its compile)."""
     zs = _split(z, a)
-    return _params(zs, a), jnp.stack([jnp.asarray(_exposure(zs, a, e), jnp.float32) for e in exp_index])
+    params = _params(zs, a)
+    keys = {k for k, *_ in a.keys} | {f"{sec}.{t}" for *_, sec in a.split for t in ("pre_tint", "post_tint")}
+    return ({k: params[k] for k in sorted(keys)},
+            jnp.stack([jnp.asarray(_exposure(zs, a, e), jnp.float32) for e in exp_index]))
 

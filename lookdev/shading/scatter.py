@@ -203,6 +203,20 @@ def _solve_log_q(var):
     return u - (logv(u) - jnp.log(var)) / jax.lax.stop_gradient(dlogv(u))
 
 
+def _filter_poles(var):
+    """(-log p (K,) complex64, t): the recursion's poles p_i = d_i^(-1/q) as their negative logs,
+    and the identity blend t, for per-axis variance ``var`` (voxel^2). See :func:`_coefficients`."""
+    var = jnp.maximum(var, 0.0)
+    # smooth max(var, MIN) = (var^8 + MIN^8)^(1/8), written so that a huge var (a scatter
+    # distance far beyond the grid) does not overflow float32 (inf value, NaN gradient)
+    hi = jnp.maximum(var, _MIN_FILTER_VAR)
+    lo = jnp.minimum(var, _MIN_FILTER_VAR)
+    var_f = hi * (1.0 + (lo / hi) ** 8) ** 0.125
+    t = var / var_f
+    log_q = _solve_log_q(var_f)
+    return jnp.asarray(_LOG_POLES, jnp.complex64) * jnp.exp(-log_q).astype(jnp.complex64), t
+
+
 @jax.jit
 def _coefficients(var):
     """Recursion coefficients for per-axis variance ``var`` (voxel^2).
@@ -212,15 +226,8 @@ def _coefficients(var):
     itself never goes below _MIN_FILTER_VAR (where the recursive shape degrades and the pole
     scale is ill-conditioned). C-infinity in var; var = 0 is the exact identity.
     """
-    var = jnp.maximum(var, 0.0)
-    # smooth max(var, MIN) = (var^8 + MIN^8)^(1/8), written so that a huge var (a scatter
-    # distance far beyond the grid) does not overflow float32 (inf value, NaN gradient)
-    hi = jnp.maximum(var, _MIN_FILTER_VAR)
-    lo = jnp.minimum(var, _MIN_FILTER_VAR)
-    var_f = hi * (1.0 + (lo / hi) ** 8) ** 0.125
-    t = var / var_f
-    log_q = _solve_log_q(var_f)
-    p = jnp.exp(-jnp.asarray(_LOG_POLES, jnp.complex64) * jnp.exp(-log_q))
+    lp, t = _filter_poles(var)
+    p = jnp.exp(-lp)
     poly = jnp.ones((1,), jnp.complex64)
     for i in range(_ORDER):  # prod (1 - p_i z^-1)
         poly = jnp.concatenate([poly, jnp.zeros((1,), jnp.complex64)]) - \
@@ -264,11 +271,42 @@ def _filter_axis0(x, B, a, t, M):
 
 def kernel_taps(length: int, var_vox):
     """h[k], k = 0..length-1: the infinite-domain impulse response of the forward + backward
-    recursion (and identity blend) at offset k. (length,) float32."""
-    B, a, t = _coefficients(jnp.asarray(var_vox, jnp.float32))
-    M = _backward_init_matrix(B, a)
-    x = jnp.zeros((max(length, _ORDER),), jnp.float32).at[0].set(1.0)
-    return _filter_axis0(x, B, a, t, M)[:length]
+    recursion (and identity blend) at offset k. (length,) float32.
+
+    In closed form, by partial fractions of the cascade's transfer function
+    B^2 / (D(z) D(1/z)), D(z) = prod_i (1 - p_i z^-1), B = D(1) (the residues at its poles
+    inside the unit circle; e.g. Oppenheim & Schafer, *Discrete-Time Signal Processing*, 3rd
+    ed., sec. 3.3):
+
+        h_f[k] = sum_i c_i p_i^|k|,  c_i = B^2 / (prod_{j != i} (1 - p_j / p_i) prod_j (1 - p_i p_j)),
+
+    each ``1 - exp(-x)`` an ``expm1`` so poles near 1 (long blurs) keep their precision. Running
+    the recursion over an impulse in float32 (the ``scan`` method of :func:`iir_gaussian_var`)
+    gives the same taps to ~1e-7 up to sigma ~5 voxels, but loses them beyond sigma ~10
+    (variance 500: the taps keep half their mass; 2,000: none); against float64 these stay within
+    3e-8 up to variance 1e6 (``tests/test_scatter.py``). It is also ~20 operations instead of two
+    scans and a 16 x 16 solve: a third fewer kernels in a fit's step program (issue 14)."""
+    lp, t = _filter_poles(jnp.asarray(var_vox, jnp.float32))   # lp_i = -log p_i
+    B = jnp.real(jnp.prod(-jnp.expm1(-lp)))
+    coef = []
+    for i in range(0, _ORDER, 2):   # the poles come in conjugate pairs: h_f = sum 2 Re(c_i p_i^k)
+        den = jnp.complex64(1.0)
+        for j in range(_ORDER):
+            if j != i:
+                den = den * -jnp.expm1(lp[i] - lp[j])        # 1 - p_j / p_i
+            den = den * -jnp.expm1(-(lp[i] + lp[j]))         # 1 - p_i p_j
+        c = B * (B / den)   # B / den first: B^2 alone underflows float32 for long blurs
+        coef += [jnp.real(lp[i]), jnp.imag(lp[i]), jnp.real(c), jnp.imag(c)]
+    # a handful of scalars, materialised: left to fusion, XLA recomputes them (complex expm1s) in
+    # every entry of the blur's per-voxel and per-point consumers
+    coef = jax.lax.optimization_barrier(jnp.stack(coef + [t]))
+    k = jnp.arange(max(length, _ORDER), dtype=jnp.float32)
+    h = jnp.zeros(k.shape, jnp.float32)
+    for i in range(_ORDER // 2):   # Re(c p^k) = e^(-k a) (Re c cos(k b) + Im c sin(k b)), p = e^-(a + ib)
+        a, b, cr, ci = coef[4 * i], coef[4 * i + 1], coef[4 * i + 2], coef[4 * i + 3]
+        h = h + 2.0 * jnp.exp(-k * a) * (cr * jnp.cos(k * b) + ci * jnp.sin(k * b))
+    delta = (k == 0).astype(jnp.float32)
+    return jax.lax.optimization_barrier((delta + coef[-1] * (h - delta))[:length])
 
 
 @functools.partial(jax.jit, static_argnums=0)
