@@ -204,8 +204,8 @@ def _solve_log_q(var):
 
 
 def _filter_poles(var):
-    """(-log p (K,) complex64, t): the recursion's poles p_i = d_i^(-1/q) as their negative logs,
-    and the identity blend t, for per-axis variance ``var`` (voxel^2). See :func:`_coefficients`."""
+    """(1/q, t): the recursion's poles are p_i = d_i^(-1/q), i.e. -log p_i = _LOG_POLES_i / q; t
+    the identity blend; for per-axis variance ``var`` (voxel^2). See :func:`_coefficients`."""
     var = jnp.maximum(var, 0.0)
     # smooth max(var, MIN) = (var^8 + MIN^8)^(1/8), written so that a huge var (a scatter
     # distance far beyond the grid) does not overflow float32 (inf value, NaN gradient)
@@ -213,8 +213,7 @@ def _filter_poles(var):
     lo = jnp.minimum(var, _MIN_FILTER_VAR)
     var_f = hi * (1.0 + (lo / hi) ** 8) ** 0.125
     t = var / var_f
-    log_q = _solve_log_q(var_f)
-    return jnp.asarray(_LOG_POLES, jnp.complex64) * jnp.exp(-log_q).astype(jnp.complex64), t
+    return jnp.exp(-_solve_log_q(var_f)), t
 
 
 @jax.jit
@@ -226,8 +225,8 @@ def _coefficients(var):
     itself never goes below _MIN_FILTER_VAR (where the recursive shape degrades and the pole
     scale is ill-conditioned). C-infinity in var; var = 0 is the exact identity.
     """
-    lp, t = _filter_poles(var)
-    p = jnp.exp(-lp)
+    inv_q, t = _filter_poles(var)
+    p = jnp.exp(-jnp.asarray(_LOG_POLES, jnp.complex64) * inv_q.astype(jnp.complex64))
     poly = jnp.ones((1,), jnp.complex64)
     for i in range(_ORDER):  # prod (1 - p_i z^-1)
         poly = jnp.concatenate([poly, jnp.zeros((1,), jnp.complex64)]) - \
@@ -280,22 +279,21 @@ def kernel_taps(length: int, var_vox):
 
         h_f[k] = sum_i c_i p_i^|k|,  c_i = B^2 / (prod_{j != i} (1 - p_j / p_i) prod_j (1 - p_i p_j)),
 
-    each ``1 - exp(-x)`` an ``expm1`` so poles near 1 (long blurs) keep their precision. Running
-    the recursion over an impulse in float32 (the ``scan`` method of :func:`iir_gaussian_var`)
-    gives the same taps to ~1e-7 up to sigma ~5 voxels, but loses them beyond sigma ~10
-    (variance 500: the taps keep half their mass; 2,000: none); against float64 these stay within
-    3e-8 up to variance 1e6 (``tests/test_scatter.py``). It is also ~20 operations instead of two
-    scans and a 16 x 16 solve: a third fewer kernels in a fit's step program (issue 14)."""
-    lp, t = _filter_poles(jnp.asarray(var_vox, jnp.float32))   # lp_i = -log p_i
-    B = jnp.real(jnp.prod(-jnp.expm1(-lp)))
+    each ``1 - exp(-w)`` written ``w phi(w)``, ``phi`` by ``expm1``, so the powers of 1/q cancel
+    (:func:`_tap_scale`) and poles near 1 (long blurs) keep their precision. Running the recursion
+    over an impulse in float32 (the ``scan`` method of :func:`iir_gaussian_var`) gives the same
+    taps to ~1e-7 up to sigma ~5 voxels, but loses them beyond sigma ~10 (variance 500: the taps
+    keep half their mass; 2,000: none); these stay within 1e-7 of float64 up to variance 1e6
+    (``tests/test_scatter.py``). Two scans and a 16 x 16 solve fewer: ~100 fewer kernels in a
+    fit's step program (its compile time unchanged within this machine's noise)."""
+    inv_q, t = _filter_poles(jnp.asarray(var_vox, jnp.float32))
+    lp = jnp.asarray(_LOG_POLES, jnp.complex64) * inv_q.astype(jnp.complex64)   # -log p_i
+    phi = lambda w: -jnp.expm1(-w) / w   # noqa: E731  (1 - e^-w) / w, ~1 for a small w
+    num = jnp.prod(phi(lp)) ** 2
     coef = []
-    for i in range(0, _ORDER, 2):   # the poles come in conjugate pairs: h_f = sum 2 Re(c_i p_i^k)
-        den = jnp.complex64(1.0)
-        for j in range(_ORDER):
-            if j != i:
-                den = den * -jnp.expm1(lp[i] - lp[j])        # 1 - p_j / p_i
-            den = den * -jnp.expm1(-(lp[i] + lp[j]))         # 1 - p_i p_j
-        c = B * (B / den)   # B / den first: B^2 alone underflows float32 for long blurs
+    for n, i in enumerate(range(0, _ORDER, 2)):   # the poles come in conjugate pairs: h_f = sum 2 Re(c_i p_i^k)
+        w = jnp.stack([lp[j] - lp[i] for j in range(_ORDER) if j != i] + [lp[i] + lp[j] for j in range(_ORDER)])
+        c = inv_q * _TAP_SCALE[n] * num / jnp.prod(phi(w))
         coef += [jnp.real(lp[i]), jnp.imag(lp[i]), jnp.real(c), jnp.imag(c)]
     # a handful of scalars, materialised: left to fusion, XLA recomputes them (complex expm1s) in
     # every entry of the blur's per-voxel and per-point consumers
@@ -307,6 +305,20 @@ def kernel_taps(length: int, var_vox):
         h = h + 2.0 * jnp.exp(-k * a) * (cr * jnp.cos(k * b) + ci * jnp.sin(k * b))
     delta = (k == 0).astype(jnp.float32)
     return jax.lax.optimization_barrier((delta + coef[-1] * (h - delta))[:length])
+
+
+def _tap_scale():
+    """c_i q / (the phi factors) of :func:`kernel_taps`, per conjugate pair: with every factor
+    1 - e^-w written w phi(w), w = L / q for the constant L of _LOG_POLES, the powers of 1/q
+    cancel to one (B^2 ~ q^-8, the denominator ~ q^-7), so long blurs (q large) neither
+    underflow float32 nor lose precision: (prod_i L_i)^2 / (prod_{j != i} (L_j - L_i) prod_j (L_i + L_j))."""
+    L = _LOG_POLES.astype(np.complex128)
+    out = [np.prod(L) ** 2 / (np.prod([L[j] - L[i] for j in range(_ORDER) if j != i]) * np.prod(L[i] + L))
+           for i in range(0, _ORDER, 2)]
+    return np.asarray(out, np.complex64)
+
+
+_TAP_SCALE = _tap_scale()
 
 
 @functools.partial(jax.jit, static_argnums=0)
