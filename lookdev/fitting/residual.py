@@ -174,8 +174,8 @@ class _Args(eqx.Module):
 def _values(zs, a: _Args) -> tuple:
     """Each group's parameter values, ``from_z`` of its z in one vectorised map per group (the
     exposures, z positions >= ``len(a.lo)``, come last in every group and are left out). One map
-    per group instead of one per key keeps the step's program small: the per-key maps and
-    scatters were a third of the shade graph's operations (issue 14)."""
+    per group instead of one per key keeps the step's program small: the per-key maps, gathers
+    and scatters were ~900 of the shade graph's 2,320 operations (issue 14)."""
     n = a.lo.shape[0]
     out = []
     for g, idx in enumerate(a.groups):
@@ -275,6 +275,7 @@ def stack_statics(statics: list) -> tuple:
     groups: dict = {}
     for i, st in enumerate(statics):
         groups.setdefault(_structure(st), []).append(i)
+
     def stack(*xs):   # on the host, when not traced: jnp.stack would compile a program per leaf shape
         if any(isinstance(x, jax.core.Tracer) for x in xs):
             return jnp.stack(xs)
@@ -362,8 +363,9 @@ def _data_and_jacobian(same, z, dyn):
     ``vmap``-ed over that group's basis tangents, the other groups' tangents zero. Zero tangents
     enter unbatched, so what depends only on them (the blurs, for every group but the first) is
     evaluated once, not per tangent. Against a ``jacfwd`` per group, the shade graph's primal is
-    in the program once instead of once per group: on potato-sphere's step 1.7 s less XLA
-    compile and 55 ms less per step (issue 14), J equal to float rounding."""
+    in the program once instead of once per group: on potato-sphere's Jacobian program ~0.6 s
+    less XLA compile and ~10-50 ms less per call, interleaved runs (issue 14); J equal to float
+    rounding."""
     TRACES["residual"] += 1
     a = eqx.combine(dyn, same.v)
     zs = _split(z, a)
@@ -439,7 +441,7 @@ def _image_inputs(z, a: _Args, exp_index: tuple):
 @eqx.filter_jit
 def _fitted_inputs(z, a: _Args, exp_index: tuple):
     """The parameters that z sets (the others are ``a.base``'s) and the exposure gains: a program
-    that returned every parameter copied the unfitted ones out (one kernel each, ~1 s of its compile)."""
+    that returned every parameter copied the unfitted ones out (one kernel each; its compile 2.0 -> 1.2 s)."""
     zs = _split(z, a)
     params = _params(zs, a)
     keys = {k for k, *_ in a.keys} | {f"{sec}.{t}" for *_, sec in a.split for t in ("pre_tint", "post_tint")}
