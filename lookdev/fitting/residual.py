@@ -443,8 +443,7 @@ def _fitted_inputs(z, a: _Args, exp_index: tuple):
     """The parameters that z sets (the others are ``a.base``'s) and the exposure gains: a program
     that returned every parameter copied the unfitted ones out (one kernel each; its compile 2.0 -> 1.2 s)."""
     zs = _split(z, a)
-    params = _params(zs, a)
-    keys = {k for k, *_ in a.keys} | {f"{sec}.{t}" for *_, sec in a.split for t in ("pre_tint", "post_tint")}
-    return ({k: params[k] for k in sorted(keys)},
+    params = _params(zs, a)   # the keys it leaves alone are a.base's own arrays
+    return ({k: v for k, v in params.items() if v is not a.base[k]},
             jnp.stack([jnp.asarray(_exposure(zs, a, e), jnp.float32) for e in exp_index]))
 
