@@ -5,6 +5,7 @@ lookup ran before the batch), whatever the mix of map types, index sets and chun
 the physics must hold through it: a point in a ball's umbra reads 0, a point far outside 1."""
 from __future__ import annotations
 
+import dataclasses
 from types import SimpleNamespace as NS
 
 import numpy as np
@@ -63,3 +64,36 @@ def test_batch_equals_one_map_at_a_time_and_keeps_the_umbra(monkeypatch):
     calls.clear()
     shadows.visibility_batch([(m, np.arange(1000)) for m in dome[:2]], p, n, pcf=2)
     assert calls == [(2048,)], calls
+
+
+def test_small_map_stacks_share_one_kernel_shape(monkeypatch):
+    """Stacks of 3 and of 9 maps of 256^2 pad to the same 16 maps (one compiled kernel, issue 14),
+    a stack of 1024^2 maps is not padded past its power of two (4 MB texels at most), and the
+    padding never changes a visibility: every test reads what its map gives alone."""
+    S = _scene()
+    q = lights.Quality(shadow_res=256, area_samples=2, dome_dirs=8, dome_res=48, pcf=3)
+    # nine suns around the zenith: each one's wide orthographic map, 256^2
+    dome = [lights.light_shadows(NS(kind="distant", direction=(0.3 * np.cos(a), -1.0, 0.3 * np.sin(a)), color=(1, 1, 1),
+                                    intensity=1.0), S, q).maps[0].wide for a in np.linspace(0, 2 * np.pi, 9, endpoint=False)]
+    assert all(isinstance(m, shadows.ShadowMap) for m in dome) and {m.res for m in dome} == {256}
+    rng = np.random.default_rng(1)
+    p = np.stack([rng.uniform(-30, 30, 500), np.zeros(500), rng.uniform(-30, 30, 500)], 1)
+    n = np.tile([0.0, 1.0, 0.0], (len(p), 1))
+    stacks = []
+    real = shadows._pcf_stored
+    monkeypatch.setattr(shadows, "_pcf_stored", lambda args, *a: stacks.append(args[0].shape) or real(args, *a))
+    few = shadows.visibility_batch([(m, np.arange(len(p))) for m in dome[:3]], p, n)
+    more = shadows.visibility_batch([(m, np.arange(len(p))) for m in dome], p, n)
+    assert stacks == [(16, 256, 256), (16, 256, 256)], stacks
+    for got in (few, more[:3]):
+        for m, v in zip(dome, got):
+            alone = real((np.asarray(m.depth)[None], np.asarray(m.view, np.float32)[None],
+                          np.asarray([[m.l, m.r, m.b, m.t, m.far]], np.float32),
+                          np.zeros(len(p), np.int32), p.astype(np.float32), n.astype(np.float32)),
+                         m.kind == "persp", 3)
+            np.testing.assert_allclose(v, np.asarray(alone), rtol=0, atol=1e-5)   # float32 rounding of another shape
+    assert np.all((more[0] > 0) & (more[0] <= 1)) and more[0].mean() > 0.3   # lit from a dome: not all 0
+    big = dataclasses.replace(dome[0], depth=np.zeros((1024, 1024), np.float32))
+    stacks.clear()
+    shadows.visibility_batch([(big, np.arange(10))], p, n)
+    assert stacks == [(1, 1024, 1024)], stacks

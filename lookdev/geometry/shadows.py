@@ -246,6 +246,11 @@ class ShadowMap:
 _VIS_CHUNK = 16384
 _VIS_SMALL = 4096   # a map stack with fewer pairs pads them to a power of two (at least _VIS_MIN)
 _VIS_MIN = 1024
+# stacks of fewer maps pad to this many: the kernel's cost is in its points, not its maps (16 or 8
+# maps of 256^2: 10 ms a call either way), and potato-sphere's holdouts stacked 8 where its fit
+# photos stacked 16, one more compile (~0.9 s of CPU with an empty compile cache; issue 14)
+_VIS_MIN_MAPS = 16
+_VIS_PAD_TEXELS = 1 << 20   # ... as long as the stack holds at most this many texels (4 MB): 16 of 256^2, 1 of 1024^2
 
 
 def _leaves(m, p: np.ndarray, idx: np.ndarray) -> list:
@@ -293,7 +298,9 @@ def visibility_batch(tests, points: np.ndarray, normals: np.ndarray, pcf: int = 
         for it in items:
             slot.setdefault(id(it[0]), (len(slot), it[0]))
         maps = [m for _, m in slot.values()]
-        n_maps = 1 << (len(maps) - 1).bit_length()   # power-of-two map counts: few compiles
+        # power-of-two map counts, and at least _VIS_MIN_MAPS while their padding stays small: few compiles
+        least = 1 << max(0, min(_VIS_MIN_MAPS, _VIS_PAD_TEXELS // (res * res)).bit_length() - 1)
+        n_maps = max(least, 1 << (len(maps) - 1).bit_length())
         pad = n_maps - len(maps)
         depths = np.stack([m.depth for m in maps] + [np.zeros((res, res), np.float32)] * pad)
         views = np.stack([m.view for m in maps] + [np.eye(4)] * pad)
