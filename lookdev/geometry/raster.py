@@ -493,10 +493,12 @@ def _raster(clip, faces, resolution, depth_floor, cull, depth_eps, with_bary):
     if depth_floor is None:
         floor = _constant(np.full, (H + _PAD, W + _PAD), np.float32, -np.inf)
     else:
-        df = jnp.asarray(depth_floor, jnp.float32)
+        df = np.asarray(depth_floor, np.float32)
         if df.shape != (H, W):
             raise LookdevError(f"depth_floor must be (H, W) = {(H, W)}, got {df.shape}")
-        floor = _pad_floor(df)
+        # padded on the host: a jitted pad was one more XLA compile per resolution (~0.3 s each,
+        # three in an empty-cache fit: the view-depth and thickness peels; issue 14)
+        floor = to_device(np.pad(df, ((0, _PAD), (0, _PAD)), constant_values=-np.inf))
     eps = _constant(np.full, (), np.float32, depth_eps)
     dummy = F  # a padding face: degenerate, never covers
 
@@ -546,12 +548,6 @@ def _raster(clip, faces, resolution, depth_floor, cull, depth_eps, with_bary):
         for c, i, j, n in work:
             kbuf = _pass1(table, meta, padded([(i, j, n)]), orig_j, floor, eps, kbuf, k=_TILES[c], H=H, W=W)
         return _finish_jit(clip_j, faces_j, kbuf, H=H, W=W, with_bary=with_bary)
-
-
-@jax.jit
-def _pad_floor(df):
-    """(H, W) f32 depth floor -> (H + _PAD, W + _PAD), -inf (no floor) in the margin."""
-    return jnp.pad(df, ((0, _PAD), (0, _PAD)), constant_values=-jnp.inf)
 
 
 _CONSTANTS: dict = {}
