@@ -92,7 +92,7 @@ def test_small_map_stacks_share_one_kernel_shape(monkeypatch):
                           np.zeros(len(p), np.int32), p.astype(np.float32), n.astype(np.float32)),
                          m.kind == "persp", 3)
             np.testing.assert_allclose(v, np.asarray(alone), rtol=0, atol=1e-5)   # float32 rounding of another shape
-    assert np.all((more[0] > 0) & (more[0] <= 1)) and more[0].mean() > 0.3   # lit from a dome: not all 0
+    assert more[0].max() == 1.0 and more[0].mean() > 0.3   # the suns light the board: not a stack of empty maps
     big = dataclasses.replace(dome[0], depth=np.zeros((1024, 1024), np.float32))
     stacks.clear()
     shadows.visibility_batch([(big, np.arange(10))], p, n)
