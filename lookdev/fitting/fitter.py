@@ -190,11 +190,16 @@ def build_levels(pk, scene, photos, presets, settings, scale, max_distance, exp_
     lobes = max(shading.used_lobes(presets), shading.lobes_of_keys(keys))
     fit_settings = residual_settings(settings, residual_ss)
 
+    # every camera view these photos' statics rasterize, and a raster plan for the sizes they share
+    views = [(ph, fit_settings.ss if ph.role == "fit" else settings.ss) for ph in photos]
+    views += [(ph, settings.ss) for ph in photos if ph.role == "fit" and images and fit_settings is not settings]
+    raster_items = shading.raster_plan(scene, views, scale, settings.gummi_res if "gummi" in terms else None)
+
     def static(ph, st_):
         # the images' statics share the packet's card and light layout (one shade program for every photo's
         # images); a residual-only static keeps its photo's own cards (the step shades fit photos only)
         return shading.build_static(pk, scene, ph, presets, st_, scale, max_distance=max_distance, terms=terms,
-                                    lobes=lobes, shared_layout=images and st_ is settings)
+                                    lobes=lobes, shared_layout=images and st_ is settings, raster_items=raster_items)
 
     def one(ph):
         own = fit_settings if ph.role == "fit" else settings

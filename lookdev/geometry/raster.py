@@ -447,7 +447,7 @@ def _pad_bucket(a: np.ndarray, n: int, fill) -> np.ndarray:
     return out
 
 
-def _raster(clip, faces, resolution, depth_floor, cull, depth_eps, with_bary):
+def _raster(clip, faces, resolution, depth_floor, cull, depth_eps, with_bary, min_items=None, sizes_only=False):
     H, W = _resolution(resolution)
     if cull not in (None, "back", "front"):
         raise LookdevError(f"cull must be None, 'back' or 'front', got {cull!r}")
@@ -542,8 +542,14 @@ def _raster(clip, faces, resolution, depth_floor, cull, depth_eps, with_bary):
         if len(set(classes)) == len(classes):  # at most one window per class: one kernel
             pieces = {c: (i, j, n) for c, i, j, n in work}
             pieces = [pieces.get(c, (0, 0, 512)) for c in range(len(_TILES))]
+            if min_items is not None:   # more dummy items: the program of a plan's other views
+                pieces = [(i, j, max(n, int(m))) for (i, j, n), m in zip(pieces, min_items)]
+            if sizes_only:
+                return tuple(n for *_, n in pieces)
             return _raster_one_stored((table, meta, padded(pieces), orig_j, floor, eps, clip_j, faces_j),
                                       tuple(n for *_, n in pieces), H, W, with_bary)
+        if sizes_only:
+            return None
         kbuf = to_device(np.full((H + _PAD, W + _PAD), _EMPTY_KEY, np.int64))
         for c, i, j, n in work:
             kbuf = _pass1(table, meta, padded([(i, j, n)]), orig_j, floor, eps, kbuf, k=_TILES[c], H=H, W=W)
@@ -565,7 +571,18 @@ def _constant(make, shape, dtype, *fill):
     return a
 
 
-def rasterize(clip, faces, resolution, depth_floor=None, cull=None, depth_eps=1e-6) -> Raster:
+def tile_items(clip, faces, resolution, cull=None) -> tuple[int, ...] | None:
+    """The work items per tile class (``_TILES`` order, padded) of :func:`rasterize`'s one kernel
+    for this view; None for a view so large that it runs in windows (``min_items`` does not apply).
+
+    A compiled raster program is one per (resolution, these sizes): two views whose counts fall
+    in different power-of-two buckets compile two. Rasterized with ``min_items`` = the elementwise
+    maximum of their ``tile_items``, views share one (``shading.static.raster_plan`` plans a
+    fit's camera and light views so; issue 14). Costs the triangle setup and the binning, not the kernel."""
+    return _raster(clip, faces, resolution, None, cull, 1e-6, True, sizes_only=True)
+
+
+def rasterize(clip, faces, resolution, depth_floor=None, cull=None, depth_eps=1e-6, min_items=None) -> Raster:
     """Rasterize triangles (binned; deterministic).
 
     Args:
@@ -577,6 +594,8 @@ def rasterize(clip, faces, resolution, depth_floor=None, cull=None, depth_eps=1e
         +inf in depth_floor means nothing further at that pixel).
       cull: None (rasterize both sides, default), 'back' or 'front' (front = CCW in NDC).
       depth_eps: see depth_floor.
+      min_items: optional per tile class, at least this many work items in the kernel (dummy
+        items cover nothing: the same Raster); see :func:`tile_items`.
     Returns:
       Raster(tri_id (H,W) int32 [-1 empty], bary (H,W,2) float32 [weights of vertices 1, 2,
       perspective-correct], depth (H,W) float32 [NDC z, +inf empty]). Row 0 = top of the image.
@@ -584,7 +603,7 @@ def rasterize(clip, faces, resolution, depth_floor=None, cull=None, depth_eps=1e
       `bary` is computed from `clip` but carries no gradient here (binning runs in numpy);
       use barycentrics(clip, faces, rast.tri_id) for gradients w.r.t. clip.
     """
-    return _raster(clip, faces, resolution, depth_floor, cull, depth_eps, True)
+    return _raster(clip, faces, resolution, depth_floor, cull, depth_eps, True, min_items)
 
 
 def rasterize_depth(clip, faces, resolution, depth_floor=None, cull=None, depth_eps=1e-6):

@@ -62,7 +62,7 @@ def ndc_to_view_depth(z_ndc, near: float, far: float):
 
 
 def view_depth(scene, clip, resolution, sub, view_dirs, forward, near: float, far: float, behind,
-               layers: int = 8, first=None) -> DepthData:
+               layers: int = 8, first=None, min_items=None) -> DepthData:
     """Per shaded point, the view path inside the closed object it lies on (module docstring).
 
     scene: geometry.scene.Scene; clip (V,4): the G-buffer's clip coordinates of the merged
@@ -72,7 +72,8 @@ def view_depth(scene, clip, resolution, sub, view_dirs, forward, near: float, fa
     G-buffer's clip planes; behind (3,) radiance where the ray leaves the scene; layers: the
     most depth layers peeled (a ray crossing more surfaces keeps w = 0 past them); first: the
     G-buffer's own (depth (Hs,Ws) NDC, tri (Hs,Ws) i32) raster of the same clip, used as layer 0
-    instead of rendering it again (None: rendered here).
+    instead of rendering it again (None: rendered here); min_items: the G-buffer's raster plan
+    (``raster.rasterize``; the same triangles and view, so the same compiled program).
     """
     from ..geometry import raster
     from ..geometry.scene import merged
@@ -97,7 +98,7 @@ def view_depth(scene, clip, resolution, sub, view_dirs, forward, near: float, fa
     faces_j = raster.to_device(F)
 
     def render(floor):
-        r = raster.rasterize(clip_j, faces_j, resolution, depth_floor=floor)
+        r = raster.rasterize(clip_j, faces_j, resolution, depth_floor=floor, min_items=min_items)
         return np.asarray(r.depth), np.asarray(r.tri_id)
 
     peeled = raster.peel(render, layers, first)   # (depth NDC (Hs,Ws), tri (Hs,Ws)) per layer, nearest first

@@ -248,11 +248,12 @@ def light_frame(position, look_at, up, points, resolution=(256, 256), pad: float
                       (int(H), int(W)))
 
 
-def raster_render_fn(frame: LightFrame, vertices, faces):
+def raster_render_fn(frame: LightFrame, vertices, faces, min_items=None):
     """A ``render_fn`` for peel_layers using lookdev.raster (both sides, depth peeling).
 
     Returns NDC depths (to be fed back as floors); convert with frame.ndc_to_distance.
     Front-facing = the triangle's world normal (CCW winding, outward) points to the light.
+    ``min_items``: raster.rasterize's (a raster plan, shading.static.raster_plan).
     """
     from ..geometry import raster
 
@@ -264,7 +265,7 @@ def raster_render_fn(frame: LightFrame, vertices, faces):
     face_front = toward > 0
 
     def render(floor):
-        r = raster.rasterize(clip, F, frame.resolution, depth_floor=floor)
+        r = raster.rasterize(clip, F, frame.resolution, depth_floor=floor, min_items=min_items)
         tri = np.asarray(r.tri_id)
         front = np.where(tri >= 0, face_front[np.maximum(tri, 0)], False)
         return np.asarray(r.depth), front
@@ -272,10 +273,10 @@ def raster_render_fn(frame: LightFrame, vertices, faces):
     return render
 
 
-def thickness_map_for(frame: LightFrame, vertices, faces, K: int = 8) -> ThicknessMap:
+def thickness_map_for(frame: LightFrame, vertices, faces, K: int = 8, min_items=None) -> ThicknessMap:
     """Rasterize closed meshes (merged, outward CCW winding) into a ThicknessMap with up to
     K layers; the map keeps ``frame`` so thickness_at can take world points."""
-    d, f = peel_layers(raster_render_fn(frame, vertices, faces), K)
+    d, f = peel_layers(raster_render_fn(frame, vertices, faces, min_items), K)
     dist = np.where(np.isfinite(d), frame.ndc_to_distance(np.where(np.isfinite(d), d, 0)),
                     np.inf)
     return dataclasses.replace(build_thickness_map(dist, f), frame=frame)
@@ -299,10 +300,18 @@ def _to_light(light, points):
     return d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-30)
 
 
-def thickness_map_for_light(light, scene, res: int = 192, layers: int = 8) -> ThicknessMap:
+def thickness_map_for_light(light, scene, res: int = 192, layers: int = 8, min_items=None) -> ThicknessMap:
     """Thickness map of a packet light (rect | sphere | point | distant | projector) over the scene's
     CLOSED objects (open meshes take no part: they have no inside). Orthographic, aimed from
-    the light toward its look_at (rect) or the objects' centre, ``res`` x ``res`` texels."""
+    the light toward its look_at (rect) or the objects' centre, ``res`` x ``res`` texels.
+    ``min_items``: raster.rasterize's (a raster plan, shading.static.raster_plan)."""
+    frame, V, F = light_view(light, scene, res)
+    return thickness_map_for(frame, V, F, layers, min_items)
+
+
+def light_view(light, scene, res: int = 192) -> tuple[LightFrame, np.ndarray, np.ndarray]:
+    """(frame, V (N,3) f32, F (M,3) i32): the view :func:`thickness_map_for_light` rasterizes, the
+    scene's closed objects merged with outward winding."""
     objs = [o for o in scene.objects if o.closed]
     if not objs:
         raise LookdevError("no closed object for a thickness map", key="gummi")
@@ -329,8 +338,7 @@ def thickness_map_for_light(light, scene, res: int = 192, layers: int = 8) -> Th
     else:
         raise LookdevError(f"a {light.kind} light has no thickness map", key="gummi")
     up = light.up if getattr(light, "up", None) is not None else (0.0, 1.0, 0.0)
-    frame = light_frame(pos, look, up, V, (int(res), int(res)))
-    return thickness_map_for(frame, V, F, layers)
+    return light_frame(pos, look, up, V, (int(res), int(res))), V, F
 
 
 def gummi_light(light, points, normals):

@@ -148,20 +148,15 @@ def gbuffer(scene: Scene, camera, H: int, W: int, ss: int = 1):
     return g
 
 
-def _camera_raster(scene: Scene, camera, H: int, W: int, ss: int, shift: tuple[float, float] = (0.0, 0.0)) -> dict:
-    """The camera's raster at (H*ss, W*ss) with what ``_samples_at`` needs: tri (Hs*Ws,) i32
-    (-1 empty), bary (Hs*Ws,2), depth (Hs*Ws,) NDC z, the merged mesh, the camera position,
-    the projection (4,4) and coverage (H,W) f32 = covered supersamples / ss^2. ``shift`` (dx, dy):
-    sample each pixel that many pixels right of and below its centre (the image plane moves; the
-    returned ``proj`` is the camera's own)."""
+def _camera_clip(scene: Scene, camera, Hs: int, Ws: int, shift: tuple[float, float] = (0.0, 0.0)):
+    """(clip (V,4) of the merged vertices, F, face_obj, V, cam_p, proj, near, far): the camera's
+    view at (Hs, Ws), near / far hugging the scene's bounding sphere (see :func:`_camera_raster`)."""
     V, F, face_obj = merged(scene)
-    N = np.concatenate([o.normals for o in scene.objects]).astype(np.float32)
     centre, radius = scene.bounding_sphere()
     cam_p = np.asarray(camera.position, np.float64)
     dist = float(np.linalg.norm(cam_p - centre))
     near = max(dist - radius * 1.05, radius * 1e-3, 1e-4)
     far = dist + radius * 1.05
-    Hs, Ws = H * ss, W * ss
     view, proj = _camera.camera_matrices(camera.position, camera.look_at, camera.up, camera.fov_y_deg, Hs, Ws, near, far)
     clip = _camera.to_clip(V, view, proj)
     if shift != (0.0, 0.0):
@@ -170,7 +165,56 @@ def _camera_raster(scene: Scene, camera, H: int, W: int, ss: int, shift: tuple[f
         clip = clip.copy()
         clip[:, 0] -= np.float32(2.0 * shift[0] / Ws) * clip[:, 3]
         clip[:, 1] += np.float32(2.0 * shift[1] / Hs) * clip[:, 3]
-    r = _raster.rasterize(clip, F, (Hs, Ws))   # host arrays: rasterize bins them in numpy
+    return clip, F, face_obj, V, cam_p, proj, near, far
+
+
+def photo_size(photo, scale: float) -> tuple[int, int]:
+    """(H, W) of ``photo``'s statics at ``scale`` (before supersampling)."""
+    return max(1, int(round(photo.height * scale))), max(1, int(round(photo.width * scale)))
+
+
+def raster_plan(scene: Scene, views, scale: float, gummi_res: int | None = None) -> dict:
+    """A raster plan for the statics of ``views`` [(photo, ss), ...]: {(H, W): min_items} for each
+    raster size that two or more of their views share, the elementwise maximum of the views'
+    ``raster.tile_items``. The views: each photo's camera at (H*ss, W*ss) (its G-buffer and
+    view-depth peel) and, with ``gummi_res``, each of its Gummi lights' thickness-map view. Passed to
+    :func:`build_static` (``raster_items``), those views run one compiled raster program per size
+    instead of one per bucket their counts fall in (potato-sphere's 320^2 image views and its
+    128^2 light views: two programs each before; issue 14). Costs a triangle setup and a binning
+    per view, no raster kernel; the static data are the same."""
+    clips: dict = {}   # (H, W) -> [(clip, faces), ...]
+    for photo, ss in views:
+        H, W = photo_size(photo, scale)
+        clips.setdefault((H * ss, W * ss), []).append(lambda ph=photo, s=(H * ss, W * ss): _camera_clip(scene, ph.camera, *s)[:2])
+    if gummi_res and any(o.closed for o in scene.objects):
+        for photo in {id(ph): ph for ph, _ in views}.values():
+            for L in _gummi_lights(photo_lights(photo)):
+                def light(L=L):
+                    frame, V, F = _gummi.light_view(L, scene, gummi_res)
+                    return frame.clip(V), F
+                clips.setdefault((int(gummi_res), int(gummi_res)), []).append(light)
+    plan = {}
+    for size, makers in clips.items():
+        if len(makers) < 2:
+            continue
+        items = [_raster.tile_items(*make(), size) for make in makers]
+        if all(it is not None for it in items):
+            plan[size] = tuple(int(m) for m in np.max(np.asarray(items), axis=0))
+    return plan
+
+
+def _camera_raster(scene: Scene, camera, H: int, W: int, ss: int, shift: tuple[float, float] = (0.0, 0.0),
+                   min_items=None) -> dict:
+    """The camera's raster at (H*ss, W*ss) with what ``_samples_at`` needs: tri (Hs*Ws,) i32
+    (-1 empty), bary (Hs*Ws,2), depth (Hs*Ws,) NDC z, the merged mesh, the camera position,
+    the projection (4,4) and coverage (H,W) f32 = covered supersamples / ss^2. ``shift`` (dx, dy):
+    sample each pixel that many pixels right of and below its centre (the image plane moves; the
+    returned ``proj`` is the camera's own). ``min_items``: raster.rasterize's (a plan's, see
+    :func:`raster_plan`)."""
+    Hs, Ws = H * ss, W * ss
+    clip, F, face_obj, V, cam_p, proj, near, far = _camera_clip(scene, camera, Hs, Ws, shift)
+    N = np.concatenate([o.normals for o in scene.objects]).astype(np.float32)
+    r = _raster.rasterize(clip, F, (Hs, Ws), min_items=min_items)   # host arrays: rasterize bins them in numpy
     tri = np.asarray(r.tri_id).reshape(-1)
     cov = (tri >= 0).reshape(H, ss, W, ss).sum(axis=(1, 3)) / float(ss * ss)   # covered supersamples per pixel
     return {"tri": tri, "bary": np.asarray(r.bary).reshape(-1, 2), "depth": np.asarray(r.depth).reshape(-1),
@@ -427,10 +471,12 @@ def specular_lights(lights: list, e_light: list[np.ndarray], pos) -> tuple[np.nd
     return spec_l, spec_e
 
 
-def gummi_fields(lights: list, pos, nrm, scene: Scene, st: RenderSettings) -> tuple[np.ndarray, np.ndarray]:
+def gummi_fields(lights: list, pos, nrm, scene: Scene, st: RenderSettings,
+                 raster_items: dict | None = None) -> tuple[np.ndarray, np.ndarray]:
     """(gummi_e (P,G,3) unabsorbed light of each of the G Gummi lights, weight applied
     (gummi.gummi_light), gummi_t (P,G) thickness travelled inside closed objects from it
-    (gummi.thickness_map_for_light, thickness_at with the seed's mapBlur))."""
+    (gummi.thickness_map_for_light, thickness_at with the seed's mapBlur)). ``raster_items``: a
+    raster plan (:func:`raster_plan`)."""
     P = len(pos)
     gl = _gummi_lights(lights)
     gummi_e = np.zeros((P, len(gl), 3), np.float32)
@@ -438,7 +484,8 @@ def gummi_fields(lights: list, pos, nrm, scene: Scene, st: RenderSettings) -> tu
     if not P or not any(o.closed for o in scene.objects):
         return gummi_e, gummi_t
     for i, L in enumerate(gl):
-        tmap = _gummi.thickness_map_for_light(L, scene, res=st.gummi_res, layers=st.gummi_layers)
+        tmap = _gummi.thickness_map_for_light(L, scene, res=st.gummi_res, layers=st.gummi_layers,
+                                              min_items=(raster_items or {}).get((st.gummi_res, st.gummi_res)))
         # with normals, thickness_at biases by one texel toward the right side per point
         gummi_t[:, i] = _gummi.thickness_at(tmap, pos, blur=st.gummi_blur, normals=nrm)
         gummi_e[:, i] = _gummi.gummi_light(L, pos, nrm) * L.gummi
@@ -716,7 +763,7 @@ def adaptive_on(st: RenderSettings, terms) -> bool:
 def build_static(packet, scene: Scene, photo, presets: dict[str, Preset], settings: RenderSettings | str = "final",
                  scale: float = 1.0, max_distance: dict[str, float] | None = None,
                  terms: frozenset[str] | None = None, lobes: int | None = None,
-                 shared_layout: bool = True) -> StaticPhoto:
+                 shared_layout: bool = True, raster_items: dict | None = None) -> StaticPhoto:
     """Everything about ``photo`` that material parameters do not change (see StaticPhoto).
 
     ``presets`` maps slot -> Preset (non-fitted settings such as texture scales and primvar
@@ -728,7 +775,8 @@ def build_static(packet, scene: Scene, photo, presets: dict[str, Preset], settin
     ``shared_layout``: the photo's cards and lights laid out like every photo of ``packet``
     (cards.card_layout, :func:`light_layout`: dark cards and unlit lights where this photo has
     fewer), so the packet's photos run one shade program; False: the photo's own only (a fit's
-    residual statics: the step shades the fit photos only).
+    residual statics: the step shades the fit photos only). ``raster_items``: a raster plan of
+    the views built with this one (:func:`raster_plan`); the same static data, fewer compiles.
     """
     st = RenderSettings.named(settings)
     units = packet.units if packet is not None else scene.units
@@ -737,9 +785,9 @@ def build_static(packet, scene: Scene, photo, presets: dict[str, Preset], settin
     lobes = used_lobes(pre) if lobes is None else int(lobes)
     if not 1 <= lobes <= len(LOBE_SECTIONS):
         raise LookdevError(f"lobes must be 1 to {len(LOBE_SECTIONS)}, got {lobes}", key="lobes")
-    H = max(1, int(round(photo.height * scale)))
-    W = max(1, int(round(photo.width * scale)))
-    rs = _camera_raster(scene, photo.camera, H, W, st.ss)
+    H, W = photo_size(photo, scale)
+    min_items = (raster_items or {}).get((H * st.ss, W * st.ss))
+    rs = _camera_raster(scene, photo.camera, H, W, st.ss, min_items=min_items)
     adaptive = adaptive_on(st, terms)
     if adaptive:
         first, weight, rest = _adaptive_split(rs)
@@ -776,7 +824,7 @@ def build_static(packet, scene: Scene, photo, presets: dict[str, Preset], settin
     jitter = jitter_fields(scene, g)
     e_diffuse = np.sum(e_light, axis=0).astype(np.float32) if lights else np.zeros((len(pos), 3), np.float32)
     spec_l, spec_e = specular_lights(lights if "specular" in terms else [], e_light, pos)
-    gummi_e, gummi_t = gummi_fields(lights if "gummi" in terms else [], pos, nrm, scene, st)
+    gummi_e, gummi_t = gummi_fields(lights if "gummi" in terms else [], pos, nrm, scene, st, raster_items)
     _warn_open_translucent(scene, slots, pre)
     cards = _cards.cards_for_photo(photo) if "cards" in terms else []
     if shared_layout and packet is not None and len(packet.photos) > 1:
@@ -803,7 +851,8 @@ def build_static(packet, scene: Scene, photo, presets: dict[str, Preset], settin
         depth = _depth.view_depth(scene, rs["clip"], (H * st.ss, W * st.ss), g["sub"], g["view"],
                                   fwd / np.linalg.norm(fwd), rs["near"], rs["far"], dome_radiance(photo),
                                   layers=st.gummi_layers,   # layer 0 is the camera raster already made
-                                  first=(rs["depth"].reshape(H * st.ss, W * st.ss), rs["tri"].reshape(H * st.ss, W * st.ss)))
+                                  first=(rs["depth"].reshape(H * st.ss, W * st.ss), rs["tri"].reshape(H * st.ss, W * st.ss)),
+                                  min_items=min_items)
     bounce_e = None
     if bounce is not None:   # food points only: a board does not light itself (planar) here
         food = np.array([o.closed for o in scene.objects], bool)[g["obj"]]
