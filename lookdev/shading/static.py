@@ -960,8 +960,7 @@ def camera_coverage(scene: Scene, photo, scale: float, ss: int) -> np.ndarray:
     one of its own on the fit's critical path (~1.5 s with an empty compile cache, issue 14). The
     sample points are the same; a sample exactly on a triangle edge may go to the other side.
     """
-    H = max(1, int(round(photo.height * scale)))
-    W = max(1, int(round(photo.width * scale)))
+    H, W = photo_size(photo, scale)
     ss = int(ss)
     offs = [(a + 0.5) / ss - 0.5 for a in range(ss)]
     covered = sum(_camera_raster(scene, photo.camera, H, W, 1, (dx, dy))["coverage"] for dy in offs for dx in offs)
