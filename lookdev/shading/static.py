@@ -182,7 +182,7 @@ def raster_plan(scene: Scene, views, scale: float, gummi_res: int | None = None)
     instead of one per bucket their counts fall in (potato-sphere's 320^2 image views and its
     128^2 light views: two programs each before; issue 14). Costs a triangle setup and a binning
     per view, no raster kernel; the static data are the same."""
-    clips: dict = {}   # (H, W) -> [(clip, faces), ...]
+    clips: dict = {}   # (H, W) -> [a function giving a view's (clip, faces), ...]: made only for sizes two views share
     for photo, ss in views:
         H, W = photo_size(photo, scale)
         clips.setdefault((H * ss, W * ss), []).append(lambda ph=photo, s=(H * ss, W * ss): _camera_clip(scene, ph.camera, *s)[:2])
