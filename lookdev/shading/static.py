@@ -340,11 +340,16 @@ def _light_split(e: np.ndarray, pix: np.ndarray, n_uni: int, H: int, W: int) -> 
 
 def _interp_vertex_attr(scene: Scene, g: dict, values_per_obj: list[np.ndarray | None], default: float) -> np.ndarray:
     """Interpolate a per-vertex scalar (one array per object, None = constant default) at the G-buffer."""
+    b = g["bary"]
+    if all(v is None for v in values_per_obj):
+        # no object binds it (most presets): the same products and sums with the constant, without
+        # the per-point gathers of faces and vertex values (bit-identical)
+        d = np.float32(default)
+        return (d * (1 - b[:, 0] - b[:, 1]) + d * b[:, 0] + d * b[:, 1]).astype(np.float32)
     vals = np.concatenate([v if v is not None else np.full(len(o.vertices), default, np.float32)
                            for o, v in zip(scene.objects, values_per_obj)]).astype(np.float32)
     _, F, _ = merged(scene)
     f = F[g["face"]]
-    b = g["bary"]
     return (vals[f[:, 0]] * (1 - b[:, 0] - b[:, 1]) + vals[f[:, 1]] * b[:, 0] + vals[f[:, 2]] * b[:, 1]).astype(np.float32)
 
 
@@ -375,6 +380,8 @@ def texture_fields(scene: Scene, g: dict, packet_objects: list, pre: dict[str, P
     P = len(g["pix"])
     out = {k: np.zeros(P, np.float32) for k in ("tex_cell", "tex_noise", "tex_brown")}
     for oi, o in enumerate(scene.objects):
+        if not any(_tex.used_fields(pre[o.slot].values)):
+            continue   # no pattern: no object-space transform of its points either (817k in a big render)
         sel = g["obj"] == oi
         if np.any(sel):
             po = _object_space(o, packet_objects[oi], g["pos"][sel])

@@ -242,6 +242,15 @@ def albedo(color, cell, cell_color, noise, noise_color, brown, brown_amount, bro
     return apply_jitter(a, jitter_hv[:, 0], jitter_hv[:, 1], hue, value)
 
 
+def used_fields(values: dict) -> tuple[bool, bool, bool]:
+    """Which of :func:`food_fields`' (cellular, noise, browning) fields a preset's value map can
+    show: one whose amounts are all 0 is not computed (and is 0)."""
+    v = values
+    return (v["texture.cellular_color"] > 0 or v["texture.cellular_scatter"] > 0,
+            v["texture.noise_color"] > 0 or v["texture.noise_scatter"] > 0,
+            v["browning.amount"] > 0)
+
+
 def food_fields(points_obj, values: dict):
     """The static texture fields of a preset at object-space points (N,3): (cellular F1, fBm
     noise, browning pattern), each (N,) float32 in [0, 1]; ``values`` a preset's value map
@@ -250,11 +259,12 @@ def food_fields(points_obj, values: dict):
     v = values
     zero = np.zeros(len(points_obj), np.float32)
     cell, noise, brown = zero, zero, zero
-    if v["texture.cellular_color"] > 0 or v["texture.cellular_scatter"] > 0:
+    use = used_fields(v)
+    if use[0]:
         cell = np.clip(np.asarray(cellular(points_obj / v["texture.cellular_scale"])[0], np.float32), 0, 1)
-    if v["texture.noise_color"] > 0 or v["texture.noise_scatter"] > 0:
+    if use[1]:
         noise = np.clip(np.asarray(fbm(points_obj / v["texture.noise_scale"]), np.float32) * 0.5 + 0.5, 0, 1)
-    if v["browning.amount"] > 0:
+    if use[2]:
         brown = np.asarray(fbm(points_obj / v["browning.scale"] + 17.3), np.float32)
         brown = np.clip((brown * 0.5 + 0.5 - 0.35) / 0.4, 0, 1)
     return cell, noise, brown
