@@ -46,32 +46,66 @@ def test_recursion_unit_gain_and_exact_variance(sigma):
     assert abs(np.sum(y * k * k) - sigma ** 2) < 2e-3 * sigma ** 2 + 1e-5
 
 
-@pytest.mark.parametrize("sigma", [0.3, 1.0, 3.0, 8.0, 20.0, 40.0])
-def test_closed_form_taps_are_the_recursion_in_float64(sigma):
-    # kernel_taps (partial fractions, float32) against the forward + backward recursion run by
-    # scipy's lfilter in float64 on a long line, with the same poles (also in float64). Long blurs
-    # (sigma 20, 40 voxels: poles near 1) are where a float32 recursion loses its taps.
+def _recursion_taps_f64(var, n):
+    """The first ``n`` taps of the forward + backward recursion (and identity blend) of per-axis
+    variance ``var``, all in float64 and independent of lookdev's solve: the pole scale q by
+    brentq on the cascade's variance sum 2 p / (1 - p)^2, the impulse response by scipy's lfilter
+    on a long line."""
     import math
 
-    var = sigma ** 2
+    from scipy.optimize import brentq
+
     hi, lo = max(var, S._MIN_FILTER_VAR), min(var, S._MIN_FILTER_VAR)
     var_f = hi * (1 + (lo / hi) ** 8) ** 0.125
-    log_q = float(S._solve_log_q(jnp.float32(var_f)))
-    poly = np.real(np.poly(np.exp(-S._LOG_POLES.astype(np.complex128) * math.exp(-log_q))))
-    L = 2000
+    lp = S._LOG_POLES.astype(np.complex128)
+
+    def variance(log_q):
+        x = lp * math.exp(-log_q)
+        return float(np.real(np.sum(0.5 / np.sinh(0.5 * x) ** 2)))   # = sum 2 p / (1 - p)^2, p = e^-x
+
+    log_q = brentq(lambda u: math.log(variance(u)) - math.log(var_f), math.log(0.45), 12.0, xtol=1e-15)
+    poly = np.real(np.poly(np.exp(-lp * math.exp(-log_q))))
+    L = 4000
     x = np.zeros(2 * L + 1)
     x[L] = 1
     y = lfilter([poly.sum()], poly, lfilter([poly.sum()], poly, x)[::-1])[::-1]
     y = x + (var / var_f) * (y - x)
-    taps = np.asarray(S.kernel_taps(200, jnp.float32(var)), np.float64)
-    np.testing.assert_allclose(taps, y[L:L + 200], rtol=0, atol=2e-7)
-    assert abs(taps[0] + 2 * taps[1:].sum() - (1.0 if sigma < 40 else y[L - 199:L + 200].sum())) < 1e-4
+    return y[L:L + n], y
 
 
-def test_closed_form_taps_gradients():
-    for var in (9.0, 900.0):
-        check_grads(lambda v: S.kernel_taps(64, v), (jnp.float32(var),), order=1, modes=["fwd", "rev"],
-                    eps=var * 1e-2, rtol=2e-2, atol=1e-6)
+@pytest.mark.parametrize("length", [200, 64])   # 200: the closed form; 64: the table (S._TABLE_LEN)
+@pytest.mark.parametrize("sigma", [0.0, 0.3, 0.7, 1.0, 3.0, 8.0, 20.0, 40.0])
+def test_taps_are_the_recursion_in_float64(sigma, length):
+    # kernel_taps (float32) against the forward + backward recursion run by scipy's lfilter in
+    # float64 on a long line, with the pole scale solved in float64. Long blurs (sigma 20, 40
+    # voxels: poles near 1) are where a float32 recursion loses its taps.
+    assert (length <= S._TABLE_LEN) == (length == 64)
+    want, y = _recursion_taps_f64(sigma ** 2, length)
+    taps = np.asarray(S.kernel_taps(length, jnp.float32(sigma ** 2)), np.float64)
+    np.testing.assert_allclose(taps, want, rtol=0, atol=2e-7)
+    if length == 200:
+        L = (len(y) - 1) // 2
+        assert abs(taps[0] + 2 * taps[1:].sum() - (1.0 if sigma < 40 else y[L - 199:L + 200].sum())) < 1e-4
+
+
+def test_tap_table_is_the_recursion_everywhere():
+    # 160 variances from 0 to 1e5 voxel^2, densest where the taps change fastest (short blurs): the
+    # table's read against the float64 recursion (it is within float32 rounding of the closed form)
+    var = np.concatenate([np.linspace(0, 3, 50), np.linspace(0.4, 0.9, 40), np.geomspace(3, 1e5, 70)])
+    for v in var:
+        want, _ = _recursion_taps_f64(float(v), S._TABLE_LEN)
+        got = np.asarray(S._table_taps(S._TABLE_LEN, jnp.float32(v)), np.float64)
+        np.testing.assert_allclose(got, want, rtol=0, atol=1.5e-7, err_msg=f"variance {v}")
+    # and it is the path a default grid's blur takes (64 voxels + 3)
+    np.testing.assert_array_equal(np.asarray(S.kernel_taps(67, jnp.float32(5.0))),
+                                  np.asarray(S._table_taps(67, jnp.float32(5.0))))
+
+
+@pytest.mark.parametrize("length", [200, 64])
+def test_taps_gradients(length):
+    for var in (0.3, 9.0, 900.0):
+        check_grads(lambda v: S.kernel_taps(length, v), (jnp.float32(var),), order=1, modes=["fwd", "rev"],
+                    eps=max(var * 1e-2, 1e-2), rtol=2e-2, atol=1e-6)
 
 
 @pytest.mark.parametrize("sigma", [2.0, 4.0])

@@ -270,7 +270,19 @@ def _filter_axis0(x, B, a, t, M):
 
 def kernel_taps(length: int, var_vox):
     """h[k], k = 0..length-1: the infinite-domain impulse response of the forward + backward
-    recursion (and identity blend) at offset k. (length,) float32.
+    recursion (and identity blend) at offset k. (length,) float32; differentiable in ``var_vox``.
+
+    Axes up to ``_TABLE_LEN`` voxels (every grid of the built-in qualities) read the taps from a
+    table of the closed form below, computed once in float64 (:func:`_table_taps`); longer axes
+    evaluate the closed form (:func:`closed_form_taps`). Both stay within 2e-7 of the recursion
+    run in float64 (``tests/test_scatter.py``)."""
+    if length <= _TABLE_LEN:
+        return _table_taps(length, var_vox)
+    return closed_form_taps(length, var_vox)
+
+
+def closed_form_taps(length: int, var_vox):
+    """:func:`kernel_taps` for any ``length``, evaluated in float32 (the table's source, in float64).
 
     In closed form, by partial fractions of the cascade's transfer function
     B^2 / (D(z) D(1/z)), D(z) = prod_i (1 - p_i z^-1), B = D(1) (the residues at its poles
@@ -319,6 +331,81 @@ def _tap_scale():
 
 
 _TAP_SCALE = _tap_scale()
+
+
+# The taps as a table (issue 14). In a fit's step program the closed form above (the pole scale's
+# Newton solve, the complex partial fractions and their derivative, for every blur) compiled to
+# about a quarter of the program's XLA time; a table read and a cubic compile to a few kernels.
+# The table holds the filter's taps h(v) and dh/dz at _TABLE_N values of z = log v, v >=
+# _MIN_FILTER_VAR the filter's own variance (the smooth max of _filter_poles; the identity blend t
+# is applied after the read, as in the closed form). Cubic Hermite interpolation in z is then
+# within float32 rounding of the float64 recursion (measured over 400 variances from 0 to 1e6:
+# at most 1.2e-7, median 2e-8; 128 nodes gave 1.4e-7). Above _TABLE_VMAX (sigma 1,000 voxels,
+# flat across any grid) the taps are those of _TABLE_VMAX.
+_TABLE_LEN = 72      # the default grids' longest axis is 64 + 3 voxels
+_TABLE_N = 192
+_TABLE_VMAX = 1e6
+
+
+def _filter_taps_f64(var_f: np.ndarray, length: int) -> np.ndarray:
+    """The closed form's filter taps (no identity blend) in float64: (len(var_f), length) for
+    filter variances var_f >= _MIN_FILTER_VAR (voxel^2). log q by Newton on the variance written
+    as sum_i 1 / (2 sinh^2(x_i / 2)), x_i = -log p_i (the closed form of _pole_scale_variance
+    without the cancellation of 1 - p near 1), then h[k] = sum_i c_i p_i^k (kernel_taps)."""
+    var_f = np.asarray(var_f, np.float64)
+    lp0 = _LOG_POLES.astype(np.complex128)
+
+    def log_var(u):
+        x = lp0[None, :] * np.exp(-u)[:, None]
+        return np.log(np.real(np.sum(0.5 / np.sinh(0.5 * x) ** 2, axis=1)))
+
+    u = np.log(0.455 * np.sqrt(var_f) + 0.09)
+    for _ in range(50):
+        g = log_var(u) - np.log(var_f)
+        u = u - g / ((log_var(u + 1e-7) - log_var(u - 1e-7)) / 2e-7)
+    if not np.all(np.abs(log_var(u) - np.log(var_f)) < 1e-12):
+        raise AssertionError("scatter taps table: the pole scale did not converge")
+    p = np.exp(-lp0[None, :] * np.exp(-u)[:, None])      # (N, 4)
+    B2 = np.prod(1.0 - p, axis=1) ** 2
+    k = np.arange(length)
+    h = np.zeros((len(var_f), length))
+    for i in range(0, _ORDER, 2):   # conjugate pairs: 2 Re(c_i p_i^k)
+        den = np.prod([1.0 - p[:, j] / p[:, i] for j in range(_ORDER) if j != i], axis=0) * \
+            np.prod([1.0 - p[:, i] * p[:, j] for j in range(_ORDER)], axis=0)
+        h += 2.0 * np.real((B2 / den)[:, None] * p[:, i:i + 1] ** k[None, :])
+    return h
+
+
+def _build_tap_table():
+    z = np.linspace(math.log(_MIN_FILTER_VAR), math.log(_TABLE_VMAX), _TABLE_N)
+    e = 1e-5   # central differences in z, in float64: truncation ~1e-11, far below float32
+    h = _filter_taps_f64(np.exp(z), _TABLE_LEN)
+    dh = (_filter_taps_f64(np.exp(z + e), _TABLE_LEN) - _filter_taps_f64(np.exp(z - e), _TABLE_LEN)) / (2 * e)
+    return float(z[0]), float(z[1] - z[0]), h.astype(np.float32), (dh * (z[1] - z[0])).astype(np.float32)
+
+
+_TABLE_Z0, _TABLE_DZ, _TABLE_H, _TABLE_DH = _build_tap_table()   # 55 KB each; ~30 ms at import
+
+
+def _table_taps(length: int, var_vox):
+    """:func:`kernel_taps` from the table (length <= _TABLE_LEN): the same smooth max and identity
+    blend as _filter_poles, the filter's taps by cubic Hermite interpolation in z."""
+    var = jnp.maximum(jnp.asarray(var_vox, jnp.float32), 0.0)
+    hi = jnp.maximum(var, _MIN_FILTER_VAR)
+    lo = jnp.minimum(var, _MIN_FILTER_VAR)
+    var_f = hi * (1.0 + (lo / hi) ** 8) ** 0.125
+    t = var / var_f
+    x = jnp.clip((jnp.log(var_f) - _TABLE_Z0) / _TABLE_DZ, 0.0, _TABLE_N - 1.0)
+    i = jnp.clip(jnp.floor(x), 0.0, _TABLE_N - 2.0)
+    f = x - i
+    i = i.astype(jnp.int32)
+    H, D = jnp.asarray(_TABLE_H[:, :length]), jnp.asarray(_TABLE_DH[:, :length])
+    f2 = f * f
+    f3 = f2 * f
+    h = ((2.0 * f3 - 3.0 * f2 + 1.0) * H[i] + (f3 - 2.0 * f2 + f) * D[i] +
+         (3.0 * f2 - 2.0 * f3) * H[i + 1] + (f3 - f2) * D[i + 1])
+    delta = (jnp.arange(length) == 0).astype(jnp.float32)
+    return delta + t * (h - delta)
 
 
 @functools.partial(jax.jit, static_argnums=0)
