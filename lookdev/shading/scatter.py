@@ -36,7 +36,8 @@ from the Triggs & Sdika (2006) initial state for a zero continuation, computed b
 the K x K Stein equation M = G M F + B e1 e1^T F. The result equals the infinite-domain
 filter of the zero-extended grid, restricted to the grid. Because of that, each axis's
 operator is the Toeplitz matrix of the 1D impulse response; ``iir_gaussian`` by default
-builds it with the recursion (one scan over L scalars) and applies it as three small matrix
+builds it from the response's taps (``kernel_taps``: the partial-fraction closed form, read
+from a float64 table of it for axes up to 72 voxels) and applies it as three small matrix
 products (about 4x faster forward + backward than scanning the grid on a 2-core CPU, same
 numbers to float32 rounding; method="scan" runs the recursion over the grid itself).
 """
