@@ -204,16 +204,22 @@ def _solve_log_q(var):
     return u - (logv(u) - jnp.log(var)) / jax.lax.stop_gradient(dlogv(u))
 
 
-def _filter_poles(var):
-    """(1/q, t): the recursion's poles are p_i = d_i^(-1/q), i.e. -log p_i = _LOG_POLES_i / q; t
-    the identity blend; for per-axis variance ``var`` (voxel^2). See :func:`_coefficients`."""
+def _filter_variance(var):
+    """(var_f, t): the filter's own variance, a smooth max(var, _MIN_FILTER_VAR), and the identity
+    blend t = var / var_f that keeps the pass's variance exactly ``var`` (voxel^2, >= 0)."""
     var = jnp.maximum(var, 0.0)
     # smooth max(var, MIN) = (var^8 + MIN^8)^(1/8), written so that a huge var (a scatter
     # distance far beyond the grid) does not overflow float32 (inf value, NaN gradient)
     hi = jnp.maximum(var, _MIN_FILTER_VAR)
     lo = jnp.minimum(var, _MIN_FILTER_VAR)
     var_f = hi * (1.0 + (lo / hi) ** 8) ** 0.125
-    t = var / var_f
+    return var_f, var / var_f
+
+
+def _filter_poles(var):
+    """(1/q, t): the recursion's poles are p_i = d_i^(-1/q), i.e. -log p_i = _LOG_POLES_i / q; t
+    the identity blend; for per-axis variance ``var`` (voxel^2). See :func:`_coefficients`."""
+    var_f, t = _filter_variance(var)
     return jnp.exp(-_solve_log_q(var_f)), t
 
 
@@ -338,8 +344,8 @@ _TAP_SCALE = _tap_scale()
 # Newton solve, the complex partial fractions and their derivative, for every blur) compiled to
 # about a quarter of the program's XLA time; a table read and a cubic compile to a few kernels.
 # The table holds the filter's taps h(v) and dh/dz at _TABLE_N values of z = log v, v >=
-# _MIN_FILTER_VAR the filter's own variance (the smooth max of _filter_poles; the identity blend t
-# is applied after the read, as in the closed form). Cubic Hermite interpolation in z is then
+# _MIN_FILTER_VAR the filter's own variance (the smooth max of _filter_variance; the identity
+# blend t is applied after the read, as in the closed form). Cubic Hermite interpolation in z is then
 # within float32 rounding of the float64 recursion (measured over 400 variances from 0 to 1e6:
 # at most 1.2e-7, median 2e-8; 128 nodes gave 1.4e-7). Above _TABLE_VMAX (sigma 1,000 voxels,
 # flat across any grid) the taps are those of _TABLE_VMAX.
@@ -390,12 +396,8 @@ _TABLE_Z0, _TABLE_DZ, _TABLE_H, _TABLE_DH = _build_tap_table()   # 55 KB each; ~
 
 def _table_taps(length: int, var_vox):
     """:func:`kernel_taps` from the table (length <= _TABLE_LEN): the same smooth max and identity
-    blend as _filter_poles, the filter's taps by cubic Hermite interpolation in z."""
-    var = jnp.maximum(jnp.asarray(var_vox, jnp.float32), 0.0)
-    hi = jnp.maximum(var, _MIN_FILTER_VAR)
-    lo = jnp.minimum(var, _MIN_FILTER_VAR)
-    var_f = hi * (1.0 + (lo / hi) ** 8) ** 0.125
-    t = var / var_f
+    blend as the closed form (_filter_variance), the filter's taps by cubic Hermite interpolation in z."""
+    var_f, t = _filter_variance(jnp.asarray(var_vox, jnp.float32))
     x = jnp.clip((jnp.log(var_f) - _TABLE_Z0) / _TABLE_DZ, 0.0, _TABLE_N - 1.0)
     i = jnp.clip(jnp.floor(x), 0.0, _TABLE_N - 2.0)
     f = x - i
