@@ -123,6 +123,68 @@ def test_large_triangles_and_clipping_match_brute_force():
     np.testing.assert_allclose(np.asarray(r.bary)[cov], bary[cov][:, 1:], atol=2e-4)
 
 
+def _unbalanced_buckets(clip, faces, res):
+    """Each tile class's padded size as the triangle set-up's own counts give it, before
+    raster._rebalance moves anything (the program the view compiled before it)."""
+    V, F = len(clip), len(faces)
+    cp = np.zeros((raster._bucket(V + 1, 2048), 4), np.float32)
+    cp[:V], cp[V:, 3] = clip, 1.0
+    fp = raster._pad_bucket(np.asarray(faces, np.int32), raster._bucket(F + 1, 2048), 0)
+    out = raster._tri_setup(jnp.asarray(cp), jnp.asarray(fp), jnp.zeros((3, 3, 16), jnp.float32),
+                            jnp.full((16,), -1, jnp.int32), jnp.asarray([res, res], jnp.int32), cull=None)
+    return [raster._item_bucket(n) for n in np.asarray(out[3][4][0])]
+
+
+def test_tile_classes_rebalanced_into_padding_match_brute_force():
+    # 5,120 triangles at 96^2: the 4x4 class has 742 work items, a 1,024 pad; moving some of its
+    # triangles into the other classes' padding gets it to 512, and the raster stays exact
+    m = trimesh.creation.icosphere(subdivisions=4)
+    V = np.asarray(m.vertices, np.float32)
+    F = np.asarray(m.faces, np.int32)
+    view = camera.view_matrix([0.3, 0.5, 2.2], [0, 0, 0], [0, 1, 0])
+    clip = np.asarray(camera.to_clip(V, view, camera.perspective(60, 1.0, 0.1, 10)), np.float32)
+    res = 96
+    before = _unbalanced_buckets(clip, F, res)
+    sizes = raster.tile_items(clip, F, (res, res))
+    assert before == [4096, 8192, 1024, 512]
+    assert sizes == (4096, 8192, 512, 512)
+    r = raster.rasterize(clip, F, (res, res))
+    tri, bary, depth, amb = brute_force(clip, F, res, res)
+    ok = ~amb
+    assert ok.mean() > 0.9
+    np.testing.assert_array_equal(np.asarray(r.tri_id)[ok], tri[ok])
+    cov = ok & (tri >= 0)
+    assert cov.sum() > 3000
+    # (float32 barycentrics of grazing slivers at the limb: one pixel of 5,190 is 1.1e-3 off)
+    np.testing.assert_allclose(np.asarray(r.bary)[cov], bary[cov][:, 1:], atol=1.5e-3)
+    np.testing.assert_allclose(np.asarray(r.depth)[cov], depth[cov], atol=1e-5)
+
+
+def test_rebalance_moves_triangles_only_into_padding():
+    # 600 triangles with 3x3 boxes in the 4x4 class (one tile each: 600 items, a 1,024 pad), 100
+    # with 2x2 boxes in the 2x2 class (100 items, 412 of padding) and 512 with 8x8 boxes filling
+    # the 8x8 class's 512; the empty 1x1 class pads to 512
+    nx = np.array([3] * 600 + [2] * 100 + [8] * 512, np.int32)
+    ny = nx.copy()
+    cls = np.array([2] * 600 + [1] * 100 + [3] * 512, np.int32)
+    nt = np.ones(len(cls), np.int64)
+    per_class = np.array([[0, 100, 600, 512], [0, 100, 600, 512]], np.int32)
+    c2, n2 = raster._rebalance(cls, nt, nx, ny, per_class)
+    # every triangle keeps a tiling of its whole box in its (new) class
+    for c in range(4):
+        sel = c2 == c
+        np.testing.assert_array_equal(n2[sel], raster._class_tiles(nx[sel], ny[sel], c))
+    count = np.bincount(c2, weights=n2, minlength=4)
+    assert [raster._item_bucket(n) for n in count] == [512, 512, 512, 512]   # the 4x4 class halved, none grew
+    # the fewest moved, 88, into the 2x2 class at 4 tiles each (the 1x1 class would need 9 each:
+    # 792 items, more than its 512)
+    assert list(count) == [0, 100 + 88 * 4, 512, 512]
+    assert np.array_equal(cls, [2] * 600 + [1] * 100 + [3] * 512)   # the inputs are not changed
+    c3, n3 = raster._rebalance(cls, nt, nx, ny, per_class)
+    np.testing.assert_array_equal(c2, c3)
+    np.testing.assert_array_equal(n2, n3)
+
+
 def test_watertight_shared_edges():
     # a fan of triangles around a centre: every covered pixel exactly once, no holes
     n = 17

@@ -46,8 +46,9 @@ def test_planned_views_share_one_program_and_give_the_same_rasters(monkeypatch):
 
 def test_potato_spheres_views_are_planned_to_one_program_per_size():
     """potato-sphere's four photos at the images' 2x2 supersampling (320^2 camera views) and their
-    Gummi lights' 128^2 thickness-map views: at each size the views' own tile items fall in two
-    buckets (two programs before the plan); the plan is their elementwise maximum."""
+    Gummi lights' 128^2 thickness-map views: the camera views' own tile items fall in two buckets
+    (two programs without the plan; the lights' fall in one since raster._rebalance, two before);
+    at each size the plan is the views' elementwise maximum."""
     from lookdev.shading import gummi, static
 
     pk = load_packet(ROOT / "references" / "potato-sphere")
@@ -61,7 +62,7 @@ def test_potato_spheres_views_are_planned_to_one_program_per_size():
         for L in static._gummi_lights(static.photo_lights(ph)):
             frame, V, F = gummi.light_view(L, scene, 128)
             lights.add(raster.tile_items(frame.clip(V), F, (128, 128)))
+    assert len(cams) == 2, cams
     for size, own in (((320, 320), cams), ((128, 128), lights)):
-        assert len(own) == 2, own
         assert tuple(np.max(list(own), axis=0)) == plan[size]
     assert shading.raster_plan(scene, views[:1], 1.0) == {}     # one camera view, no Gummi: nothing to share

@@ -101,10 +101,77 @@ def _item_bucket(n: int) -> int:
     """Padded size of one tile class's work items in a kernel launch: a power of two (at least
     512) up to _COARSE_ITEMS, then :func:`_bucket`. Why coarse: the photos of a packet differ in
     how many (triangle, tile) items each class gets, and with 8 steps per octave potato-sphere's
-    four draft photos compiled six raster kernels; dummy items cost next to nothing at these
-    sizes, and each kernel compile saved is ~0.9 s with an empty compile cache."""
+    four draft photos compiled six raster kernels, and each kernel compile saved is ~0.9 s with
+    an empty compile cache. A dummy item costs about what a real one does (8 steps per octave
+    instead: the 5,120-triangle benchmark 4.6 -> 3.6 ms, but potato-sphere's cold fit and
+    ``make demo`` 4-7 s slower, three more raster programs): :func:`_rebalance` fills the padding
+    instead."""
     n = max(int(n), 512)
     return 1 << (n - 1).bit_length() if n <= _COARSE_ITEMS else _bucket(n, 512)
+
+
+def _class_tiles(nx, ny, c):
+    """Tiles of class ``c`` (side _TILES[c]) covering boxes of nx x ny pixels: (n,) int64."""
+    k = _TILES[c]
+    return ((nx.astype(np.int64) + k - 1) // k) * ((ny.astype(np.int64) + k - 1) // k)
+
+
+def _rebalance(cls, nt, nx, ny, per_class):
+    """Move triangles between tile classes so that a class's work items fit a smaller bucket.
+
+    cls (T,) i32 tile class per triangle (-1: none), nt (T,) its tiles, nx / ny (T,) i32 its box
+    in pixels, per_class (2, C) i32 work items and triangles per class -> (cls, nt), new arrays
+    where anything moved. Each class pads to :func:`_item_bucket` of its count, and a padding item
+    costs about what a real one does (its gathers, k*k pixel tests and scatter: ~4 ns per unit of
+    ``_TILE_COST + k*k`` here): a class just over a power of two runs nearly twice its work
+    (5,120 triangles at 256^2: the 4x4 class's 8,390 items padded to 16,384). A class that can drop
+    to the bucket below by moving some triangles into another class's padding (where they cost
+    no more than the padding did) does so, the triangles with the fewest items added per item
+    removed first; only where the padding saved outweighs this search (~30 ns a candidate
+    triangle). Any tile size covers a triangle's box, so the triangle ids and barycentrics are
+    the same; a depth may differ in its last bit (the tile classes' loops round the plane
+    equation alike only up to LLVM's vectorisation). The buckets stay :func:`_item_bucket`'s
+    (programs are shared as before). Deterministic: stable orders only. Views so large that a
+    class runs in windows are left alone."""
+    count = np.asarray(per_class[0], np.int64).copy()
+    ntri = np.asarray(per_class[1], np.int64)
+    C = len(_TILES)
+    bucket = [_item_bucket(n) for n in count]
+    weight = [_TILE_COST + k * k for k in _TILES]
+    if any(count[c] > _WINDOW // (k * k) for c, k in enumerate(_TILES)):
+        return cls, nt
+    copied = False
+    # the classes whose halved bucket saves most padding first
+    for c in sorted(range(C), key=lambda c: -bucket[c] * weight[c]):
+        target = bucket[c] // 2   # power-of-two buckets up to _COARSE_ITEMS (the fine ones above pad little)
+        need = int(count[c]) - target
+        if bucket[c] > _COARSE_ITEMS or target < 512 or need <= 0 or target * weight[c] < 16 * ntri[c]:
+            continue
+        if not copied:
+            cls, nt, copied = np.array(cls, np.int32), np.array(nt, np.int64), True
+        idx = np.nonzero(cls == c)[0]
+        gain = nt[idx]
+        for c2 in sorted(range(C), key=lambda c2: -(bucket[c2] - count[c2])):   # the most padding to fill first
+            slack = bucket[c2] - int(count[c2])
+            if c2 == c or slack <= 0:
+                continue
+            add = _class_tiles(nx[idx], ny[idx], c2)
+            # fewest items added per item removed first: an int16 key (numpy's stable sort of it is a radix sort)
+            key = np.minimum(add * 64 // np.maximum(gain, 1), 32767).astype(np.int16)
+            order = np.argsort(key, kind="stable")
+            g = np.cumsum(gain[order])
+            n = int(np.searchsorted(g, need)) + 1   # the fewest triangles that remove `need` items
+            if n > len(order):
+                break   # the class cannot get there
+            added = int(add[order[:n]].sum())
+            if added <= slack:
+                moved = idx[order[:n]]
+                cls[moved], nt[moved] = c2, add[order[:n]]
+                count[c] -= int(g[n - 1])
+                count[c2] += added
+                bucket[c] = _item_bucket(count[c])
+                break
+    return cls, nt
 
 
 def _concrete(a, name):
@@ -257,7 +324,11 @@ def _tri_setup(clip, faces, ex, ex_id, hw, *, cull):
         cls = jnp.where(better, c, cls)
         ntiles = jnp.where(better, n_k, ntiles)
     # (two outputs: stacked into one array, XLA:CPU computed them 7x slower at 82k triangles)
-    tiles = (jnp.where(keep, cls, -1), jnp.where(keep, ntiles, 0))
+    cls, ntiles = jnp.where(keep, cls, -1), jnp.where(keep, ntiles, 0)
+    # per class: work items and triangles (for _rebalance)
+    per_class = jnp.zeros((2, len(_TILES)), jnp.int32).at[:, jnp.maximum(cls, 0)].add(
+        jnp.stack([ntiles, keep.astype(jnp.int32)]))
+    tiles = (cls, ntiles, nx, ny, per_class)
     return tuple(table), (j0, i0, jnp.maximum(nx, 1)), orig, tiles
 
 
@@ -503,7 +574,8 @@ def _raster(clip, faces, resolution, depth_floor, cull, depth_eps, with_bary, mi
     dummy = F  # a padding face: degenerate, never covers
 
     # work items (tri, local tile number), grouped by tile class, triangles in increasing order
-    cls_np, nt_np = jax.device_get(tiles)
+    cls_np, nt_np, nx_np, ny_np, per_class = jax.device_get(tiles)
+    cls_np, nt_np = _rebalance(cls_np, nt_np, nx_np, ny_np, per_class)
     sel = np.nonzero(cls_np >= 0)[0]
     c_sel = cls_np[sel]
     sel = sel[np.argsort(c_sel, kind="stable")].astype(np.int32)
