@@ -103,9 +103,9 @@ def _item_bucket(n: int) -> int:
     how many (triangle, tile) items each class gets, and with 8 steps per octave potato-sphere's
     four draft photos compiled six raster kernels, and each kernel compile saved is ~0.9 s with
     an empty compile cache. A dummy item costs about what a real one does (8 steps per octave
-    instead: the 5,120-triangle benchmark 4.6 -> 3.6 ms, but potato-sphere's cold fit and
-    ``make demo`` 4-7 s slower, three more raster programs): :func:`_rebalance` fills the padding
-    instead."""
+    instead, in one process: the 5,120-triangle benchmark 4.6 -> 3.6 ms; but potato-sphere's
+    empty-cache fit 1.8-6.2 s and ``make demo`` ~7 s slower, 8 raster programs instead of 5, two
+    runs each): :func:`_rebalance` fills the padding instead."""
     n = max(int(n), 512)
     return 1 << (n - 1).bit_length() if n <= _COARSE_ITEMS else _bucket(n, 512)
 
