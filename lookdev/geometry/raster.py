@@ -145,6 +145,8 @@ def _rebalance(cls, nt, nx, ny, per_class):
     for c in sorted(range(C), key=lambda c: -bucket[c] * weight[c]):
         target = bucket[c] // 2   # power-of-two buckets up to _COARSE_ITEMS (the fine ones above pad little)
         need = int(count[c]) - target
+        # worth it when the padding saved (~4 ns a unit) beats the search (~30 ns a candidate, twice
+        # for a second class tried): 4 * target * weight >= 2 * 30 * ntri
         if bucket[c] > _COARSE_ITEMS or target < 512 or need <= 0 or target * weight[c] < 16 * ntri[c]:
             continue
         if not copied:
