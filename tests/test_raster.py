@@ -169,18 +169,18 @@ def test_rebalance_moves_triangles_only_into_padding():
     cls = np.array([2] * 600 + [1] * 100 + [3] * 512, np.int32)
     nt = np.ones(len(cls), np.int64)
     per_class = np.array([[0, 100, 600, 512], [0, 100, 600, 512]], np.int32)
-    c2, n2 = raster._rebalance(cls, nt, nx, ny, per_class)
+    c2, n2 = raster._rebalance(cls, nt, lambda: (nx, ny), per_class)
     # every triangle keeps a tiling of its whole box in its (new) class
     for c in range(4):
         sel = c2 == c
-        np.testing.assert_array_equal(n2[sel], raster._class_tiles(nx[sel], ny[sel], c))
+        np.testing.assert_array_equal(n2[sel], raster._box_tiles(nx[sel], ny[sel], raster._TILES[c]))
     count = np.bincount(c2, weights=n2, minlength=4)
     assert [raster._item_bucket(n) for n in count] == [512, 512, 512, 512]   # the 4x4 class halved, none grew
     # the fewest moved, 88, into the 2x2 class at 4 tiles each (the 1x1 class would need 9 each:
     # 792 items, more than its 512)
     assert list(count) == [0, 100 + 88 * 4, 512, 512]
     assert np.array_equal(cls, [2] * 600 + [1] * 100 + [3] * 512)   # the inputs are not changed
-    c3, n3 = raster._rebalance(cls, nt, nx, ny, per_class)
+    c3, n3 = raster._rebalance(cls, nt, lambda: (nx, ny), per_class)
     np.testing.assert_array_equal(c2, c3)
     np.testing.assert_array_equal(n2, n3)
 

@@ -110,17 +110,18 @@ def _item_bucket(n: int) -> int:
     return 1 << (n - 1).bit_length() if n <= _COARSE_ITEMS else _bucket(n, 512)
 
 
-def _class_tiles(nx, ny, c):
-    """Tiles of class ``c`` (side _TILES[c]) covering boxes of nx x ny pixels: (n,) int64."""
-    k = _TILES[c]
-    return ((nx.astype(np.int64) + k - 1) // k) * ((ny.astype(np.int64) + k - 1) // k)
+def _box_tiles(nx, ny, k: int):
+    """Tiles of side ``k`` covering boxes of nx x ny pixels (numpy or JAX integer arrays, in
+    their dtype): the triangle set-up's cost model and :func:`_rebalance` count alike."""
+    return ((nx + k - 1) // k) * ((ny + k - 1) // k)
 
 
-def _rebalance(cls, nt, nx, ny, per_class):
+def _rebalance(cls, nt, boxes, per_class):
     """Move triangles between tile classes so that a class's work items fit a smaller bucket.
 
-    cls (T,) i32 tile class per triangle (-1: none), nt (T,) its tiles, nx / ny (T,) i32 its box
-    in pixels, per_class (2, C) i32 work items and triangles per class -> (cls, nt), new arrays
+    cls (T,) i32 tile class per triangle (-1: none), nt (T,) its tiles, boxes: a function
+    giving (nx, ny) (T,) i32, each triangle's box in pixels (fetched only when something may
+    move), per_class (2, C) i32 work items and triangles per class -> (cls, nt), new arrays
     where anything moved. Each class pads to :func:`_item_bucket` of its count, and a padding item
     costs about what a real one does (its gathers, k*k pixel tests and scatter: ~4 ns per unit of
     ``_TILE_COST + k*k`` here): a class just over a power of two runs nearly twice its work
@@ -151,13 +152,14 @@ def _rebalance(cls, nt, nx, ny, per_class):
             continue
         if not copied:
             cls, nt, copied = np.array(cls, np.int32), np.array(nt, np.int64), True
+            nx, ny = (np.asarray(b, np.int64) for b in boxes())
         idx = np.nonzero(cls == c)[0]
         gain = nt[idx]
         for c2 in sorted(range(C), key=lambda c2: -(bucket[c2] - count[c2])):   # the most padding to fill first
             slack = bucket[c2] - int(count[c2])
             if c2 == c or slack <= 0:
                 continue
-            add = _class_tiles(nx[idx], ny[idx], c2)
+            add = _box_tiles(nx[idx], ny[idx], _TILES[c2])
             # fewest items added per item removed first: an int16 key (numpy's stable sort of it is a radix sort)
             key = np.minimum(add * 64 // np.maximum(gain, 1), 32767).astype(np.int16)
             order = np.argsort(key, kind="stable")
@@ -257,7 +259,8 @@ def _tri_setup(clip, faces, ex, ex_id, hw, *, cull):
     [ax, ay, s*dx, s*dy], then the three vertex NDC depths; meta: tuple (j0, i0, nx) (T,) i32
     (bounding box of pixel centres); orig (T,) i32 the face id of each row; tiles: tuple of
     (T,) i32 [tile class (index into _TILES, -1 = no pixels), tiles of that class covering the
-    box]. T = Fp + Ep.
+    box, the box's width nx and height ny in pixels], then (2, len(_TILES)) i32 the work items
+    and the triangles of each class (for :func:`_rebalance`). T = Fp + Ep.
     """
     x, y, z, w = clip[:, 0], clip[:, 1], clip[:, 2], clip[:, 3]
     code = (
@@ -319,7 +322,7 @@ def _tri_setup(clip, faces, ex, ex_id, hw, *, cull):
     cls = jnp.zeros(nx.shape, jnp.int32)
     ntiles = jnp.zeros(nx.shape, jnp.int32)
     for c, k in enumerate(_TILES):
-        n_k = ((nx + k - 1) // k) * ((ny + k - 1) // k)
+        n_k = _box_tiles(nx, ny, k)
         cost = n_k.astype(jnp.float32) * (_TILE_COST + k * k)
         better = cost < best_cost
         best_cost = jnp.where(better, cost, best_cost)
@@ -576,8 +579,8 @@ def _raster(clip, faces, resolution, depth_floor, cull, depth_eps, with_bary, mi
     dummy = F  # a padding face: degenerate, never covers
 
     # work items (tri, local tile number), grouped by tile class, triangles in increasing order
-    cls_np, nt_np, nx_np, ny_np, per_class = jax.device_get(tiles)
-    cls_np, nt_np = _rebalance(cls_np, nt_np, nx_np, ny_np, per_class)
+    cls_np, nt_np, per_class = jax.device_get((tiles[0], tiles[1], tiles[4]))
+    cls_np, nt_np = _rebalance(cls_np, nt_np, lambda: jax.device_get(tiles[2:4]), per_class)
     sel = np.nonzero(cls_np >= 0)[0]
     c_sel = cls_np[sel]
     sel = sel[np.argsort(c_sel, kind="stable")].astype(np.int32)
