@@ -4,6 +4,7 @@ a fit's statics plan the camera and Gummi light views they share (``shading.rast
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import trimesh
 
 from lookdev import shading
@@ -66,3 +67,63 @@ def test_potato_spheres_views_are_planned_to_one_program_per_size():
     for size, own in (((320, 320), cams), ((128, 128), lights)):
         assert tuple(np.max(list(own), axis=0)) == plan[size]
     assert shading.raster_plan(scene, views[:1], 1.0) == {}     # one camera view, no Gummi: nothing to share
+
+
+def test_a_fits_level_plans_its_coverage_views_and_both_its_builds_as_one():
+    """chicken-slab's one-level draft fit: its fit photos' residual statics (one sample per pixel,
+    160^2) and the shifted 160^2 views of their "fully covered" mask (``shading.coverage_views``)
+    are built first, the holdout's and the images' statics (320^2) beside the solve; both builds
+    raster the photos' Gummi light maps at 128^2. ``fitter.level_views`` of both builds, planned
+    together, give each size one program: the shifted views alone fall in a bucket of their own,
+    and the two builds' light views planned apart in two."""
+    from lookdev.fitting import fitter
+    from lookdev.io.preset import load_preset
+    from lookdev.shading import gummi, static
+
+    pk = load_packet(ROOT / "references" / "chicken-slab")
+    scene = build_scene(pk)
+    settings = fitter.level_settings("draft", True)
+    presets = {"chicken": load_preset(ROOT / "materials" / "generic.toml")}
+    fits = [ph for ph in pk.photos if ph.role == "fit"]
+    views = fitter.level_views(fits, settings, 1, images=False) + fitter.level_views(pk.photos, settings)
+    assert sum(len(v) == 3 for v in views) == 4 * len(fits)   # ss 2: four shifted views a fit photo
+    plan = fitter.level_plan(scene, views, presets, settings, 1.0)
+    assert sorted(plan) == [(128, 128), (160, 160), (320, 320)]
+
+    def items(ph, size, shift=(0.0, 0.0)):
+        return raster.tile_items(*static._camera_clip(scene, ph.camera, *size, shift)[:2], size)
+
+    residual = {items(ph, (160, 160)) for ph in fits}
+    shifted = {items(ph, (160, 160), v[2]) for ph in fits for v in shading.coverage_views(ph, 2)}
+    # unplanned, a shifted view runs at its own sizes: another program than the residual's plan
+    assert shifted - {tuple(np.max(list(residual), axis=0))}   # measured: (8192, 8192, 512, 512)
+    assert tuple(np.max(list(residual | shifted), axis=0)) == plan[(160, 160)]
+    lights = {}
+    for ph in pk.photos:
+        for L in static._gummi_lights(static.photo_lights(ph)):
+            frame, V, F = gummi.light_view(L, scene, settings.gummi_res)
+            lights[(ph.name, id(L))] = raster.tile_items(frame.clip(V), F, (128, 128))
+    assert tuple(np.max(list(lights.values()), axis=0)) == plan[(128, 128)]
+
+
+@pytest.mark.parametrize("packet", ["chicken-slab", "soymilk-jelly"])
+def test_a_fits_first_level_runs_one_raster_program_per_size(monkeypatch, packet):
+    """The builds ``fitter.fit`` runs for a one-level fit's first level, the fit photos' now and
+    the rest beside the solve: every raster call of one size runs at the same work-item sizes, one
+    compiled program each. Before the shared plan: chicken-slab two at 160^2 (the shifted coverage
+    views'), soymilk-jelly two at 128^2 (each build planned its own Gummi light maps)."""
+    from lookdev.fitting import fitter
+
+    plan = fitter.plan_fit(ROOT / "references" / packet, ROOT / "materials" / "generic.toml")
+    seen: dict = {}
+    real = raster._raster_one_stored
+
+    def recorded(args, sizes, H, W, with_bary):   # the real raster, its sizes noted
+        seen.setdefault((H, W), set()).add(sizes)
+        return real(args, sizes, H, W, with_bary)
+
+    monkeypatch.setattr(raster, "_raster_one_stored", recorded)
+    levels0, pending, items = fitter.build_level0(plan.packet, plan, "draft", fitter.RESIDUAL_SS)
+    assert pending is not None and len(pending.levels.result()) == len(plan.packet.photos)
+    assert sorted(seen) == [(128, 128), (160, 160), (320, 320)]
+    assert {size: sizes for size, sizes in seen.items()} == {size: {items[size]} for size in seen}

@@ -176,13 +176,37 @@ def residual_settings(settings, residual_ss: int | None):
     return dataclasses.replace(settings, ss=int(residual_ss))
 
 
+def level_views(photos, settings, residual_ss: int | None = None, images: bool = True) -> list:
+    """Every camera view :func:`build_levels` rasterizes for ``photos`` (same arguments), as
+    ``shading.raster_plan`` takes them: each photo's static, a fit photo's images' static where
+    its residual samples fewer points, or else the shifted views of its "fully covered" mask."""
+    from .. import shading
+
+    fit_settings = residual_settings(settings, residual_ss)
+    views = [(ph, fit_settings.ss if ph.role == "fit" else settings.ss) for ph in photos]
+    for ph in photos:
+        if ph.role == "fit" and fit_settings is not settings:
+            views += [(ph, settings.ss)] if images else shading.coverage_views(ph, settings.ss)
+    return views
+
+
+def level_plan(scene, views, presets, settings, scale, keys=()) -> dict:
+    """``shading.raster_plan`` of ``views`` (:func:`level_views`, of one level's builds together)
+    with the Gummi maps that ``presets`` and ``keys`` switch on."""
+    from .. import shading
+
+    terms = shading.used_terms(presets) | shading.terms_of_keys(keys)
+    return shading.raster_plan(scene, views, scale, settings.gummi_res if "gummi" in terms else None)
+
+
 def build_levels(pk, scene, photos, presets, settings, scale, max_distance, exp_index, keys=(),
-                 residual_ss: int | None = None, images: bool = True) -> list[PhotoLevel]:
+                 residual_ss: int | None = None, images: bool = True, raster_items: dict | None = None) -> list[PhotoLevel]:
     """Static data, the photo and its masks at one level, for each of ``photos`` (two threads):
     the optional terms and scatter lobes the presets use, and those fitting ``keys`` can switch on.
     A fit photo's residual static is built at ``residual_ss`` supersamples (None: ``settings``'),
     and, when that differs and ``images``, its images' static at ``settings`` too (``images``
-    False: the caller builds those, ``PhotoLevel.image_static`` stays None)."""
+    False: the caller builds those, ``PhotoLevel.image_static`` stays None). ``raster_items``:
+    the level's raster plan, when other builds share it (None: :func:`level_plan` of these views)."""
     from .. import shading
     from ..io.packet import load_photo_and_mask
 
@@ -191,9 +215,9 @@ def build_levels(pk, scene, photos, presets, settings, scale, max_distance, exp_
     fit_settings = residual_settings(settings, residual_ss)
 
     # every camera view these photos' statics rasterize, and a raster plan for the sizes they share
-    views = [(ph, fit_settings.ss if ph.role == "fit" else settings.ss) for ph in photos]
-    views += [(ph, settings.ss) for ph in photos if ph.role == "fit" and images and fit_settings is not settings]
-    raster_items = shading.raster_plan(scene, views, scale, settings.gummi_res if "gummi" in terms else None)
+    if raster_items is None:
+        raster_items = level_plan(scene, level_views(photos, settings, residual_ss, images), presets, settings,
+                                  scale, keys)
 
     def static(ph, st_):
         # the images' statics share the packet's card and light layout (one shade program for every photo's
@@ -214,7 +238,7 @@ def build_levels(pk, scene, photos, presets, settings, scale, max_distance, exp_
             # "fully covered" at the images' supersampling too: one sample per pixel calls a rim
             # pixel covered when its centre is, while the photo there mixes food and background
             cov = np.minimum(cov, shading.coverage(extra) if extra is not None else
-                             shading.camera_coverage(scene, ph, scale, settings.ss))
+                             shading.camera_coverage(scene, ph, scale, settings.ss, raster_items.get(shape)))
         return PhotoLevel(ph, st, img, (m >= COVERED) & (cov >= COVERED), m >= 0.5, exp_index.get(ph.name, -1), extra)
 
     if len(photos) < 2 or BUILD_THREADS < 2:
@@ -237,7 +261,7 @@ class Pending:
     seconds: list
 
 
-def build_levels_later(pk, scene, photos, presets, settings, scale, keys=()) -> Pending:
+def build_levels_later(pk, scene, photos, presets, settings, scale, keys=(), raster_items: dict | None = None) -> Pending:
     """:func:`build_levels` of ``photos`` on a thread, so a one-level fit's holdout photos (the
     solve never reads them) are built while the fit photos' solve traces and compiles."""
     pool = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="lookdev-holdouts")
@@ -245,7 +269,7 @@ def build_levels_later(pk, scene, photos, presets, settings, scale, keys=()) -> 
 
     def run():
         t = time.perf_counter()
-        out = build_levels(pk, scene, photos, presets, settings, scale, None, {}, keys)
+        out = build_levels(pk, scene, photos, presets, settings, scale, None, {}, keys, raster_items=raster_items)
         secs.append(time.perf_counter() - t)
         return out
 
@@ -838,6 +862,40 @@ def _seen_by_fit_photos(plan: FitPlan, levels: list[PhotoLevel]) -> dict:
 
 # --------------------------------------------------------------------------- the fit
 
+def build_level0(pk, plan, quality, residual_ss: int | None = None, con=None) -> tuple[list[PhotoLevel], Pending | None, dict]:
+    """The first level's photo levels as :func:`fit` builds them: (levels built now, the
+    :class:`Pending` holdouts (and, where the residual samples fewer points than the images, the
+    fit photos' images' statics) built beside the solve or None, the raster plan both used).
+    ``plan``: the fit's plan (scene, slots, scales, keys); ``quality``: the fit's."""
+    one = len(plan.scales) == 1
+    photos0 = pk.photos if one else plan.fit_photos
+    presets0 = {s: plan.work[s].converted(pk.units) for s in plan.slots}
+    # a one-level fit's holdouts are built on a thread while the solve starts (it reads only
+    # the fit photos); their statics are the same either way
+    beside = one and BUILD_THREADS > 1 and HOLDOUTS_BESIDE_SOLVE
+    later = [ph for ph in photos0 if ph.role != "fit"] if beside else []
+    if len(later) == len(photos0):
+        later = []
+    settings0 = level_settings(quality, one)
+    # the fit photos' images at the quality's supersampling (their residual's may be fewer): beside
+    # the solve too, which needs only the residual's
+    images_later = beside and residual_settings(settings0, residual_ss) is not settings0
+    now = [ph for ph in photos0 if ph not in later]
+    images_now = one and not images_later   # only the final level renders images
+    if images_later:
+        later += [ph for ph in photos0 if ph.role == "fit"]
+    # one raster plan for both builds: the views of one size (the Gummi lights' maps, a fit photo's
+    # shifted coverage views and its residual's) then share one compiled program across them
+    views = level_views(now, settings0, residual_ss, images_now) + (level_views(later, settings0) if later else [])
+    raster_items = level_plan(plan.scene, views, presets0, settings0, plan.scales[0], plan.keys)
+    with _status(con, f"level 0: building static data at {plan.scales[0]:g}x"):
+        levels0 = build_levels(pk, plan.scene, now, presets0, settings0, plan.scales[0], None, {}, plan.keys,
+                               residual_ss, images=images_now, raster_items=raster_items)
+    pending = build_levels_later(pk, plan.scene, later, presets0, settings0, plan.scales[0],
+                                 plan.keys, raster_items) if later else None
+    return levels0, pending, raster_items
+
+
 def fit(packet, start: Preset | str | Path, bind: dict[str, Preset | str | Path] | None = None,
         params: str | Sequence[str] | None = None, solver: str = "lm", max_steps: int = 40, resolution: float = 1.0,
         out: str | Path | None = None, *, quality: str = "draft", coarse: bool | None = None, progress: bool = True,
@@ -893,27 +951,7 @@ def fit(packet, start: Preset | str | Path, bind: dict[str, Preset | str | Path]
     # decide the unknowns. A slot no fit pixel shows (a board outside the masks) keeps its
     # start values instead of adding columns the photos cannot fill.
     tt = time.perf_counter()
-    one = len(plan.scales) == 1
-    photos0 = pk.photos if one else plan.fit_photos
-    presets0 = {s: plan.work[s].converted(pk.units) for s in plan.slots}
-    # a one-level fit's holdouts are built on a thread while the solve starts (it reads only
-    # the fit photos); their statics are the same either way
-    beside = one and BUILD_THREADS > 1 and HOLDOUTS_BESIDE_SOLVE
-    later = [ph for ph in photos0 if ph.role != "fit"] if beside else []
-    if len(later) == len(photos0):
-        later = []
-    settings0 = level_settings(quality, one)
-    # the fit photos' images at the quality's supersampling (their residual's may be fewer): beside
-    # the solve too, which needs only the residual's
-    images_later = beside and residual_settings(settings0, residual_ss) is not settings0
-    with _status(con, f"level 0: building static data at {plan.scales[0]:g}x"):
-        levels0 = build_levels(pk, plan.scene, [ph for ph in photos0 if ph not in later], presets0,
-                               settings0, plan.scales[0], None, {}, plan.keys, residual_ss,
-                               images=one and not images_later)   # only the final level renders images
-    if images_later:
-        later += [ph for ph in photos0 if ph.role == "fit"]
-    pending = build_levels_later(pk, plan.scene, later, presets0, settings0, plan.scales[0],
-                                 plan.keys) if later else None
+    levels0, pending, _ = build_level0(pk, plan, quality, residual_ss, con)
     static_s = time.perf_counter() - tt
     unk = make_unknowns(plan, visible_slots(levels0))
     for pl in levels0:

@@ -12,8 +12,8 @@ terms in ``shade``; ``settings`` names the render qualities.
 from ..geometry.lights import Quality
 from .settings import QUALITIES, RenderSettings
 from .model import TERMS, preset_params, resolve, shade, shade_jit, shade_points, shade_terms, stack_params
-from .static import (OPTIONAL_TERMS, ScatterGroup, StaticPhoto, build_static, camera_coverage, raster_plan, coverage, gbuffer, lobes_of_keys,
+from .static import (OPTIONAL_TERMS, ScatterGroup, StaticPhoto, build_static, camera_coverage, coverage_views, raster_plan, coverage, gbuffer, lobes_of_keys,
                      real_points, terms_of_keys, unpadded, used_lobes, used_terms)
 
-__all__ = ["OPTIONAL_TERMS", "terms_of_keys", "used_terms", "lobes_of_keys", "used_lobes", "TERMS", "QUALITIES", "Quality", "RenderSettings", "ScatterGroup", "StaticPhoto", "build_static", "camera_coverage", "raster_plan", "coverage", "gbuffer", "real_points", "unpadded",
+__all__ = ["OPTIONAL_TERMS", "terms_of_keys", "used_terms", "lobes_of_keys", "used_lobes", "TERMS", "QUALITIES", "Quality", "RenderSettings", "ScatterGroup", "StaticPhoto", "build_static", "camera_coverage", "coverage_views", "raster_plan", "coverage", "gbuffer", "real_points", "unpadded",
            "preset_params", "resolve", "shade", "shade_jit", "shade_points", "shade_terms", "stack_params"]

@@ -173,21 +173,32 @@ def photo_size(photo, scale: float) -> tuple[int, int]:
     return max(1, int(round(photo.height * scale))), max(1, int(round(photo.width * scale)))
 
 
+def coverage_views(photo, ss: int) -> list:
+    """The views :func:`camera_coverage` rasterizes for ``photo`` at ``ss``, as
+    :func:`raster_plan` takes them: [(photo, 1, shift), ...], one per supersample."""
+    offs = [(a + 0.5) / int(ss) - 0.5 for a in range(int(ss))]
+    return [(photo, 1, (dx, dy)) for dy in offs for dx in offs]
+
+
 def raster_plan(scene: Scene, views, scale: float, gummi_res: int | None = None) -> dict:
-    """A raster plan for the statics of ``views`` [(photo, ss), ...]: {(H, W): min_items} for each
-    raster size that two or more of their views share, the elementwise maximum of the views'
-    ``raster.tile_items``. The views: each photo's camera at (H*ss, W*ss) (its G-buffer and
-    view-depth peel) and, with ``gummi_res``, each of its Gummi lights' thickness-map view. Passed to
-    :func:`build_static` (``raster_items``), those views run one compiled raster program per size
+    """A raster plan for the statics of ``views`` [(photo, ss) or (photo, ss, shift), ...]:
+    {(H, W): min_items} for each raster size that two or more of their views share, the
+    elementwise maximum of the views' ``raster.tile_items``. The views: each photo's camera at
+    (H*ss, W*ss) (its G-buffer and view-depth peel; with a shift, one of :func:`camera_coverage`'s
+    shifted rasters, :func:`coverage_views`) and, with ``gummi_res``, each of its Gummi lights'
+    thickness-map view. Passed to :func:`build_static` (``raster_items``) and
+    :func:`camera_coverage` (``min_items``), those views run one compiled raster program per size
     instead of one per bucket their counts fall in (potato-sphere's 320^2 image views and its
     128^2 light views: two programs each before; issue 14). Costs a triangle setup and a binning
     per view, no raster kernel; the static data are the same."""
     clips: dict = {}   # (H, W) -> [a function giving a view's (clip, faces), ...]: made only for sizes two views share
-    for photo, ss in views:
+    for photo, ss, *shift in views:
         H, W = photo_size(photo, scale)
-        clips.setdefault((H * ss, W * ss), []).append(lambda ph=photo, s=(H * ss, W * ss): _camera_clip(scene, ph.camera, *s)[:2])
+        shift = tuple(shift[0]) if shift else (0.0, 0.0)
+        clips.setdefault((H * ss, W * ss), []).append(
+            lambda ph=photo, s=(H * ss, W * ss), d=shift: _camera_clip(scene, ph.camera, *s, d)[:2])
     if gummi_res and any(o.closed for o in scene.objects):
-        for photo in {id(ph): ph for ph, _ in views}.values():
+        for photo in {id(v[0]): v[0] for v in views}.values():
             for L in _gummi_lights(photo_lights(photo)):
                 def light(L=L):
                     frame, V, F = _gummi.light_view(L, scene, gummi_res)
@@ -955,7 +966,7 @@ def bounce_light(packet, scene: Scene, photo, lights: list, obj_slot: np.ndarray
     return _bounce.prepare(scene, lights, obj_slot, n_slots, st.lights)
 
 
-def camera_coverage(scene: Scene, photo, scale: float, ss: int) -> np.ndarray:
+def camera_coverage(scene: Scene, photo, scale: float, ss: int, min_items=None) -> np.ndarray:
     """(H, W) float32 covered supersamples / ss^2 of ``photo``'s camera at ``scale`` (H, W as
     :func:`build_static` sizes them): :func:`coverage` of a static built at ``ss``, from the raster
     alone (the fit judges "fully covered" at the images' supersampling when its residual samples
@@ -966,11 +977,12 @@ def camera_coverage(scene: Scene, photo, scale: float, ss: int) -> np.ndarray:
     the one the residual's static compiled already, where a raster at (H*ss, W*ss) would compile
     one of its own on the fit's critical path (~1.5 s with an empty compile cache, issue 14). The
     sample points are the same; a sample exactly on a triangle edge may go to the other side.
+    ``min_items``: raster.rasterize's, a plan's for (H, W) that holds :func:`coverage_views`
+    (the shifted views' counts may fall in other buckets than the unshifted view's).
     """
     H, W = photo_size(photo, scale)
-    ss = int(ss)
-    offs = [(a + 0.5) / ss - 0.5 for a in range(ss)]
-    covered = sum(_camera_raster(scene, photo.camera, H, W, 1, (dx, dy))["coverage"] for dy in offs for dx in offs)
+    covered = sum(_camera_raster(scene, photo.camera, H, W, 1, shift, min_items)["coverage"]
+                  for _, _, shift in coverage_views(photo, ss))
     return (covered / float(ss * ss)).astype(np.float32)
 
 
