@@ -145,3 +145,36 @@ def test_smooth_interior_shades_once(pair):
                                                 minlength=H * W).reshape(H, W) == 1)
     assert board_single.sum() > 50
     np.testing.assert_allclose(img_ad[board_single], img_full[board_single], rtol=2e-5)
+
+
+def _one_pixel_raster(tilt_deg: float, faces_img: np.ndarray) -> dict:
+    """A 1 x 1 pixel raster at ss = 3 (what _camera_raster returns, as _adaptive_split reads it):
+    every supersample covered, one object, planar (here constant) view depth; face 0 lies in the
+    xy plane, face 1 is tilted by ``tilt_deg`` about the y axis; ``faces_img`` (3, 3) says which
+    face each supersample shows."""
+    t = np.radians(tilt_deg)
+    V = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0],
+                  [0, 0, 0], [np.cos(t), 0, -np.sin(t)], [0, 1, 0]], np.float32)
+    F = np.array([[0, 1, 2], [3, 4, 5]], np.int32)
+    proj = np.eye(4)
+    proj[2, 3] = 1.0   # linear depth p23 / (z_ndc + p22) = 1 everywhere: a plane
+    tri = faces_img.astype(np.int32).reshape(-1)
+    return {"H": 1, "W": 1, "ss": 3, "tri": tri, "n_cov": np.full((1, 1), 9, np.uint16),
+            "face_obj": np.zeros(2, np.int32), "V": V, "F": F, "proj": proj, "depth": np.zeros(9, np.float32)}
+
+
+@pytest.mark.parametrize("tilt, uniform", [(10.0, True), (40.0, False)])
+def test_face_normals_split_a_pixel_whose_depth_is_planar(tilt, uniform):
+    """The face-normal rule alone (ADAPTIVE_COS, ~25 degrees): the depths of these supersamples fit
+    a plane, so only the normals of the faces they show can split the pixel. A supersample on the
+    centre's own face agrees with it; the others are compared with the centre's face."""
+    img = np.zeros((3, 3), int)
+    img[:, 0] = 1                                   # the left column shows the tilted face
+    first, weight, rest = static_mod._adaptive_split(_one_pixel_raster(tilt, img))
+    if uniform:
+        assert first.tolist() == [4] and weight.tolist() == [9.0] and rest.shape == (1, 8)
+    else:
+        assert sorted(first.tolist()) == list(range(9)) and np.all(weight == 1.0) and rest.shape == (0, 8)
+    # the centre on the tilted face instead: the same answer, whichever face the centre shows
+    first, weight, _ = static_mod._adaptive_split(_one_pixel_raster(tilt, 1 - img))
+    assert (len(first) == 1) == uniform

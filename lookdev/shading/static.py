@@ -227,10 +227,19 @@ def _camera_raster(scene: Scene, camera, H: int, W: int, ss: int, shift: tuple[f
     N = np.concatenate([o.normals for o in scene.objects]).astype(np.float32)
     r = _raster.rasterize(clip, F, (Hs, Ws), min_items=min_items)   # host arrays: rasterize bins them in numpy
     tri = np.asarray(r.tri_id).reshape(-1)
-    cov = (tri >= 0).reshape(H, ss, W, ss).sum(axis=(1, 3)) / float(ss * ss)   # covered supersamples per pixel
+    n_cov = _covered_per_pixel(tri, H, W, ss)
     return {"tri": tri, "bary": np.asarray(r.bary).reshape(-1, 2), "depth": np.asarray(r.depth).reshape(-1),
             "V": V, "F": F, "N": N, "face_obj": face_obj, "cam_p": cam_p, "proj": proj, "H": H, "W": W, "ss": ss,
-            "coverage": cov.astype(np.float32), "clip": clip, "near": near, "far": far}
+            "n_cov": n_cov, "coverage": (n_cov / float(ss * ss)).astype(np.float32), "clip": clip, "near": near,
+            "far": far}
+
+
+def _covered_per_pixel(tri: np.ndarray, H: int, W: int, ss: int) -> np.ndarray:
+    """(H,W) u16 covered supersamples of each pixel of the (H*ss, W*ss) raster ``tri`` (flat, -1
+    empty). Summed as bytes one axis at a time: numpy's bool sum over two axes at once took
+    ~0.1 s at 3072^2."""
+    c = (tri >= 0).view(np.uint8).reshape(H, ss, W, ss)
+    return c.sum(axis=1, dtype=np.uint16).sum(axis=2, dtype=np.uint16)
 
 
 def _samples_at(rs: dict, covered: np.ndarray) -> dict:
@@ -264,9 +273,17 @@ def _samples_at(rs: dict, covered: np.ndarray) -> dict:
 
 
 def _face_normals_at(rs: dict, t: np.ndarray) -> np.ndarray:
-    """(len(t),3) f32 geometric normals of faces ``t`` (face_normals of the whole mesh, once per raster)."""
+    """(len(t),3) f32 geometric normals of faces ``t``, faces the raster ``rs`` shows (its
+    ``tri``): face_normals of those faces, once per raster. Why not the whole mesh: a 1.3M-face
+    sphere shows half its faces, and the cross products were ~0.3 s of a render."""
     if "fn" not in rs:
-        rs["fn"] = face_normals(rs["V"], rs["F"])
+        tri = rs["tri"]
+        shown = np.zeros(len(rs["F"]), bool)
+        shown[tri[tri >= 0]] = True
+        idx = np.flatnonzero(shown)
+        fn = np.zeros((len(rs["F"]), 3), np.float32)   # faces nothing shows: never looked up
+        fn[idx] = face_normals(rs["V"], rs["F"][idx])
+        rs["fn"] = fn
     return rs["fn"][t]
 
 
@@ -299,15 +316,18 @@ def _adaptive_split(rs: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     offs = (np.arange(ss)[:, None] * Ws + np.arange(ss)[None, :]).reshape(-1)
     base = lambda p: (p // W) * (ss * Ws) + (p % W) * ss  # noqa: E731
     tri_img = rs["tri"]
-    cov = (tri_img >= 0).reshape(H, ss, W, ss)
-    full = cov.all(axis=(1, 3)).reshape(-1)
-    cand = np.nonzero(full)[0]
+    n_cov = rs["n_cov"].reshape(-1)
+    cand = np.nonzero(n_cov == k)[0]                               # fully covered pixels
     sc = base(cand)[:, None] + offs                                # (n, ss^2) supersample ids
     tc = tri_img[sc]
     c = k // 2                                                     # the centre supersample
     ok = np.all(rs["face_obj"][tc] == rs["face_obj"][tc[:, c:c + 1]], axis=1)
-    fn = _face_normals_at(rs, tc.reshape(-1)).reshape(len(cand), k, 3)
-    ok &= np.all(np.abs(np.einsum("nkc,nc->nk", fn, fn[:, c])) >= ADAPTIVE_COS, axis=1)
+    # face normals within ADAPTIVE_COS of the centre's: a supersample on the centre's own face
+    # agrees (|n.n| = 1), so only the others are looked up (a third fewer on a 1.3M-face sphere)
+    other = np.nonzero((tc != tc[:, c:c + 1]) & ok[:, None])
+    fo = _face_normals_at(rs, tc[other])
+    fc = _face_normals_at(rs, tc[other[0], c])
+    ok[other[0][np.abs(np.einsum("nc,nc->n", fo, fc)) < ADAPTIVE_COS]] = False
     # linear view depth from NDC z: z_ndc = -P22 + P23 / d (camera.perspective)
     p22, p23 = float(rs["proj"][2, 2]), float(rs["proj"][2, 3])
     d = (p23 / (rs["depth"][sc].astype(np.float64) + p22)).reshape(len(cand), ss, ss)
@@ -318,7 +338,7 @@ def _adaptive_split(rs: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     resid = np.abs(d - (d[:, m, m, None, None] + gy[:, None, None] * oy + gx[:, None, None] * ox)).max(axis=(1, 2))
     ok &= resid <= ADAPTIVE_DEPTH_REL * d[:, m, m] + ADAPTIVE_DEPTH_SLOPE * (np.abs(gx) + np.abs(gy))
     uni = cand[ok]
-    others = cov.any(axis=(1, 3)).reshape(-1)   # covered pixels only: an empty one adds no sample
+    others = n_cov > 0   # covered pixels only: an empty one adds no sample
     others[uni] = False
     rest_all = (base(np.nonzero(others)[0])[:, None] + offs).reshape(-1)
     rest_all = rest_all[tri_img[rest_all] >= 0]
