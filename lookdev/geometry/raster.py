@@ -24,7 +24,8 @@ O(F*H*W), hopeless at 1M triangles, so every triangle only tests the pixels of i
    near/far and depth_floor tests; depth test and tie-break in one int64 scatter-min of one
    k x k window per tile into an (H + 8, W + 8) buffer of keys (order-preserving bits of z)
    << 32 | (2^32 - 1 - face id), the maximum where a pixel is not covered: nearest wins,
-   deterministic ties (largest id wins); see _depth_key.
+   deterministic ties (largest id wins); see _depth_key. A raster plan (`Plan`) runs views of
+   several sizes in one program: one buffer as large as the largest, each view cropped from it.
 4. Finish: z and id decoded from the keys; perspective-correct barycentrics of the winning
    face at each pixel centre with the 2D-homogeneous formula (valid for vertices behind the
    eye, differentiable in clip; public as `barycentrics`), depth = the z bits of the key (so
@@ -51,6 +52,7 @@ from lookdev.io.errors import LookdevError
 
 __all__ = [
     "Raster",
+    "Plan",
     "rasterize",
     "rasterize_depth",
     "depth_peel",
@@ -68,6 +70,17 @@ _WINDOW = 1 << 23  # candidates per kernel launch (bounds temporary memory to a 
 _TILES = (1, 2, 4, 8)  # tile sides; each triangle's box is covered by tiles of one size
 _TILE_COST = 4.0  # modelled cost of one tile's setup (gathers) in units of one pixel test (measured)
 _BBOX_EPS = 1e-3  # px; widen candidate boxes so float rounding never loses a covered centre
+
+
+class Plan(NamedTuple):
+    """One view's entry in a raster plan (``shading.static.raster_plan``), passed as
+    :func:`rasterize`'s ``min_items``: at least ``items`` work items per tile class, into a key
+    buffer of ``size`` (Hb, Wb) >= the view's (H, W). Views of different sizes planned to one
+    (items, size) run one compiled raster program (a fit's 160^2, 320^2 and 128^2 views: one
+    program, not three; each compile ~1-2 s with an empty cache). The Raster is the view's own,
+    cropped from the buffer: the same ids, barycentrics and depths as unplanned."""
+    items: tuple
+    size: tuple
 
 
 class Raster(NamedTuple):
@@ -361,8 +374,9 @@ def _cover(table, meta, items, orig, floor, depth_eps, k, H, W):
         x0 = meta[0][tri] + k * (local - ty_off * tx)
         y0 = meta[1][tri] + k * ty_off
         # keep the tile on screen; an overlap only repeats a candidate of the same triangle
-        x0 = jnp.clip(x0, 0, max(W - k, 0))
-        y0 = jnp.clip(y0, 0, max(H - k, 0))
+        # (H, W: the image's size, ints or traced scalars; the key buffer may be larger)
+        x0 = jnp.clip(x0, 0, jnp.maximum(W - k, 0))
+        y0 = jnp.clip(y0, 0, jnp.maximum(H - k, 0))
     d = [table[r][tri][:, None] for r in range(15)]
     o = jnp.arange(k * k, dtype=jnp.int32)
     px = x0[:, None] + (o % k)[None, :]
@@ -475,11 +489,14 @@ def _finish(clip, faces, kbuf, H, W, with_bary):
 
 
 @partial(jax.jit, static_argnames=("sizes", "H", "W", "with_bary"))
-def _raster_one(table, meta, items, orig, floor, depth_eps, clip, faces, *, sizes, H, W, with_bary):
+def _raster_one(table, meta, items, orig, floor, depth_eps, clip, faces, hw, *, sizes, H, W, with_bary):
     """Everything in one kernel: items (2, sum(sizes)) holds the work items of each tile class
-    in turn, sizes[c] of class c (one array: one host-to-device copy)."""
+    in turn, sizes[c] of class c (one array: one host-to-device copy). (H, W): the key buffer's
+    size (static); hw (2,) i32: the image's, at most that (an argument: one program for a
+    plan's views of every size; their barycentrics are computed at each view's own size,
+    ``with_bary`` False here, see _raster)."""
     offs = np.cumsum((0,) + sizes)
-    cover = [_cover(table, meta, items[:, offs[c]: offs[c + 1]], orig, floor, depth_eps, k, H, W)
+    cover = [_cover(table, meta, items[:, offs[c]: offs[c + 1]], orig, floor, depth_eps, k, hw[0], hw[1])
              for c, k in enumerate(_TILES)]
     # one scatter (fewer fusions: compile time matters as much as run time here)
     kbuf = jnp.full((H + _PAD, W + _PAD), _EMPTY_KEY, jnp.int64)
@@ -525,6 +542,13 @@ def _pad_bucket(a: np.ndarray, n: int, fill) -> np.ndarray:
 
 def _raster(clip, faces, resolution, depth_floor, cull, depth_eps, with_bary, min_items=None, sizes_only=False):
     H, W = _resolution(resolution)
+    Hb, Wb = H, W   # the key buffer (a plan's may be larger: one program for its views of every size)
+    planned = isinstance(min_items, Plan)
+    if planned:
+        Hb, Wb = (int(v) for v in min_items.size)
+        if Hb < H or Wb < W:
+            raise LookdevError(f"raster plan buffer {(Hb, Wb)} is smaller than the view {(H, W)}")
+        min_items = min_items.items
     if cull not in (None, "back", "front"):
         raise LookdevError(f"cull must be None, 'back' or 'front', got {cull!r}")
     clip_np = _concrete(clip, "clip").astype(np.float32)
@@ -564,17 +588,19 @@ def _raster(clip, faces, resolution, depth_floor, cull, depth_eps, with_bary, mi
         ex_id = _constant(np.full, (Ep,), np.int32, -1)
     clip_j, faces_j = to_device(cp), to_device(fp)
 
-    table, meta, orig_j, tiles = _tri_setup(clip_j, faces_j, ex, ex_id, to_device(np.array([H, W], np.int32)),
-                                            cull=cull)
-    if depth_floor is None:
-        floor = _constant(np.full, (H + _PAD, W + _PAD), np.float32, -np.inf)
-    else:
+    hw = to_device(np.array([H, W], np.int32))
+    table, meta, orig_j, tiles = _tri_setup(clip_j, faces_j, ex, ex_id, hw, cull=cull)
+    if depth_floor is not None:
         df = np.asarray(depth_floor, np.float32)
         if df.shape != (H, W):
             raise LookdevError(f"depth_floor must be (H, W) = {(H, W)}, got {df.shape}")
+
+    def floor_at(Hf, Wf):   # the depth floor over an (Hf + _PAD, Wf + _PAD) key buffer
+        if depth_floor is None:
+            return _constant(np.full, (Hf + _PAD, Wf + _PAD), np.float32, -np.inf)
         # padded on the host: a jitted pad was one more XLA compile per resolution (~0.3 s each,
         # three in an empty-cache fit: the view-depth and thickness peels; issue 14)
-        floor = to_device(np.pad(df, ((0, _PAD), (0, _PAD)), constant_values=-np.inf))
+        return to_device(np.pad(df, ((0, Hf + _PAD - H), (0, Wf + _PAD - W)), constant_values=-np.inf))
     eps = _constant(np.full, (), np.float32, depth_eps)
     dummy = F  # a padding face: degenerate, never covers
 
@@ -616,21 +642,37 @@ def _raster(clip, faces, resolution, depth_floor, cull, depth_eps, with_bary, mi
     # photos' static data in threads: they keep tracing in 32 bits)
     with jax.enable_x64(True):
         classes = [c for c, *_ in work]
-        if len(set(classes)) == len(classes):  # at most one window per class: one kernel
-            pieces = {c: (i, j, n) for c, i, j, n in work}
-            pieces = [pieces.get(c, (0, 0, 512)) for c in range(len(_TILES))]
-            if min_items is not None:   # more dummy items: the program of a plan's other views
-                pieces = [(i, j, max(n, int(m))) for (i, j, n), m in zip(pieces, min_items)]
+        if len(set(classes)) != len(classes):   # a class in windows (a huge view): no plan applies
             if sizes_only:
-                return tuple(n for *_, n in pieces)
-            return _raster_one_stored((table, meta, padded(pieces), orig_j, floor, eps, clip_j, faces_j),
-                                      tuple(n for *_, n in pieces), H, W, with_bary)
+                return None
+            floor = floor_at(H, W)
+            kbuf = to_device(np.full((H + _PAD, W + _PAD), _EMPTY_KEY, np.int64))
+            for c, i, j, n in work:
+                kbuf = _pass1(table, meta, padded([(i, j, n)]), orig_j, floor, eps, kbuf, k=_TILES[c], H=H, W=W)
+            return _finish_jit(clip_j, faces_j, kbuf, H=H, W=W, with_bary=with_bary)
+        # at most one window per class: one kernel
+        pieces = {c: (i, j, n) for c, i, j, n in work}
+        pieces = [pieces.get(c, (0, 0, 512)) for c in range(len(_TILES))]
+        if min_items is not None:   # more dummy items: the program of a plan's other views
+            pieces = [(i, j, max(n, int(m))) for (i, j, n), m in zip(pieces, min_items)]
         if sizes_only:
-            return None
-        kbuf = to_device(np.full((H + _PAD, W + _PAD), _EMPTY_KEY, np.int64))
-        for c, i, j, n in work:
-            kbuf = _pass1(table, meta, padded([(i, j, n)]), orig_j, floor, eps, kbuf, k=_TILES[c], H=H, W=W)
-        return _finish_jit(clip_j, faces_j, kbuf, H=H, W=W, with_bary=with_bary)
+            return tuple(n for *_, n in pieces)
+        r = _raster_one_stored((table, meta, padded(pieces), orig_j, floor_at(Hb, Wb), eps, clip_j, faces_j, hw),
+                               tuple(n for *_, n in pieces), Hb, Wb, with_bary and not planned)
+    if not planned:
+        return r
+    # a plan's view: its corner of the buffer, on the host (a device slice would be one more
+    # compile per shape; every caller reads the arrays on the host), and its barycentrics at its
+    # own size (pixel centres as a constant of the program: the same bits as unplanned)
+    tri, depth = np.asarray(r.tri_id)[:H, :W], np.asarray(r.depth)[:H, :W]
+    if with_bary:
+        bary = np.asarray(_barycentrics_jit(clip_j, faces_j, to_device(np.ascontiguousarray(tri))))
+    else:
+        bary = np.zeros((H, W, 2), np.float32)
+    return Raster(tri, bary, depth)
+
+
+_barycentrics_jit = jax.jit(barycentrics)
 
 
 _CONSTANTS: dict = {}
@@ -654,12 +696,14 @@ def tile_items(clip, faces, resolution, cull=None) -> tuple[int, ...] | None:
 
     A compiled raster program is one per (resolution, these sizes): two views whose counts fall
     in different power-of-two buckets compile two. Rasterized with ``min_items`` = the elementwise
-    maximum of their ``tile_items``, views share one (``shading.static.raster_plan`` plans a
+    maximum of their ``tile_items``, views share one, and with a :class:`Plan` of those items and
+    the largest view's size, views of every size do (``shading.static.raster_plan`` plans a
     fit's camera and light views so; issue 14). Costs the triangle setup and the binning, not the kernel."""
     return _raster(clip, faces, resolution, None, cull, 1e-6, True, sizes_only=True)
 
 
-def rasterize(clip, faces, resolution, depth_floor=None, cull=None, depth_eps=1e-6, min_items=None) -> Raster:
+def rasterize(clip, faces, resolution, depth_floor=None, cull=None, depth_eps=1e-6, min_items=None,
+              bary: bool = True) -> Raster:
     """Rasterize triangles (binned; deterministic).
 
     Args:
@@ -672,7 +716,10 @@ def rasterize(clip, faces, resolution, depth_floor=None, cull=None, depth_eps=1e
       cull: None (rasterize both sides, default), 'back' or 'front' (front = CCW in NDC).
       depth_eps: see depth_floor.
       min_items: optional per tile class, at least this many work items in the kernel (dummy
-        items cover nothing: the same Raster); see :func:`tile_items`.
+        items cover nothing: the same Raster); see :func:`tile_items`. Or a :class:`Plan` (a
+        raster plan's entry): its items, into its larger key buffer (the same Raster, as host
+        arrays).
+      bary: False when the caller reads only ids and depths (a depth peel): bary is then 0.
     Returns:
       Raster(tri_id (H,W) int32 [-1 empty], bary (H,W,2) float32 [weights of vertices 1, 2,
       perspective-correct], depth (H,W) float32 [NDC z, +inf empty]). Row 0 = top of the image.
@@ -680,7 +727,7 @@ def rasterize(clip, faces, resolution, depth_floor=None, cull=None, depth_eps=1e
       `bary` is computed from `clip` but carries no gradient here (binning runs in numpy);
       use barycentrics(clip, faces, rast.tri_id) for gradients w.r.t. clip.
     """
-    return _raster(clip, faces, resolution, depth_floor, cull, depth_eps, True, min_items)
+    return _raster(clip, faces, resolution, depth_floor, cull, depth_eps, bool(bary), min_items)
 
 
 def rasterize_depth(clip, faces, resolution, depth_floor=None, cull=None, depth_eps=1e-6):

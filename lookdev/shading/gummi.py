@@ -265,7 +265,7 @@ def raster_render_fn(frame: LightFrame, vertices, faces, min_items=None):
     face_front = toward > 0
 
     def render(floor):
-        r = raster.rasterize(clip, F, frame.resolution, depth_floor=floor, min_items=min_items)
+        r = raster.rasterize(clip, F, frame.resolution, depth_floor=floor, min_items=min_items, bary=False)
         tri = np.asarray(r.tri_id)
         front = np.where(tri >= 0, face_front[np.maximum(tri, 0)], False)
         return np.asarray(r.depth), front

@@ -182,16 +182,18 @@ def coverage_views(photo, ss: int) -> list:
 
 def raster_plan(scene: Scene, views, scale: float, gummi_res: int | None = None) -> dict:
     """A raster plan for the statics of ``views`` [(photo, ss) or (photo, ss, shift), ...]:
-    {(H, W): min_items} for each raster size that two or more of their views share, the
-    elementwise maximum of the views' ``raster.tile_items``. The views: each photo's camera at
-    (H*ss, W*ss) (its G-buffer and view-depth peel; with a shift, one of :func:`camera_coverage`'s
-    shifted rasters, :func:`coverage_views`) and, with ``gummi_res``, each of its Gummi lights'
-    thickness-map view. Passed to :func:`build_static` (``raster_items``) and
-    :func:`camera_coverage` (``min_items``), those views run one compiled raster program per size
-    instead of one per bucket their counts fall in (potato-sphere's 320^2 image views and its
-    128^2 light views: two programs each before; issue 14). Costs a triangle setup and a binning
+    {(H, W): raster.Plan} for each raster size of their views, one Plan for all of them (the
+    elementwise maximum of every view's ``raster.tile_items``, and a key buffer as large as the
+    largest view). The views: each photo's camera at (H*ss, W*ss) (its G-buffer and view-depth
+    peel; with a shift, one of :func:`camera_coverage`'s shifted rasters, :func:`coverage_views`)
+    and, with ``gummi_res``, each of its Gummi lights' thickness-map view. Passed to
+    :func:`build_static` (``raster_items``) and :func:`camera_coverage` (``min_items``), those
+    views run one compiled raster program, whatever their size (issue 14): potato-sphere's fit
+    compiled three before (its 160^2 residual views, 320^2 image views and 128^2 light views),
+    and four to six before plans at all, one per size and bucket of tile items. A view so large
+    that it rasterizes in windows is left out (and its size). Costs a triangle setup and a binning
     per view, no raster kernel; the static data are the same."""
-    clips: dict = {}   # (H, W) -> [a function giving a view's (clip, faces), ...]: made only for sizes two views share
+    clips: dict = {}   # (H, W) -> [a function giving a view's (clip, faces), ...]
     for photo, ss, *shift in views:
         H, W = photo_size(photo, scale)
         shift = tuple(shift[0]) if shift else (0.0, 0.0)
@@ -204,14 +206,16 @@ def raster_plan(scene: Scene, views, scale: float, gummi_res: int | None = None)
                     frame, V, F = _gummi.light_view(L, scene, gummi_res)
                     return frame.clip(V), F
                 clips.setdefault((int(gummi_res), int(gummi_res)), []).append(light)
-    plan = {}
+    items = {}
     for size, makers in clips.items():
-        if len(makers) < 2:
-            continue
-        items = [_raster.tile_items(*make(), size) for make in makers]
-        if all(it is not None for it in items):
-            plan[size] = tuple(int(m) for m in np.max(np.asarray(items), axis=0))
-    return plan
+        per_view = [_raster.tile_items(*make(), size) for make in makers]
+        if all(it is not None for it in per_view):
+            items[size] = np.max(np.asarray(per_view), axis=0)
+    if sum(len(clips[size]) for size in items) < 2:
+        return {}
+    shared = _raster.Plan(tuple(int(m) for m in np.max(np.asarray(list(items.values())), axis=0)),
+                          (max(h for h, _ in items), max(w for _, w in items)))
+    return {size: shared for size in items}
 
 
 def _camera_raster(scene: Scene, camera, H: int, W: int, ss: int, shift: tuple[float, float] = (0.0, 0.0),
