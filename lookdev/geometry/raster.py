@@ -299,6 +299,10 @@ def _tri_setup(clip, faces, ex, ex_id, hw, *, cull):
     X = [cat(sx[f[i]], ex[0, i]) for i in range(3)]
     Y = [cat(sy[f[i]], ex[1, i]) for i in range(3)]
     Z = [cat(zn[f[i]], ex[2, i]) for i in range(3)]
+    # materialised once (barriers): otherwise XLA:CPU recomputes the corner gathers inside each of
+    # the ~40 fusions that read them (set-up compile ~0.95 -> 0.86 s, run 125 -> 95 ms at 1.3M
+    # triangles; the same bits)
+    X, Y, Z = jax.lax.optimization_barrier((X, Y, Z))
     keep = cat(ok, ex_id >= 0)
     # padding faces keep their own index: they are degenerate and never cover
     orig = cat(jnp.arange(faces.shape[0], dtype=jnp.int32), ex_id)
@@ -330,6 +334,7 @@ def _tri_setup(clip, faces, ex, ex_id, hw, *, cull):
     j0, nx = rng(jnp.minimum(jnp.minimum(X[0], X[1]), X[2]), jnp.maximum(jnp.maximum(X[0], X[1]), X[2]), W)
     i0, ny = rng(jnp.minimum(jnp.minimum(Y[0], Y[1]), Y[2]), jnp.maximum(jnp.maximum(Y[0], Y[1]), Y[2]), H)
     keep &= (nx > 0) & (ny > 0)
+    nx, ny, keep = jax.lax.optimization_barrier((nx, ny, keep))
     # tile size per triangle: minimise the modelled cost (per-tile gathers + per-pixel tests)
     best_cost = jnp.full(nx.shape, jnp.inf, jnp.float32)
     cls = jnp.zeros(nx.shape, jnp.int32)
