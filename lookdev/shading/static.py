@@ -327,7 +327,7 @@ def _adaptive_split(rs: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     c = k // 2                                                     # the centre supersample
     ok = np.all(rs["face_obj"][tc] == rs["face_obj"][tc[:, c:c + 1]], axis=1)
     # face normals within ADAPTIVE_COS of the centre's: a supersample on the centre's own face
-    # agrees (|n.n| = 1), so only the others are looked up (a third fewer on a 1.3M-face sphere)
+    # agrees (|n.n| = 1), so only the others are looked up
     other = np.nonzero((tc != tc[:, c:c + 1]) & ok[:, None])
     fo = _face_normals_at(rs, tc[other])
     fc = _face_normals_at(rs, tc[other[0], c])
