@@ -214,7 +214,7 @@ def build_levels(pk, scene, photos, presets, settings, scale, max_distance, exp_
     lobes = max(shading.used_lobes(presets), shading.lobes_of_keys(keys))
     fit_settings = residual_settings(settings, residual_ss)
 
-    # every camera view these photos' statics rasterize, and a raster plan for the sizes they share
+    # every camera view these photos' statics rasterize, and one raster plan for all of them
     if raster_items is None:
         raster_items = level_plan(scene, level_views(photos, settings, residual_ss, images), presets, settings,
                                   scale, keys)
@@ -884,8 +884,8 @@ def build_level0(pk, plan, quality, residual_ss: int | None = None, con=None) ->
     images_now = one and not images_later   # only the final level renders images
     if images_later:
         later += [ph for ph in photos0 if ph.role == "fit"]
-    # one raster plan for both builds: the views of one size (the Gummi lights' maps, a fit photo's
-    # shifted coverage views and its residual's) then share one compiled program across them
+    # one raster plan for both builds: their views of every size (the Gummi lights' maps, a fit
+    # photo's residual and shifted coverage views, the images') then share one compiled program
     views = level_views(now, settings0, residual_ss, images_now) + (level_views(later, settings0) if later else [])
     raster_items = level_plan(plan.scene, views, presets0, settings0, plan.scales[0], plan.keys)
     with _status(con, f"level 0: building static data at {plan.scales[0]:g}x"):
